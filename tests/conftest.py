@@ -1,0 +1,18 @@
+"""Shared test fixtures."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+FACTS = Path(__file__).resolve().parents[2] / "shared" / "reference" / "g1_29dof_facts.json"
+
+
+@pytest.fixture(scope="session")
+def published_facts() -> dict:
+    """The published G1 figures handed to the project, for cross-checking our description."""
+    if not FACTS.exists():
+        pytest.skip(f"published facts not found at {FACTS}")
+    return json.loads(FACTS.read_text())

@@ -1,0 +1,1 @@
+"""Controllers: the ULC command space, command processing, policy runtime and safety."""

@@ -1,0 +1,1 @@
+"""Robot backends (MuJoCo now, Unitree DDS later) behind one low-level interface."""

@@ -1,0 +1,86 @@
+"""The low-level robot interface every backend implements (MuJoCo, Unitree DDS).
+
+It mirrors what the real G1 offers over ``rt/lowstate`` / ``rt/lowcmd``: per
+motor a position/velocity/torque estimate, two IMUs, and per motor a command
+with Unitree's LowCmd fields (q, dq, kp, kd, tau), the motor driver computing
+tau_out = kp·(q − q_meas) + kd·(dq − dq_meas) + tau every servo tick.  Things
+only a simulator knows (base pose, contacts, centre of mass, rendered cameras)
+live behind :meth:`RobotBackend.sim`, which a real backend does not provide.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ulc_teleop.robots.g1.joints import G1_JOINTS
+
+NUM_MOTORS = G1_JOINTS.count
+
+
+@dataclass
+class ImuState:
+    quaternion: np.ndarray  # (4,) w, x, y, z: orientation in the world frame
+    gyroscope: np.ndarray  # (3,) rad/s, body frame
+    accelerometer: np.ndarray  # (3,) m/s², body frame, includes gravity
+
+
+@dataclass
+class LowState:
+    """One sample of the robot's proprioception, joints in DDS motor order."""
+
+    tick: int  # servo ticks since start
+    time: float  # robot time, s
+    q: np.ndarray  # (29,) rad
+    dq: np.ndarray  # (29,) rad/s
+    tau_est: np.ndarray  # (29,) N·m
+    pelvis_imu: ImuState
+    torso_imu: ImuState
+
+
+@dataclass
+class LowCmd:
+    """Per-motor command with Unitree's LowCmd fields, DDS motor order."""
+
+    q: np.ndarray = field(default_factory=lambda: G1_JOINTS.default.copy())
+    dq: np.ndarray = field(default_factory=lambda: np.zeros(NUM_MOTORS))
+    kp: np.ndarray = field(default_factory=lambda: G1_JOINTS.kp.copy())
+    kd: np.ndarray = field(default_factory=lambda: G1_JOINTS.kd.copy())
+    tau: np.ndarray = field(default_factory=lambda: np.zeros(NUM_MOTORS))
+
+    @classmethod
+    def hold(cls, q) -> "LowCmd":
+        """Stiff PD hold at ``q`` with the default gains."""
+        return cls(q=np.array(q, dtype=np.float64))
+
+    @classmethod
+    def damping(cls, kd_scale: float = 1.0) -> "LowCmd":
+        """Zero stiffness, joint damping only: the safe state to fall back to."""
+        return cls(q=np.zeros(NUM_MOTORS), kp=np.zeros(NUM_MOTORS), kd=G1_JOINTS.kd * kd_scale)
+
+
+class RobotBackend(ABC):
+    """A G1 that can be read and commanded at the motor level."""
+
+    @abstractmethod
+    def connect(self) -> None: ...
+
+    @abstractmethod
+    def disconnect(self) -> None: ...
+
+    @abstractmethod
+    def read_state(self) -> LowState: ...
+
+    @abstractmethod
+    def send_command(self, command: LowCmd) -> None: ...
+
+    @abstractmethod
+    def step(self, duration: float) -> LowState:
+        """Let ``duration`` seconds of robot time pass (sim: physics; real: wait)."""
+
+    @property
+    def sim(self):
+        """Simulator-only extras; ``None`` on a real robot."""
+        return None
