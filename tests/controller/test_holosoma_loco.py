@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from ulc_teleop.controller.frames import projected_gravity
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 
 pytest.importorskip("onnxruntime")
@@ -161,10 +162,10 @@ def test_rejects_bad_inputs(fresh):
 
 
 def test_projected_gravity_from_quat():
-    np.testing.assert_allclose(hl.projected_gravity_from_quat([1, 0, 0, 0]), UPRIGHT, atol=1e-12)
+    np.testing.assert_allclose(projected_gravity([1, 0, 0, 0]), UPRIGHT, atol=1e-12)
     # pitched forward by 0.3 rad about y: gravity tilts towards +x in the body frame
     a = 0.3
-    g = hl.projected_gravity_from_quat([math.cos(a / 2), 0, math.sin(a / 2), 0])
+    g = projected_gravity([math.cos(a / 2), 0, math.sin(a / 2), 0])
     np.testing.assert_allclose(g, [math.sin(a), 0, -math.cos(a)], atol=1e-12)
 
 

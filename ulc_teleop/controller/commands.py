@@ -56,9 +56,10 @@ def _frozen(values) -> np.ndarray:
 LOWER = _frozen([_BASE_RANGES[f][0] for f in BASE_FIELDS] + list(G1_JOINTS.lower[ARM_JOINTS]))
 UPPER = _frozen([_BASE_RANGES[f][1] for f in BASE_FIELDS] + list(G1_JOINTS.upper[ARM_JOINTS]))
 
-# Standing still at the policy's default pose: zero velocity, the default
-# pelvis height, upright torso, arms at their default joint positions.
-DEFAULT_HEIGHT = DEFAULT_PELVIS_HEIGHT
+# Standing still at the policy's default pose: zero velocity, upright torso,
+# arms at their default joint positions, and the pelvis at the default pose's
+# height (0.76 m) clipped into the command range (top: 0.75 m).
+DEFAULT_HEIGHT = min(DEFAULT_PELVIS_HEIGHT, _BASE_RANGES["height"][1])
 DEFAULT = _frozen([0.0, 0.0, 0.0, DEFAULT_HEIGHT, 0.0, 0.0, 0.0] + list(G1_JOINTS.default[ARM_JOINTS]))
 
 # Live-teleop rate limits, units per second: how fast each field may move so a

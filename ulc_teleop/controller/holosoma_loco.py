@@ -189,20 +189,6 @@ def model_path() -> Path:
     return Path(str(resource))
 
 
-def projected_gravity_from_quat(quat_wxyz) -> np.ndarray:
-    """Gravity direction (0, 0, -1) expressed in the body frame of ``quat_wxyz``.
-
-    Same formula as holosoma's ``quat_rotate_inverse(quat, [0, 0, -1])``.
-    """
-    w, x, y, z = (float(v) for v in np.asarray(quat_wxyz, dtype=np.float64).reshape(4))
-    norm = math.sqrt(w * w + x * x + y * y + z * z)
-    if not norm > 0.0:
-        raise ValueError("quaternion has zero norm")
-    w, x, y, z = w / norm, x / norm, y / norm, z / norm
-    # R^T @ (0, 0, -1) = -(third row of R)
-    return -np.array([2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)])
-
-
 def _vector(name: str, value, size: int) -> np.ndarray:
     array = np.asarray(value, dtype=np.float64).reshape(-1)
     if array.shape != (size,):

@@ -21,7 +21,7 @@ import numbers
 import types
 import typing
 from functools import cache
-from typing import Annotated, ClassVar, Literal
+from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
@@ -174,11 +174,11 @@ class RobotState(Message):
     pelvis_accel: Annotated[np.ndarray, Vector(3)]
     torso_quat: Annotated[np.ndarray, Vector(4)]
     torso_gyro: Annotated[np.ndarray, Vector(3)]
+    stamp: float
     base_pos: Annotated[np.ndarray, Vector(3)] | None = None
     base_quat: Annotated[np.ndarray, Vector(4)] | None = None
     base_lin_vel: Annotated[np.ndarray, Vector(3)] | None = None
     joint_targets: Annotated[np.ndarray, Vector(NUM_JOINTS)] | None = None
-    stamp: float
 
 
 class CameraFrame(Message, dict=True):
@@ -192,20 +192,32 @@ class CameraFrame(Message, dict=True):
     time: float
     stamp: float
     encoding: Literal["raw", "jpeg"]
-    dtype: Literal["uint8"] = "uint8"
     shape: tuple[int, int, int]
     data: bytes
-
-    image: ClassVar[np.ndarray]  # set per instance in __post_init__, not on the wire
+    dtype: Literal["uint8"] = "uint8"
 
     def __post_init__(self):
         super().__post_init__()
         _check_image_shape(self.shape)
         image = _decode_jpeg(self.data, self.shape) if self.encoding == "jpeg" else _decode_raw(self.data, self.shape)
-        msgspec.structs.force_setattr(self, "image", image)
+        msgspec.structs.force_setattr(self, "_image", image)  # an attribute, not a wire field
+
+    @property
+    def image(self) -> np.ndarray:
+        """The H x W x 3 uint8 pixels (read-only)."""
+        return self._image
+
+    def __repr__(self) -> str:
+        # The default repr would print up to 48 MB of pixel bytes.
+        return (
+            f"CameraFrame(index={self.index}, time={self.time}, stamp={self.stamp}, "
+            f"encoding={self.encoding!r}, shape={self.shape}, data=<{len(self.data)} bytes>)"
+        )
 
     @classmethod
-    def from_image(cls, image: np.ndarray, *, index: int, time: float, stamp: float, jpeg_quality: int | None = None) -> CameraFrame:
+    def from_image(
+        cls, image: np.ndarray, *, index: int, time: float, stamp: float, jpeg_quality: int | None = None
+    ) -> CameraFrame:
         """Wrap an H x W x 3 uint8 image; ``jpeg_quality`` (1-95) selects JPEG over raw."""
         image = np.asarray(image)
         if image.dtype != np.uint8:
@@ -237,8 +249,9 @@ def _decode_jpeg(data: bytes, shape: tuple[int, int, int]) -> np.ndarray:
     try:
         with Image.open(io.BytesIO(data), formats=["JPEG"]) as jpeg:
             if jpeg.mode != "RGB" or jpeg.size != (shape[1], shape[0]):
-                raise MessageError(f"image: JPEG is {jpeg.mode} {jpeg.size[0]}x{jpeg.size[1]}, header says RGB {shape[1]}x{shape[0]}")
-            image = np.asarray(jpeg.convert("RGB"))
+                found = f"{jpeg.mode} {jpeg.size[0]}x{jpeg.size[1]}"
+                raise MessageError(f"image: JPEG is {found}, header says RGB {shape[1]}x{shape[0]}")
+            image = np.asarray(jpeg)
     except (OSError, SyntaxError, Image.DecompressionBombError) as error:
         raise MessageError(f"image: undecodable JPEG ({error})") from None
     image.setflags(write=False)
@@ -249,8 +262,8 @@ class EpisodeControl(Message):
     """Starts, stops or labels a recorded episode."""
 
     action: Literal["start", "stop", "discard", "mark_success", "mark_failure"]
-    task: str | None = None
     stamp: float
+    task: str | None = None
 
 
 class SafetyEvent(Message):
@@ -258,8 +271,8 @@ class SafetyEvent(Message):
 
     kind: str
     mode: str
-    detail: str = ""
     stamp: float
+    detail: str = ""
 
 
 class ControllerStatus(Message):

@@ -1,0 +1,97 @@
+"""Safety layer and control loop against the real MuJoCo G1."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.baseline import BaselineController
+from ulc_teleop.controller.loop import ControlLoop
+from ulc_teleop.controller.safety import Mode, SafetyLayer
+from ulc_teleop.robots.g1.joints import G1_JOINTS
+from ulc_teleop.robots.mujoco_backend import MujocoG1
+
+
+@pytest.fixture
+def loop():
+    robot = MujocoG1()
+    robot.connect()
+    events = []
+    loop = ControlLoop(robot, BaselineController(), SafetyLayer(on_event=events.append))
+    loop.events = events
+    yield loop
+    robot.disconnect()
+
+
+def run(loop, seconds, command=None):
+    for _ in range(int(round(seconds / 0.02))):
+        if command is not None:
+            loop.submit(command)
+        result = loop.tick()
+    return result
+
+
+def test_clamp_targets_respects_joint_and_torque_limits():
+    safety = SafetyLayer()
+    q = G1_JOINTS.default.copy()
+    clamped = safety.clamp_targets(np.full(29, 100.0), q)
+    assert np.all(clamped <= G1_JOINTS.upper)
+    assert np.all(np.abs(G1_JOINTS.kp * (clamped - q)) <= G1_JOINTS.effort + 1e-9)
+
+
+def test_baseline_stands_for_10_seconds(loop):
+    result = run(loop, 10.0, C.default_command())
+    assert result.mode is Mode.RUN
+    assert loop.robot.sim.base_position()[2] > 0.65
+    assert np.linalg.norm(loop.robot.sim.base_position()[:2]) < 0.3
+
+
+def test_baseline_walks_forward(loop):
+    command = C.default_command()
+    command[C.index("vx")] = 0.4
+    run(loop, 1.0, C.default_command())
+    start = loop.robot.sim.base_position()
+    run(loop, 4.0, command)
+    travelled = loop.robot.sim.base_position() - start
+    assert travelled[0] > 0.6  # ≥ 0.15 m/s average over 4 s
+    assert loop.robot.sim.base_position()[2] > 0.65
+
+
+def test_watchdog_holds_on_stale_stream_then_damps(loop):
+    run(loop, 0.5, C.default_command())
+    result = run(loop, 0.4)  # no commands for 0.4 s > 0.25 s
+    assert result.mode is Mode.HOLD
+    assert [e.kind for e in loop.events] == ["watchdog"]
+    result = run(loop, loop.safety.config.hold_seconds - 0.5)
+    assert result.mode is Mode.HOLD
+    assert loop.robot.sim.base_position()[2] > 0.65  # holding means standing, not falling
+    result = run(loop, 0.7)
+    assert result.mode is Mode.DAMP
+    assert loop.events[-1].kind == "hold_timeout"
+
+
+def test_fresh_commands_recover_from_hold(loop):
+    run(loop, 0.5, C.default_command())
+    assert run(loop, 0.4).mode is Mode.HOLD
+    assert run(loop, 0.1, C.default_command()).mode is Mode.RUN
+
+
+def test_nan_command_is_rejected_and_last_valid_kept(loop):
+    good = C.default_command()
+    good[C.index("vx")] = 0.2
+    loop.submit(good)
+    bad = good.copy()
+    bad[0] = np.nan
+    used = loop.submit(bad)
+    np.testing.assert_array_equal(used, good)
+    assert loop.events[-1].kind == "nan_command"
+    assert np.all(np.isfinite(loop.tick().targets))
+
+
+def test_estop_damps_and_stays_until_rearmed(loop):
+    run(loop, 0.2, C.default_command())
+    loop.safety.estop(loop.state)
+    assert run(loop, 0.2, C.default_command()).mode is Mode.DAMP
+    loop.safety.rearm(loop.state)
+    assert run(loop, 0.04, C.default_command()).mode is Mode.RUN

@@ -1,0 +1,51 @@
+"""The decoupled (HOMIE-style) baseline: RL legs, PD arms and waist.
+
+Legs come from the published holosoma G1 locomotion policy driven by the
+command's (vx, vy, ωz); the waist follows the commanded torso yaw/roll/pitch
+clipped to the waist joints' own range (no hip bending, no height control),
+and the arms go straight to the commanded joint targets.  It gives the app a
+walking robot without a trained ULC policy and is the baseline row of every
+evaluation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.base import Controller
+from ulc_teleop.controller.frames import projected_gravity
+from ulc_teleop.controller.holosoma_loco import MODEL_RESOURCE, PACKAGE_PIN, HolosomaLocomotionPolicy
+from ulc_teleop.robots.base import LowState
+from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, LEG_JOINTS, WAIST_JOINTS
+
+# Waist joint order is yaw, roll, pitch: the same order as the command's torso fields.
+_WAIST_LOW, _WAIST_HIGH = G1_JOINTS.lower[WAIST_JOINTS], G1_JOINTS.upper[WAIST_JOINTS]
+
+
+class BaselineController(Controller):
+    name = "baseline"
+    policy_version = f"{PACKAGE_PIN}:{MODEL_RESOURCE}"
+    capabilities = ("velocity", "yaw_rate", "torso_yaw", "torso_pitch", "torso_roll", "arms")
+    command_range = {
+        "vx": (-0.45, 0.55), "vy": (-0.45, 0.45), "wz": (-1.2, 1.2),
+        "torso_yaw": (float(_WAIST_LOW[0]), float(_WAIST_HIGH[0])),
+        "torso_roll": (float(_WAIST_LOW[1]), float(_WAIST_HIGH[1])),
+        "torso_pitch": (float(_WAIST_LOW[2]), float(_WAIST_HIGH[2])),
+    }
+
+    def __init__(self):
+        self.legs = HolosomaLocomotionPolicy()
+
+    def reset(self, state: LowState) -> None:
+        self.legs.reset()
+
+    def compute(self, state: LowState, command: np.ndarray) -> np.ndarray:
+        policy_targets = self.legs.act(
+            state.q, state.dq, state.pelvis_imu.gyroscope, projected_gravity(state.pelvis_imu.quaternion), command[C.VELOCITY]
+        )
+        targets = np.empty(G1_JOINTS.count)
+        targets[LEG_JOINTS] = policy_targets[LEG_JOINTS]
+        targets[WAIST_JOINTS] = np.clip(command[C.TORSO], _WAIST_LOW, _WAIST_HIGH)
+        targets[ARM_JOINTS] = command[C.ARMS]
+        return targets

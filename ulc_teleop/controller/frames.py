@@ -1,0 +1,65 @@
+"""Rotation helpers shared by controllers, training and evaluation.
+
+All functions take quaternions (w, x, y, z) or rotation matrices with any
+leading batch shape, so the training env and the live controller use one code
+path.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def quat_to_matrix(quat: np.ndarray) -> np.ndarray:
+    q = np.asarray(quat, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def projected_gravity(quat: np.ndarray) -> np.ndarray:
+    """World gravity direction (0, 0, −1) in the body frame: −(third row of R)."""
+    return -quat_to_matrix(quat)[..., 2, :]
+
+
+def yaw_of(quat: np.ndarray) -> np.ndarray:
+    q = np.asarray(quat, dtype=np.float64)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def rot_z(angle: np.ndarray) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    zero, one = np.zeros_like(c), np.ones_like(c)
+    return np.stack([np.stack([c, -s, zero], -1), np.stack([s, c, zero], -1), np.stack([zero, zero, one], -1)], -2)
+
+
+def world_to_heading(vectors: np.ndarray, pelvis_quat: np.ndarray) -> np.ndarray:
+    """Express world vectors in the yaw-aligned pelvis heading frame."""
+    heading = rot_z(yaw_of(pelvis_quat))
+    return np.einsum("...ji,...j->...i", heading, vectors)
+
+
+def torso_yaw_roll_pitch(pelvis_quat: np.ndarray, torso_quat: np.ndarray) -> np.ndarray:
+    """Torso orientation relative to the pelvis heading frame, ZXY Euler (yaw, roll, pitch).
+
+    R = Rz(yaw)·Rx(roll)·Ry(pitch); pitch > 0 bends forward.  This is the
+    convention of the ULC command's torso fields.
+    """
+    heading = rot_z(yaw_of(pelvis_quat))
+    rel = np.einsum("...ji,...jk->...ik", heading, quat_to_matrix(torso_quat))
+    roll = np.arcsin(np.clip(rel[..., 2, 1], -1.0, 1.0))
+    yaw = np.arctan2(-rel[..., 0, 1], rel[..., 1, 1])
+    pitch = np.arctan2(-rel[..., 2, 0], rel[..., 2, 2])
+    return np.stack([yaw, roll, pitch], -1)
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi

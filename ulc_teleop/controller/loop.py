@@ -1,0 +1,71 @@
+"""The 50 Hz control loop: state → command → controller → safety → motors.
+
+The loop owns nothing but the wiring.  Commands arrive through
+:meth:`ControlLoop.submit` (from the bus or a script), pass the validator
+(NaN rejected, ranges clamped) and are timestamped in robot time for the
+watchdog.  Stepping the sim as fast as possible makes a run deterministic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ulc_teleop.controller.base import CONTROL_DT, Controller
+from ulc_teleop.controller.commands import VELOCITY, CommandValidator, default_command
+from ulc_teleop.controller.safety import Mode, SafetyEvent, SafetyLayer
+from ulc_teleop.robots.base import LowState, RobotBackend
+
+
+def hold_command(command: np.ndarray) -> np.ndarray:
+    """Stand in place: the last command with zero velocity (posture kept)."""
+    held = command.copy()
+    held[VELOCITY] = 0.0
+    return held
+
+
+@dataclass
+class TickResult:
+    state: LowState
+    command: np.ndarray
+    targets: np.ndarray
+    mode: Mode
+
+
+@dataclass
+class ControlLoop:
+    robot: RobotBackend
+    controller: Controller
+    safety: SafetyLayer = field(default_factory=SafetyLayer)
+    validator: CommandValidator = field(default_factory=CommandValidator)
+
+    def __post_init__(self):
+        self.state = self.robot.read_state()
+        self.command = default_command()
+        self.command_time = self.state.time
+        self.controller.reset(self.state)
+
+    def submit(self, command) -> np.ndarray:
+        """Accept an operator command now; returns the command actually used."""
+        rejected = self.validator.rejected
+        self.command = self.validator(command)
+        if self.validator.rejected > rejected:
+            self.safety.on_event(SafetyEvent("nan_command", self.safety.mode, "non-finite command rejected", self.state.time))
+            return self.command
+        self.command_time = self.state.time
+        return self.command
+
+    def tick(self) -> TickResult:
+        previous = self.safety.mode
+        mode = self.safety.update(self.state, self.state.time - self.command_time)
+        targets = None
+        if mode is not Mode.DAMP:
+            if previous is Mode.DAMP:
+                self.controller.reset(self.state)
+            command = self.command if mode is Mode.RUN else hold_command(self.command)
+            targets = self.controller.compute(self.state, command)
+        low_cmd = self.safety.command(self.state, targets)
+        self.robot.send_command(low_cmd)
+        self.state = self.robot.step(CONTROL_DT)
+        return TickResult(self.state, self.command.copy(), np.asarray(low_cmd.q), mode)

@@ -1,0 +1,116 @@
+"""The safety layer between any controller and the motors.
+
+Every tick it (1) clamps targets into the joint limits, (2) keeps each
+target within what the motor can push with its stiffness (|kp·(q* − q)| ≤ τ_max),
+and (3) decides the mode:
+
+  RUN   → controller targets pass through;
+  HOLD  → stand in place: the controller keeps balancing on the last command
+          with zero velocity (a bare PD posture hold cannot balance a G1 at
+          its motor gains); without controller output, a PD posture hold;
+  DAMP  → zero stiffness, joint damping only (the robot sinks, slowly and safely).
+
+A stale command stream (watchdog) or an operator hold request puts the robot in
+HOLD; after ``hold_seconds`` in HOLD without recovery, or on an e-stop or a base
+tilt beyond ``max_tilt``, it goes to DAMP.  Fresh commands bring HOLD (not DAMP)
+back to RUN.  Leaving DAMP needs an explicit :meth:`SafetyLayer.rearm`.  Every
+trip is reported through ``on_event`` (the bus publishes it).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ulc_teleop.controller.frames import projected_gravity
+from ulc_teleop.robots.base import LowCmd, LowState
+from ulc_teleop.robots.g1.joints import G1_JOINTS
+
+
+class Mode(enum.Enum):
+    RUN = "run"
+    HOLD = "hold"
+    DAMP = "damp"
+
+
+@dataclass(frozen=True)
+class SafetyEvent:
+    kind: str  # watchdog, tilt, estop, hold_timeout, nan_command, rearm
+    mode: Mode
+    detail: str
+    time: float
+
+
+@dataclass
+class SafetyConfig:
+    watchdog_seconds: float = 0.25
+    hold_seconds: float = 5.0
+    max_tilt: float = 1.0  # rad between the pelvis z axis and vertical
+    limit_margin: float = 0.02  # rad kept clear of the hard joint limits
+
+
+@dataclass
+class SafetyLayer:
+    config: SafetyConfig = field(default_factory=SafetyConfig)
+    on_event: Callable[[SafetyEvent], None] = lambda event: None
+    mode: Mode = Mode.RUN
+    trips: int = 0
+    _hold_q: np.ndarray | None = None
+    _hold_since: float = 0.0
+
+    def __post_init__(self):
+        self._lower = G1_JOINTS.lower + self.config.limit_margin
+        self._upper = G1_JOINTS.upper - self.config.limit_margin
+        self._reach = G1_JOINTS.effort / G1_JOINTS.kp
+
+    def clamp_targets(self, targets: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Joint-limit and torque-limit aware clamp of position targets."""
+        within_torque = np.clip(targets, q - self._reach, q + self._reach)
+        return np.clip(within_torque, self._lower, self._upper)
+
+    def trip(self, kind: str, mode: Mode, state: LowState, detail: str = "") -> None:
+        if mode is Mode.HOLD and self.mode is not Mode.RUN:
+            return
+        if mode is Mode.DAMP and self.mode is Mode.DAMP:
+            return
+        if mode is Mode.HOLD:
+            self._hold_q = np.clip(state.q, self._lower, self._upper)
+            self._hold_since = state.time
+        self.mode = mode
+        self.trips += 1
+        self.on_event(SafetyEvent(kind, mode, detail, state.time))
+
+    def estop(self, state: LowState) -> None:
+        self.trip("estop", Mode.DAMP, state, "operator e-stop")
+
+    def rearm(self, state: LowState) -> None:
+        """Leave HOLD/DAMP on purpose; the controller must be reset by the caller."""
+        self.mode = Mode.RUN
+        self.on_event(SafetyEvent("rearm", Mode.RUN, "operator re-armed", state.time))
+
+    def update(self, state: LowState, command_age: float) -> Mode:
+        """Advance the mode for this tick from tilt, command age and hold time."""
+        gravity = projected_gravity(state.pelvis_imu.quaternion)
+        tilt = float(np.arccos(np.clip(-gravity[2], -1.0, 1.0)))
+        if tilt > self.config.max_tilt:
+            self.trip("tilt", Mode.DAMP, state, f"base tilt {tilt:.2f} rad > {self.config.max_tilt:.2f}")
+        stale = command_age > self.config.watchdog_seconds
+        if self.mode is Mode.RUN and stale:
+            self.trip("watchdog", Mode.HOLD, state, f"no command for {command_age:.2f} s")
+        elif self.mode is Mode.HOLD and not stale:
+            self.mode = Mode.RUN
+            self.on_event(SafetyEvent("recovered", Mode.RUN, "command stream back", state.time))
+        if self.mode is Mode.HOLD and state.time - self._hold_since > self.config.hold_seconds:
+            self.trip("hold_timeout", Mode.DAMP, state, f"held {self.config.hold_seconds:.1f} s without commands")
+        return self.mode
+
+    def command(self, state: LowState, targets: np.ndarray | None) -> LowCmd:
+        """The motor command for this tick in the current mode."""
+        if self.mode is Mode.DAMP:
+            return LowCmd.damping()
+        if targets is None:
+            return LowCmd.hold(self._hold_q if self._hold_q is not None else np.clip(state.q, self._lower, self._upper))
+        return LowCmd.hold(self.clamp_targets(targets, state.q))

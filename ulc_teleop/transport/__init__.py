@@ -1,0 +1,1 @@
+"""The zenoh message bus between teleop, controller, simulator and recorder."""
