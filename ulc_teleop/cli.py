@@ -34,6 +34,41 @@ def _cmd_sim(args) -> int:
     return run_headless(seconds=args.seconds, scene=args.scene, controller=args.controller, realtime=args.realtime)
 
 
+def _cmd_eval(args) -> int:
+    import functools
+
+    from ulc_teleop.evaluation.harness import evaluate, stderr_log
+    from ulc_teleop.evaluation.report import write_json, write_markdown, write_plot
+    from ulc_teleop.sim_runner import make_controller
+
+    try:
+        make_controller(args.controller)
+    except (ImportError, OSError, ValueError) as exc:
+        print(f"ulc-teleop eval: cannot build the {args.controller!r} controller: {exc}", file=sys.stderr)
+        return NOT_BUILT_EXIT
+    result = evaluate(functools.partial(make_controller, args.controller), args.scenario, args.profile,
+                      reach=not args.no_reach, log=stderr_log, workers=args.workers,
+                      envs=args.envs, steps=args.steps, seeds=args.seeds)
+    print(write_json(result, args.json))
+    if args.markdown:
+        print(write_markdown(result, args.markdown))
+    if args.plot:
+        print(write_plot(result, args.plot))
+    return 0
+
+
+def _cmd_train(args) -> int:
+    import torch
+
+    from ulc_teleop.controller.training.trainer import train
+
+    torch.set_num_threads(args.torch_threads)
+    trainer = train(Path(args.run_dir), args.minutes, args.profile, args.resume, args.num_envs, args.distill_iterations)
+    if args.export:
+        print(f"exported {trainer.export()}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ulc-teleop", description="Teleoperate a Unitree G1 with the ULC controller and record LeRobot datasets.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -55,12 +90,35 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--collision", default="full", choices=("training", "full"))
     export.set_defaults(func=_cmd_model_export)
 
+    ev = sub.add_parser("eval", help="evaluate a controller's tracking accuracy (the ULC paper's table)")
+    ev.add_argument("--controller", default="baseline", choices=("baseline", "ulc"))
+    ev.add_argument("--scenario", default="all", choices=("whole", "edge", "loaded", "mutation", "all"))
+    ev.add_argument("--profile", default="quick", choices=("quick", "default", "paper"))
+    ev.add_argument("--json", required=True, metavar="PATH", help="write the result as JSON here")
+    ev.add_argument("--markdown", metavar="PATH", help="also write a Markdown table")
+    ev.add_argument("--plot", metavar="PATH", help="also write a PNG bar plot")
+    ev.add_argument("--envs", type=int, help="override the profile's parallel envs")
+    ev.add_argument("--steps", type=int, help="override the profile's control steps per seed")
+    ev.add_argument("--seeds", type=int, help="override the profile's number of seeds")
+    ev.add_argument("--workers", type=int, default=1, help="run (scenario, seed) jobs in this many processes")
+    ev.add_argument("--no-reach", action="store_true", help="skip the reachable-range sweep")
+    ev.set_defaults(func=_cmd_eval)
+
+    train = sub.add_parser("train", help="train the ULC policy (DAgger warm start, then PPO); checkpoints and resumes")
+    train.add_argument("--profile", default="cpu", choices=("cpu", "paper"))
+    train.add_argument("--run-dir", default="training_runs/ulc_cpu")
+    train.add_argument("--minutes", type=float, default=60.0, help="wall-clock budget for this invocation")
+    train.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.pt")
+    train.add_argument("--num-envs", type=int, default=None)
+    train.add_argument("--distill-iterations", type=int, default=60)
+    train.add_argument("--torch-threads", type=int, default=1)
+    train.add_argument("--export", action="store_true", help="export the policy into the package when done")
+    train.set_defaults(func=_cmd_train)
+
     for name, text in (
         ("record", "record LeRobot episodes from the bus"),
         ("replay", "replay a recorded episode"),
         ("task", "run a headless scripted task that records episodes"),
-        ("train", "train the ULC policy"),
-        ("eval", "evaluate a controller's tracking accuracy"),
         ("real", "drive the real G1 over Unitree DDS"),
     ):
         sub.add_parser(name, help=f"{text} (not built yet)").set_defaults(func=_not_built(name))

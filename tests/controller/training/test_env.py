@@ -1,0 +1,108 @@
+"""The training env: command sampling, curriculum gating, determinism, checkpoint/resume, export round trip."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.training.config import CurriculumCfg, TaskCfg
+from ulc_teleop.controller.training.env import Curriculum, UlcEnv, sample_goals
+from ulc_teleop.controller.ulc_policy import OBS_DIM
+
+
+def test_goals_stay_in_alpha_scaled_ranges():
+    rng = np.random.default_rng(0)
+    goals = sample_goals(rng, 2000, alpha2=0.0, alpha3=0.0, standing_fraction=0.1)
+    np.testing.assert_allclose(goals[:, 3:], np.tile(C.DEFAULT[3:], (2000, 1)))
+    assert goals[:, 0].min() >= C.LOWER[0] and goals[:, 0].max() <= C.UPPER[0]
+    half = sample_goals(rng, 2000, alpha2=0.5, alpha3=0.5, standing_fraction=0.0)
+    low = C.DEFAULT + 0.5 * (C.LOWER - C.DEFAULT)
+    high = C.DEFAULT + 0.5 * (C.UPPER - C.DEFAULT)
+    assert np.all(half[:, 3:] >= low[3:] - 1e-12) and np.all(half[:, 3:] <= high[3:] + 1e-12)  # velocity: always full range (T1)
+    assert half[:, C.HEIGHT].min() < C.DEFAULT[C.HEIGHT] - 0.1
+
+
+def _kernels(value: float) -> dict:
+    return {name: np.full(4, value) for name in Curriculum.TRACKED}
+
+
+def test_curriculum_advances_caps_and_resets_tracking():
+    cfg = CurriculumCfg(every_updates=2)
+    curriculum = Curriculum(cfg)
+    curriculum.record(_kernels(0.5))
+    curriculum.update(), curriculum.update()
+    assert curriculum.alpha2 == 0.0  # conditions not met
+    for _ in range(100):
+        curriculum.record(_kernels(0.95))
+        curriculum.update()
+    assert curriculum.alpha2 == pytest.approx(0.98)
+    assert curriculum.alpha3 == pytest.approx(1.0)
+    assert curriculum.averages()["height"] == pytest.approx(0.95) or curriculum.averages()["height"] == 0.0
+    curriculum = Curriculum(cfg)
+    curriculum.record(_kernels(0.95))
+    curriculum.update(), curriculum.update()
+    assert curriculum.alpha2 == pytest.approx(0.05) and curriculum.averages()["height"] == 0.0  # reset after advance
+
+
+def test_alpha3_waits_for_alpha2_cap():
+    curriculum = Curriculum(CurriculumCfg(every_updates=1))
+    curriculum.record(_kernels(0.95))
+    curriculum.update()
+    assert curriculum.alpha3 == 0.0 and curriculum.alpha2 > 0.0
+
+
+def _rollout(seed: int, steps: int = 20) -> np.ndarray:
+    env = UlcEnv(TaskCfg(num_envs=4), seed=seed, nthread=1)
+    actions = torch.as_tensor(np.random.default_rng(1).normal(size=(steps, 4, 29)) * 0.3, dtype=torch.float32)
+    rewards = []
+    for a in actions:
+        obs, reward, done, extras = env.step(a)
+        rewards.append(reward.numpy())
+    assert obs["policy"].shape == (4, OBS_DIM)
+    env.close()
+    return np.array(rewards)
+
+
+def test_env_is_deterministic_for_a_seed():
+    np.testing.assert_array_equal(_rollout(3), _rollout(3))
+    assert not np.array_equal(_rollout(3), _rollout(4))
+
+
+@pytest.fixture(scope="module")
+def trainer(tmp_path_factory):
+    from ulc_teleop.controller.training.trainer import Trainer
+
+    trainer = Trainer(tmp_path_factory.mktemp("run"), num_envs=8, nthread=1)
+    trainer.distill(1, total=2, steps_per_iteration=8)
+    trainer.start_ppo()
+    trainer.ppo(1)
+    return trainer
+
+
+def test_checkpoint_resume_gives_the_same_next_update(trainer):
+    from ulc_teleop.controller.training.trainer import Trainer
+
+    trainer.save()
+    torch_state = torch.get_rng_state()
+    resumed = Trainer(trainer.run_dir, num_envs=8, nthread=1)
+    resumed.load()
+    for a, b in zip(trainer.actor.state_dict().values(), resumed.actor.state_dict().values()):
+        torch.testing.assert_close(a, b)
+    assert resumed.state == trainer.state
+    assert resumed.env.rng.bit_generator.state == trainer.env.rng.bit_generator.state
+    torch.set_rng_state(torch_state)
+
+
+def test_export_runtime_round_trip(trainer, tmp_path):
+    from ulc_teleop.controller.ulc_policy import UlcController
+
+    path = trainer.export(tmp_path, "test_policy")
+    controller = UlcController(path)
+    obs = trainer.env.get_observations()
+    with torch.no_grad():
+        expected = trainer.actor(obs).numpy()
+    actual = controller.session.run(None, {"obs": obs["policy"].numpy()})[0]
+    np.testing.assert_allclose(actual, expected, atol=1e-5)
+    assert controller.metadata["steps_trained"] == trainer.state.env_steps

@@ -1,0 +1,1 @@
+"""ULC training: batched MuJoCo env, rewards, curriculum, PPO with rsl-rl, export."""

@@ -1,0 +1,116 @@
+"""The ULC task as a composition of small config dataclasses (mjlab style).
+
+Numbers are the ULC paper's (appendix tables) unless marked otherwise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass
+class CommandsCfg:
+    resample_seconds: float = 4.0
+    interval: float = 1.0  # quintic interpolation time T_interval
+    delay_p: float = 0.5  # stochastic delayed release Bernoulli p
+    standing_fraction: float = 0.1  # share of velocity goals that are exactly zero (our choice)
+
+
+@dataclass
+class ObservationsCfg:
+    # uniform noise half-widths
+    ang_vel_noise: float = 0.2
+    gravity_noise: float = 0.05
+    joint_pos_noise: float = 0.01
+    joint_vel_noise: float = 1.5
+
+
+@dataclass
+class RewardsCfg:
+    """weight, and σ for the exp kernels (reward = w·exp(−err²/σ²))."""
+
+    track_velocity: tuple[float, float] = (1.0, 0.5)
+    track_yaw_rate: tuple[float, float] = (1.25, 0.5)
+    track_height: tuple[float, float] = (1.0, 0.4)
+    track_arms: tuple[float, float] = (1.0, 0.35)
+    track_torso_yaw: tuple[float, float] = (0.25, 0.2)
+    track_torso_roll: tuple[float, float] = (0.25, 0.2)
+    track_torso_pitch: tuple[float, float] = (0.5, 0.2)
+    com_over_feet: tuple[float, float] = (0.5, 0.2)
+    termination: float = -200.0
+    lin_vel_z: float = -1.0
+    power: float = -0.001
+    joint_acc: float = -2.5e-7
+    action_rate: float = -0.1
+    base_orientation: float = -5.0
+    joint_limits: float = -2.0
+    waist_torque_limits: float = -2.0
+    hip_yaw_ankle_roll_deviation: float = -0.15
+    hip_roll_deviation: float = -0.3
+    feet_air_time: float = 0.3
+    feet_slip: float = -0.25
+    feet_force: float = -3e-3
+    both_feet_air: float = -1.0
+    feet_orientation: float = -0.5
+
+
+@dataclass
+class TerminationsCfg:
+    min_pelvis_height: float = 0.2
+    max_tilt: float = 1.0  # rad
+    episode_seconds: float = 20.0
+
+
+@dataclass
+class EventsCfg:
+    static_friction: tuple[float, float] = (0.7, 1.0)
+    wrist_mass: tuple[float, float] = (0.0, 2.0)
+    base_mass: tuple[float, float] = (-5.0, 5.0)
+    reset_joint_noise: float = 0.05
+
+
+@dataclass
+class CurriculumCfg:
+    every_updates: int = 50
+    step: float = 0.05
+    alpha2_cap: float = 0.98
+    alpha3_cap: float = 1.0
+    height: float = 0.85
+    velocity: float = 0.8
+    hip: float = 0.2
+    upper: float = 0.8
+    torso: float = 0.8
+
+
+@dataclass
+class TaskCfg:
+    num_envs: int = 64
+    decimation: int = 4
+    commands: CommandsCfg = field(default_factory=CommandsCfg)
+    observations: ObservationsCfg = field(default_factory=ObservationsCfg)
+    rewards: RewardsCfg = field(default_factory=RewardsCfg)
+    terminations: TerminationsCfg = field(default_factory=TerminationsCfg)
+    events: EventsCfg = field(default_factory=EventsCfg)
+    curriculum: CurriculumCfg = field(default_factory=CurriculumCfg)
+
+
+def ppo_cfg(profile: str) -> dict:
+    """rsl-rl runner config: the paper's hyperparameters, or what 2 CPU cores afford."""
+    paper = profile == "paper"
+    hidden = [1024, 512, 512, 256] if paper else [256, 256, 128]
+    policy = {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu", "obs_normalization": True}
+    return {
+        "num_steps_per_env": 24,
+        "save_interval": 1000000,  # checkpoints are written by our trainer on a wall-clock schedule
+        "obs_groups": {"actor": ["policy"], "critic": ["policy", "privileged"]},
+        "algorithm": {
+            "class_name": "PPO", "num_learning_epochs": 5, "num_mini_batches": 4, "clip_param": 0.2,
+            "gamma": 0.99, "lam": 0.95, "entropy_coef": 0.006, "learning_rate": 1e-3, "schedule": "adaptive",
+            "desired_kl": 0.01, "max_grad_norm": 1.0, "value_loss_coef": 1.0,
+        },
+        "actor": {**policy, "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "log"}},
+        "critic": dict(policy),
+    }
+
+
+PROFILES = {"paper": 8192, "cpu": 64}

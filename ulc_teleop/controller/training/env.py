@@ -1,0 +1,325 @@
+"""The ULC training environment: batched G1, procedural commands, rewards, curriculum.
+
+Everything per step is vectorised over envs (numpy); only resets touch envs
+one by one (placing a state, randomising one env's model).  The observation is
+exactly the runtime's (``ulc_policy.OBSERVATION``, history 6), so a trained
+actor runs unchanged in ``UlcController``.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.frames import projected_gravity, quat_to_matrix, torso_yaw_roll_pitch, world_to_heading, wrap_angle
+from ulc_teleop.controller.processing import CommandProcessor
+from ulc_teleop.controller.training import rewards as R
+from ulc_teleop.controller.training.config import TaskCfg
+from ulc_teleop.controller.training.physics import FEET, BatchedPhysics
+from ulc_teleop.controller.ulc_policy import FRAME_DIM, HISTORY, NUM_ACTIONS, joint_targets, observation_frame
+from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
+
+DT = 0.02
+_HIP_YAW_ANKLE_ROLL = G1_JOINTS.select(lambda n: "hip_yaw" in n or "ankle_roll" in n)
+_HIP_ROLL = G1_JOINTS.select(lambda n: "hip_roll" in n)
+_SOFT_LOWER = G1_JOINTS.lower + 0.05 * (G1_JOINTS.upper - G1_JOINTS.lower)
+_SOFT_UPPER = G1_JOINTS.upper - 0.05 * (G1_JOINTS.upper - G1_JOINTS.lower)
+
+
+class Curriculum:
+    """Sequential skill acquisition: α2 (height) then α3 (torso + arms), gated on running rewards."""
+
+    TRACKED = ("velocity", "height", "hip", "upper", "torso")
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+        self.alpha2 = 0.0
+        self.alpha3 = 0.0
+        self.updates = 0
+        self.history: list[tuple[int, float, float]] = []
+        self._reset_tracking()
+
+    def _reset_tracking(self) -> None:
+        self._sums = dict.fromkeys(self.TRACKED, 0.0)
+        self._count = 0
+
+    def record(self, kernels: dict[str, np.ndarray]) -> None:
+        for name in self.TRACKED:
+            self._sums[name] += float(np.mean(kernels[name]))
+        self._count += 1
+
+    def averages(self) -> dict[str, float]:
+        return {k: v / max(self._count, 1) for k, v in self._sums.items()}
+
+    def update(self) -> bool:
+        """Called once per PPO update; returns True when an α advanced."""
+        self.updates += 1
+        if self.updates % self.cfg.every_updates:
+            return False
+        avg, cfg = self.averages(), self.cfg
+        c2 = avg["height"] >= cfg.height and avg["velocity"] >= cfg.velocity and avg["hip"] >= cfg.hip
+        advanced = False
+        if c2 and self.alpha2 < cfg.alpha2_cap:
+            self.alpha2 = min(self.alpha2 + cfg.step, cfg.alpha2_cap)
+            advanced = True
+        elif c2 and self.alpha2 >= cfg.alpha2_cap and avg["upper"] >= cfg.upper and avg["torso"] >= cfg.torso and self.alpha3 < cfg.alpha3_cap:
+            self.alpha3 = min(self.alpha3 + cfg.step, cfg.alpha3_cap)
+            advanced = True
+        if advanced:
+            self.history.append((self.updates, self.alpha2, self.alpha3))
+            self._reset_tracking()
+        return advanced
+
+    def state_dict(self) -> dict:
+        return {"alpha2": self.alpha2, "alpha3": self.alpha3, "updates": self.updates, "history": self.history,
+                "sums": self._sums, "count": self._count}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.alpha2, self.alpha3, self.updates = state["alpha2"], state["alpha3"], state["updates"]
+        self.history = [tuple(h) for h in state["history"]]
+        self._sums, self._count = dict(state["sums"]), state["count"]
+
+
+def sample_goals(rng: np.random.Generator, n: int, alpha2: float, alpha3: float, standing_fraction: float) -> np.ndarray:
+    """Command goals: velocity over the full range (T1), height and torso/arms scaled from the default by α."""
+    lower, upper, default = C.LOWER, C.UPPER, C.DEFAULT
+    goals = rng.uniform(lower, upper, size=(n, C.DIM))
+    goals[rng.random(n) < standing_fraction, C.VELOCITY] = 0.0
+    scale = np.zeros(C.DIM)
+    scale[C.HEIGHT] = alpha2
+    scale[C.TORSO] = alpha3
+    scale[C.ARMS] = alpha3
+    scale[C.VELOCITY] = 1.0
+    return default + scale * (goals - default)
+
+
+class UlcEnv:
+    """rsl-rl VecEnv for the ULC task."""
+
+    def __init__(self, cfg: TaskCfg | None = None, seed: int = 0, nthread: int = 2):
+        self.cfg = cfg or TaskCfg()
+        self.num_envs = self.cfg.num_envs
+        self.num_actions = NUM_ACTIONS
+        self.device = "cpu"
+        self.max_episode_length = int(round(self.cfg.terminations.episode_seconds / DT))
+        self.rng = np.random.default_rng(seed)
+        self.physics = BatchedPhysics(self.num_envs, self.cfg.decimation, nthread)
+        self.curriculum = Curriculum(self.cfg.curriculum)
+        self.commands = CommandProcessor(self.num_envs, C.DIM, self.cfg.commands.interval, DT,
+                                         self.cfg.commands.delay_p, self.rng, delay_enabled=True)
+        model = self.physics.model
+        self._default_qpos = model.key("default").qpos.copy()
+        self._pelvis_mass = model.body("pelvis").mass[0]
+        self._wrists = [model.body(b).id for b in ("left_wrist_yaw_link", "right_wrist_yaw_link")]
+        self._wrist_mass = model.body_mass[self._wrists].copy()
+        self._floor = model.geom("floor").id
+        self.payload = np.zeros((self.num_envs, 2))
+        self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
+        self._steps_to_resample = np.zeros(self.num_envs, dtype=np.int64)
+        self.action = np.zeros((self.num_envs, NUM_ACTIONS))
+        self.previous_action = np.zeros_like(self.action)
+        self.history = np.zeros((self.num_envs, HISTORY, FRAME_DIM))
+        self.air_time = np.zeros((self.num_envs, 2))
+        self.previous_contact = np.zeros((self.num_envs, 2), dtype=bool)
+        self.previous_joint_vel = np.zeros((self.num_envs, NUM_ACTIONS))
+        self.episode_sums: dict[str, np.ndarray] = {}
+        self._reset_envs(np.arange(self.num_envs))
+
+    # ---- state views -------------------------------------------------------------------------
+    def _joint_pos(self):
+        return self.physics.qpos[:, self.physics.joint_qpos]
+
+    def _joint_vel(self):
+        return self.physics.qvel[:, self.physics.joint_qvel]
+
+    def _measure(self) -> dict[str, np.ndarray]:
+        p = self.physics
+        pelvis_quat = p.qpos[:, 3:7]
+        in_contact = np.stack([p.sensor(f"{f}_touch")[:, 0] > 1.0 for f in FEET], axis=-1)
+        return {
+            "q": self._joint_pos(),
+            "dq": self._joint_vel(),
+            "pelvis_quat": pelvis_quat,
+            "gyro": p.sensor("pelvis_gyro"),
+            "gravity": projected_gravity(pelvis_quat),
+            "v_heading": world_to_heading(p.qvel[:, 0:3], pelvis_quat),
+            "height": p.qpos[:, 2],
+            "torso": torso_yaw_roll_pitch(pelvis_quat, p.sensor("torso_link_quat")),
+            "com": p.sensor("com"),
+            "feet_pos": np.stack([p.sensor(f"{f}_pos") for f in FEET], axis=1),
+            "feet_vel": np.stack([p.sensor(f"{f}_linvel") for f in FEET], axis=1),
+            "feet_quat": np.stack([p.sensor(f"{f}_quat") for f in FEET], axis=1),
+            "feet_force_z": np.stack([p.sensor(f"{f}_touch")[:, 0] for f in FEET], axis=-1),
+            "in_contact": in_contact,
+            "torque": np.concatenate([p.sensor(f"{n}_torque") for n in G1_JOINTS.names], axis=-1),
+        }
+
+    # ---- observations ------------------------------------------------------------------------
+    def _observation_frame(self, m: dict, noisy: bool = True) -> np.ndarray:
+        o = self.cfg.observations
+        n = self.num_envs
+        noise = (lambda width, size: self.rng.uniform(-width, width, (n, size))) if noisy else (lambda width, size: 0.0)
+        return observation_frame(
+            m["q"] + noise(o.joint_pos_noise, NUM_ACTIONS),
+            m["dq"] + noise(o.joint_vel_noise, NUM_ACTIONS),
+            m["gyro"] + noise(o.ang_vel_noise, 3),
+            m["gravity"] + noise(o.gravity_noise, 3),
+            self.action,
+            self.commands.effective,
+        )
+
+    def _privileged(self, m: dict) -> np.ndarray:
+        return np.concatenate([
+            m["v_heading"], m["height"][:, None], m["torso"], m["feet_force_z"] / 400.0, self.payload,
+            self.commands.intended - C.DEFAULT,
+        ], axis=-1)
+
+    def _observations(self, m: dict) -> TensorDict:
+        policy = self.history.reshape(self.num_envs, -1)
+        return TensorDict({
+            "policy": torch.as_tensor(policy, dtype=torch.float32),
+            "privileged": torch.as_tensor(self._privileged(m), dtype=torch.float32),
+        }, batch_size=[self.num_envs])
+
+    def get_observations(self) -> TensorDict:
+        return self._observations(self._measure())
+
+    # ---- commands ----------------------------------------------------------------------------
+    def _resample(self, env_ids: np.ndarray) -> None:
+        if len(env_ids) == 0:
+            return
+        goals = sample_goals(self.rng, len(env_ids), self.curriculum.alpha2, self.curriculum.alpha3,
+                             self.cfg.commands.standing_fraction)
+        self.commands.set_goal(goals, env_ids)
+        self._steps_to_resample[env_ids] = int(round(self.cfg.commands.resample_seconds / DT))
+
+    # ---- resets and randomisation --------------------------------------------------------------
+    def _randomise(self, env: int) -> None:
+        ev = self.cfg.events
+        model = self.physics.models[env]
+        model.geom_friction[self._floor, 0] = self.rng.uniform(*ev.static_friction)
+        model.body_mass[model.body("pelvis").id] = self._pelvis_mass + self.rng.uniform(*ev.base_mass)
+        self.payload[env] = self.rng.uniform(*ev.wrist_mass, size=2)
+        model.body_mass[self._wrists] = self._wrist_mass + self.payload[env]
+
+    def _reset_envs(self, env_ids: np.ndarray) -> None:
+        if len(env_ids) == 0:
+            return
+        for env in env_ids:
+            self._randomise(env)
+        k = len(env_ids)
+        qpos = np.tile(self._default_qpos, (k, 1))
+        qpos[:, self.physics.joint_qpos] += self.rng.uniform(-1, 1, (k, NUM_ACTIONS)) * self.cfg.events.reset_joint_noise
+        yaw = self.rng.uniform(-np.pi, np.pi, k)
+        qpos[:, 3:7] = np.stack([np.cos(yaw / 2), np.zeros(k), np.zeros(k), np.sin(yaw / 2)], -1)
+        self.physics.set_state(env_ids, qpos, np.zeros((k, self.physics.model.nv)))
+        self.commands.reset(C.DEFAULT, env_ids)
+        self._resample(env_ids)
+        self.action[env_ids] = 0.0
+        self.previous_action[env_ids] = 0.0
+        self.air_time[env_ids] = 0.0
+        self.previous_contact[env_ids] = True
+        self.previous_joint_vel[env_ids] = 0.0
+        self.episode_length_buf[torch.as_tensor(env_ids)] = 0
+        m = self._measure()
+        frame = self._observation_frame(m)
+        self.history[env_ids] = frame[env_ids, None, :]
+
+    # ---- step ----------------------------------------------------------------------------------
+    def step(self, actions: torch.Tensor):
+        self.previous_action[:] = self.action
+        self.action[:] = np.clip(actions.detach().cpu().numpy().astype(np.float64), -100.0, 100.0)
+        self._steps_to_resample -= 1
+        self._resample(np.flatnonzero(self._steps_to_resample <= 0))
+        intended, effective = self.commands.step()
+        self.physics.step(joint_targets(self.action, effective))
+        self.episode_length_buf += 1
+        m = self._measure()
+        reward, kernels = self._rewards(m, intended)
+        terminated = self._terminated(m)
+        time_out = self.episode_length_buf.numpy() >= self.max_episode_length
+        reward += self.cfg.rewards.termination * terminated * DT
+        self.curriculum.record(kernels)
+        self.previous_joint_vel[:] = m["dq"]
+        self.history[:, :-1] = self.history[:, 1:]
+        self.history[:, -1] = self._observation_frame(m)
+        done = terminated | time_out
+        extras = {"time_outs": torch.as_tensor(time_out), "log": self._log(done)}
+        self._reset_envs(np.flatnonzero(done))
+        obs = self._observations(self._measure()) if done.any() else self._observations(m)
+        return obs, torch.as_tensor(reward, dtype=torch.float32), torch.as_tensor(done), extras
+
+    def _terminated(self, m: dict) -> np.ndarray:
+        t = self.cfg.terminations
+        tilt = np.arccos(np.clip(-m["gravity"][:, 2], -1.0, 1.0))
+        return (m["height"] < t.min_pelvis_height) | (tilt > t.max_tilt) | ~np.isfinite(m["height"])
+
+    def _rewards(self, m: dict, intended: np.ndarray) -> tuple[np.ndarray, dict]:
+        w = self.cfg.rewards
+        cmd = intended
+        torso_err = wrap_angle(m["torso"] - cmd[:, C.TORSO])
+        kernels = {
+            "velocity": R.track_velocity(m["v_heading"][:, :2], cmd[:, 0:2], w.track_velocity[1]),
+            "yaw_rate": R.track_scalar(m["gyro"][:, 2], cmd[:, 2], w.track_yaw_rate[1]),
+            "height": R.track_scalar(m["height"], cmd[:, C.HEIGHT], w.track_height[1]),
+            "upper": R.track_joints(m["q"][:, ARM_JOINTS], cmd[:, C.ARMS], w.track_arms[1]),
+            "torso_yaw": R.exp_kernel(torso_err[:, 0] ** 2, w.track_torso_yaw[1]),
+            "torso_roll": R.exp_kernel(torso_err[:, 1] ** 2, w.track_torso_roll[1]),
+            "torso_pitch": R.exp_kernel(torso_err[:, 2] ** 2, w.track_torso_pitch[1]),
+            "com": R.com_over_feet(m["com"][:, :2], m["feet_pos"][:, 0, :2], m["feet_pos"][:, 1, :2], w.com_over_feet[1]),
+        }
+        kernels["torso"] = (kernels["torso_yaw"] + kernels["torso_roll"] + kernels["torso_pitch"]) / 3.0
+        kernels["hip"] = np.exp(-R.joint_deviation(m["q"][:, _HIP_ROLL], G1_JOINTS.default[_HIP_ROLL]))
+        moving = np.linalg.norm(cmd[:, 0:3], axis=-1) > 0.1
+        first_contact = m["in_contact"] & ~self.previous_contact
+        self.air_time += DT
+        air_reward = R.feet_air_time(first_contact, self.air_time, moving)
+        self.air_time[m["in_contact"]] = 0.0
+        self.previous_contact = m["in_contact"]
+        pelvis_rpy_roll = np.arctan2(m["gravity"][:, 1], -m["gravity"][:, 2])
+        pelvis_pitch = np.arctan2(-m["gravity"][:, 0], -m["gravity"][:, 2])
+        feet_gravity = projected_gravity(m["feet_quat"])[..., :2]
+        terms = {
+            "track_velocity": w.track_velocity[0] * kernels["velocity"],
+            "track_yaw_rate": w.track_yaw_rate[0] * kernels["yaw_rate"],
+            "track_height": w.track_height[0] * kernels["height"],
+            "track_arms": w.track_arms[0] * kernels["upper"],
+            "track_torso_yaw": w.track_torso_yaw[0] * kernels["torso_yaw"],
+            "track_torso_roll": w.track_torso_roll[0] * kernels["torso_roll"],
+            "track_torso_pitch": w.track_torso_pitch[0] * kernels["torso_pitch"],
+            "com_over_feet": w.com_over_feet[0] * kernels["com"],
+            "lin_vel_z": w.lin_vel_z * R.lin_vel_z(m["v_heading"][:, 2]),
+            "power": w.power * R.power(m["torque"], m["dq"]),
+            "joint_acc": w.joint_acc * R.joint_acc(m["dq"], self.previous_joint_vel, DT),
+            "action_rate": w.action_rate * R.action_rate(self.action, self.previous_action),
+            "base_orientation": w.base_orientation * R.base_orientation(
+                pelvis_rpy_roll, pelvis_pitch,
+                (np.abs(cmd[:, C.TORSO.start + 1]) < 0.05).astype(float), (np.abs(cmd[:, C.TORSO.start + 2]) < 0.05).astype(float)),
+            "joint_limits": w.joint_limits * R.soft_limit_excess(m["q"], _SOFT_LOWER, _SOFT_UPPER),
+            "waist_torque_limits": w.waist_torque_limits * R.torque_limit_excess(m["torque"][:, WAIST_JOINTS], G1_JOINTS.effort[WAIST_JOINTS]),
+            "hip_yaw_ankle_roll_deviation": w.hip_yaw_ankle_roll_deviation * R.joint_deviation(m["q"][:, _HIP_YAW_ANKLE_ROLL], G1_JOINTS.default[_HIP_YAW_ANKLE_ROLL]),
+            "hip_roll_deviation": w.hip_roll_deviation * R.joint_deviation(m["q"][:, _HIP_ROLL], G1_JOINTS.default[_HIP_ROLL]),
+            "feet_air_time": w.feet_air_time * air_reward,
+            "feet_slip": w.feet_slip * R.feet_slip(m["feet_vel"][..., :2], m["in_contact"]),
+            "feet_force": w.feet_force * R.feet_force(m["feet_force_z"]),
+            "both_feet_air": w.both_feet_air * R.both_feet_air(m["in_contact"]),
+            "feet_orientation": w.feet_orientation * R.feet_orientation(feet_gravity),
+        }
+        for name, value in terms.items():
+            self.episode_sums.setdefault(name, np.zeros(self.num_envs))
+            self.episode_sums[name] += value * DT
+        return sum(terms.values()) * DT, kernels
+
+    def _log(self, done: np.ndarray) -> dict:
+        log = {"curriculum/alpha2": self.curriculum.alpha2, "curriculum/alpha3": self.curriculum.alpha3}
+        if done.any():
+            for name, sums in self.episode_sums.items():
+                log[f"episode_reward/{name}"] = float(np.mean(sums[done]) / self.cfg.terminations.episode_seconds)
+                sums[done] = 0.0
+        return log
+
+    def close(self) -> None:
+        self.physics.close()

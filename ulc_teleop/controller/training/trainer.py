@@ -1,0 +1,243 @@
+"""Train ULC: DAgger warm start from the published locomotion policy, then PPO.
+
+Compute is 2 CPU cores, so T1 (velocity) is not learned from scratch: the
+holosoma G1 locomotion policy drives the env while the ULC actor (ULC
+observation layout) learns its leg and waist actions by DAgger; PPO then
+continues through the height (α2) and torso/arm (α3) curriculum.
+
+A run lives in one directory: ``checkpoint.pt`` (written atomically every few
+minutes: actor, critic, optimiser, normalisers, curriculum, RNG, counters),
+``train_log.jsonl`` (one line per chunk) and TensorBoard files.  Stop it at any
+moment; ``--resume`` continues from the checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.training.config import PROFILES, TaskCfg, ppo_cfg
+from ulc_teleop.controller.training.env import UlcEnv
+from ulc_teleop.controller.ulc_policy import ACTION_SCALE, POLICY_DIR, metadata_for_export
+from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
+
+
+@dataclass
+class RunState:
+    phase: str = "distill"  # distill -> ppo
+    distill_iterations: int = 0
+    ppo_iterations: int = 0
+    env_steps: int = 0
+    wall_seconds: float = 0.0
+
+
+class Trainer:
+    def __init__(self, run_dir: Path, profile: str = "cpu", num_envs: int | None = None, seed: int = 0, nthread: int = 2):
+        from rsl_rl.runners import OnPolicyRunner
+
+        torch.manual_seed(seed)
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.profile = profile
+        self.env = UlcEnv(TaskCfg(num_envs=num_envs or PROFILES[profile]), seed=seed, nthread=nthread)
+        self.cfg = ppo_cfg(profile)
+        self.runner = OnPolicyRunner(self.env, self.cfg, log_dir=str(self.run_dir / "tb"), device="cpu")
+        self.state = RunState()
+        self._student_opt = torch.optim.Adam(self.actor.parameters(), lr=1e-3)
+
+    @property
+    def actor(self):
+        return self.runner.alg.actor
+
+    # ---- checkpoints -------------------------------------------------------------------------
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.run_dir / "checkpoint.pt"
+
+    def save(self) -> Path:
+        payload = {
+            "ppo": self.runner.alg.save(),
+            "student_optimizer": self._student_opt.state_dict(),
+            "curriculum": self.env.curriculum.state_dict(),
+            "run": self.state.__dict__,
+            "env_rng": self.env.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "profile": self.profile,
+            "num_envs": self.env.num_envs,
+        }
+        tmp = self.checkpoint_path.with_suffix(".tmp")
+        torch.save(payload, tmp)
+        os.replace(tmp, self.checkpoint_path)
+        return self.checkpoint_path
+
+    def load(self) -> None:
+        payload = torch.load(self.checkpoint_path, weights_only=False)
+        self.runner.alg.load(payload["ppo"], None, strict=True)
+        self._student_opt.load_state_dict(payload["student_optimizer"])
+        self.env.curriculum.load_state_dict(payload["curriculum"])
+        self.state = RunState(**payload["run"])
+        self.env.rng.bit_generator.state = payload["env_rng"]
+        torch.set_rng_state(payload["torch_rng"])
+        self.runner.current_learning_iteration = self.state.ppo_iterations
+
+    def log(self, **fields) -> None:
+        record = {"time": time.time(), **self.state.__dict__, "alpha2": self.env.curriculum.alpha2,
+                  "alpha3": self.env.curriculum.alpha3, **fields}
+        with open(self.run_dir / "train_log.jsonl", "a") as f:
+            f.write(json.dumps(record) + "\n")
+        print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in record.items() if k != "time"), flush=True)
+
+    # ---- DAgger warm start -------------------------------------------------------------------
+    def distill(self, iterations: int, total: int, steps_per_iteration: int = 24, epochs: int = 4, batch: int = 512) -> None:
+        """``iterations`` more DAgger iterations of a ``total``-iteration schedule (β decays over the first 60 %)."""
+        from ulc_teleop.controller.holosoma_loco import HolosomaLocomotionPolicy
+
+        env = self.env
+        teachers = [HolosomaLocomotionPolicy() for _ in range(env.num_envs)]
+        buffer_obs, buffer_act = [], []
+        obs = env.get_observations()
+        for _ in range(iterations):
+            start = time.perf_counter()
+            beta = max(0.0, 1.0 - self.state.distill_iterations / max(total * 0.6, 1))
+            for _ in range(steps_per_iteration):
+                teacher_action = self._teacher_actions(teachers)
+                with torch.no_grad():
+                    student_action = self.actor(obs).numpy()
+                use_teacher = env.rng.random(env.num_envs) < beta
+                executed = np.where(use_teacher[:, None], teacher_action, student_action)
+                buffer_obs.append(obs["policy"].clone())
+                buffer_act.append(torch.as_tensor(teacher_action, dtype=torch.float32))
+                obs, _, done, _ = env.step(torch.as_tensor(executed, dtype=torch.float32))
+                for i in np.flatnonzero(done.numpy()):
+                    teachers[i].reset()
+                self.state.env_steps += env.num_envs
+            buffer_obs, buffer_act = buffer_obs[-400:], buffer_act[-400:]
+            loss = self._fit_student(torch.cat(buffer_obs), torch.cat(buffer_act), epochs, batch)
+            self.state.distill_iterations += 1
+            self.state.wall_seconds += time.perf_counter() - start
+            if self.state.distill_iterations % 10 == 0:
+                self.log(distill_loss=loss, beta=beta, mean_velocity_reward=float(np.mean(env.episode_sums.get("track_velocity", [0]))))
+
+    def _teacher_actions(self, teachers) -> np.ndarray:
+        """Teacher actions expressed in the ULC action space (arms residual on the command)."""
+        env = self.env
+        m = env._measure()
+        velocity = env.commands.effective[:, C.VELOCITY]
+        targets = np.stack([t.act(m["q"][i], m["dq"][i], m["gyro"][i], m["gravity"][i], velocity[i]) for i, t in enumerate(teachers)])
+        base = np.tile(G1_JOINTS.default, (env.num_envs, 1))
+        base[:, ARM_JOINTS] = env.commands.effective[:, C.ARMS]
+        return (targets - base) / ACTION_SCALE
+
+    def _fit_student(self, obs: torch.Tensor, actions: torch.Tensor, epochs: int, batch: int) -> float:
+        from tensordict import TensorDict
+
+        self.actor.train()
+        self.actor.update_normalization(TensorDict({"policy": obs}, batch_size=[len(obs)]))
+        total = 0.0
+        for _ in range(epochs):
+            order = torch.randperm(len(obs))
+            for k in range(0, len(obs), batch):
+                idx = order[k:k + batch]
+                prediction = self.actor(TensorDict({"policy": obs[idx]}, batch_size=[len(idx)]))
+                loss = torch.mean((prediction - actions[idx]) ** 2)
+                self._student_opt.zero_grad()
+                loss.backward()
+                self._student_opt.step()
+                total = loss.item()
+        return total
+
+    def start_ppo(self, initial_std: float = 0.3) -> None:
+        """Hand the distilled actor to PPO with a small exploration noise."""
+        dist = self.actor.distribution
+        with torch.no_grad():
+            dist.log_std_param.fill_(float(np.log(initial_std)))
+        self.state.phase = "ppo"
+
+    # ---- PPO ---------------------------------------------------------------------------------
+    def ppo(self, iterations: int) -> None:
+        start = time.perf_counter()
+        self.runner.learn(iterations)
+        self.state.ppo_iterations += iterations
+        self.runner.current_learning_iteration = self.state.ppo_iterations
+        self.state.env_steps += iterations * self.cfg["num_steps_per_env"] * self.env.num_envs
+        for _ in range(iterations):
+            self.env.curriculum.update()
+        for stale in (self.run_dir / "tb").glob("model_*.pt"):
+            stale.unlink()
+        self.state.wall_seconds += time.perf_counter() - start
+        sums = {k: float(np.mean(v)) for k, v in self.env.episode_sums.items() if k.startswith("track")}
+        self.log(steps_per_second=iterations * self.cfg["num_steps_per_env"] * self.env.num_envs / (time.perf_counter() - start),
+                 **{f"kernel_{k}": round(v, 3) for k, v in self.env.curriculum.averages().items()}, **sums)
+
+    # ---- export ------------------------------------------------------------------------------
+    def export(self, directory: Path = POLICY_DIR, name: str | None = None) -> Path:
+        directory.mkdir(parents=True, exist_ok=True)
+        name = name or f"ulc_g1_{time.strftime('%Y%m%d_%H%M%S')}"
+        export_actor_onnx(self.actor, directory / f"{name}.onnx")
+        alpha2, alpha3 = self.env.curriculum.alpha2, self.env.curriculum.alpha3
+        meta = metadata_for_export(
+            alpha2=alpha2, alpha3=alpha3, steps_trained=self.state.env_steps, wall_time_seconds=self.state.wall_seconds,
+            distill_iterations=self.state.distill_iterations, ppo_iterations=self.state.ppo_iterations,
+            git_commit=_git_commit(), command_ranges_reached=ranges_reached(alpha2, alpha3),
+        )
+        (directory / f"{name}.json").write_text(json.dumps(meta, indent=1))
+        return directory / f"{name}.onnx"
+
+
+def export_actor_onnx(actor, path: Path) -> None:
+    """The deterministic actor (normaliser + MLP + mean) as ONNX with a dynamic batch axis."""
+    module = actor.as_onnx(verbose=False).to("cpu").eval()
+    torch.onnx.export(
+        module, module.get_dummy_inputs(), str(path), input_names=["obs"], output_names=["actions"],
+        dynamic_axes={"obs": {0: "batch"}, "actions": {0: "batch"}}, opset_version=18, dynamo=False,
+    )
+
+
+def ranges_reached(alpha2: float, alpha3: float) -> dict[str, tuple[float, float]]:
+    """The α-scaled command ranges a policy was trained on."""
+    scale = np.ones(C.DIM)
+    scale[C.HEIGHT] = alpha2
+    scale[C.TORSO] = alpha3
+    scale[C.ARMS] = alpha3
+    low = C.DEFAULT + scale * (C.LOWER - C.DEFAULT)
+    high = C.DEFAULT + scale * (C.UPPER - C.DEFAULT)
+    return {name: (float(low[i]), float(high[i])) for i, name in enumerate(C.FIELDS)}
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = False, num_envs: int | None = None,
+          distill_iterations: int = 60, checkpoint_minutes: float = 3.0, chunk: int = 5) -> Trainer:
+    trainer = Trainer(run_dir, profile, num_envs)
+    if resume and trainer.checkpoint_path.exists():
+        trainer.load()
+        print(f"resumed {trainer.checkpoint_path}: {trainer.state}")
+    deadline = time.monotonic() + minutes * 60
+    last_save = time.monotonic()
+    while time.monotonic() < deadline:
+        if trainer.state.phase == "distill":
+            remaining = distill_iterations - trainer.state.distill_iterations
+            trainer.distill(min(10, remaining), distill_iterations)
+            if trainer.state.distill_iterations >= distill_iterations:
+                trainer.start_ppo()
+        else:
+            trainer.ppo(chunk)
+        if time.monotonic() - last_save > checkpoint_minutes * 60:
+            trainer.save()
+            last_save = time.monotonic()
+    trainer.save()
+    return trainer

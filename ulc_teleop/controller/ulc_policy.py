@@ -1,0 +1,164 @@
+"""The ULC policy at run time: observation, ONNX inference, action processing.
+
+Observation (one frame, 114 values, terms in this order, each ``(x − offset)·scale``)::
+
+    joint_pos      29   q − q_default            scale 1.0
+    joint_vel      29   q̇                        scale 0.05
+    base_ang_vel    3   pelvis gyro, body frame   scale 0.25
+    gravity         3   projected gravity         scale 1.0
+    last_action    29   a_{t−1} (raw policy out)  scale 1.0
+    command        21   ULC command − default     scale 1.0
+
+The policy input is the last ``HISTORY`` (6) frames concatenated oldest
+first.  Action: q* = 0.25·a + q_default for legs and waist; the 14 arm joints
+are residual, q* = 0.25·a + q_desired with q_desired the (interpolated) arm
+command.  :data:`OBSERVATION` is the single definition used by the training
+env and this runtime, and it is written into every exported policy's metadata
+so a policy always carries the layout it was trained with.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.base import Controller
+from ulc_teleop.controller.frames import projected_gravity
+from ulc_teleop.robots.base import LowState
+from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
+
+POLICY_DIR = Path(__file__).parent / "policies"
+HISTORY = 6
+ACTION_SCALE = 0.25
+NUM_ACTIONS = G1_JOINTS.count
+
+
+@dataclass(frozen=True)
+class ObsTerm:
+    name: str
+    size: int
+    scale: float
+
+
+OBSERVATION: tuple[ObsTerm, ...] = (
+    ObsTerm("joint_pos", NUM_ACTIONS, 1.0),
+    ObsTerm("joint_vel", NUM_ACTIONS, 0.05),
+    ObsTerm("base_ang_vel", 3, 0.25),
+    ObsTerm("gravity", 3, 1.0),
+    ObsTerm("last_action", NUM_ACTIONS, 1.0),
+    ObsTerm("command", C.DIM, 1.0),
+)
+FRAME_DIM = sum(t.size for t in OBSERVATION)
+OBS_DIM = FRAME_DIM * HISTORY
+_SCALES = np.concatenate([np.full(t.size, t.scale) for t in OBSERVATION])
+
+
+def observation_frame(q, dq, gyro, gravity, last_action, command) -> np.ndarray:
+    """One observation frame; every argument may carry a leading batch dimension."""
+    raw = np.concatenate(
+        [np.asarray(q) - G1_JOINTS.default, dq, gyro, gravity, last_action, np.asarray(command) - C.DEFAULT], axis=-1
+    )
+    return raw * _SCALES
+
+
+def joint_targets(action: np.ndarray, command: np.ndarray) -> np.ndarray:
+    """Policy action (…, 29) and ULC command (…, 21) → joint position targets (…, 29)."""
+    base = np.broadcast_to(G1_JOINTS.default, np.shape(action)).copy()
+    base[..., ARM_JOINTS] = np.asarray(command)[..., C.ARMS]
+    return ACTION_SCALE * np.asarray(action) + base
+
+
+def metadata_for_export(**training_info) -> dict:
+    """Everything a runtime needs to run a policy, plus where it came from."""
+    return {
+        "format": "ulc_teleop.policy/1",
+        "joint_names": list(G1_JOINTS.names),
+        "default_pose": G1_JOINTS.default.tolist(),
+        "kp": G1_JOINTS.kp.tolist(),
+        "kd": G1_JOINTS.kd.tolist(),
+        "action_scale": ACTION_SCALE,
+        "residual_joints": [G1_JOINTS.names[i] for i in ARM_JOINTS],
+        "observation": [asdict(t) for t in OBSERVATION],
+        "history": HISTORY,
+        "command_fields": list(C.FIELDS),
+        "command_default": C.DEFAULT.tolist(),
+        "command_lower": C.LOWER.tolist(),
+        "command_upper": C.UPPER.tolist(),
+        "control_hz": 50.0,
+        "onnx_input": "obs",
+        "onnx_output": "actions",
+        **training_info,
+    }
+
+
+class IncompatiblePolicy(ValueError):
+    """A policy whose metadata does not match this runtime's layout."""
+
+
+def check_metadata(meta: dict) -> None:
+    expected = metadata_for_export()
+    for key in ("joint_names", "observation", "history", "command_fields", "residual_joints", "action_scale"):
+        if meta.get(key) != expected[key]:
+            raise IncompatiblePolicy(f"policy metadata {key!r} does not match this runtime: {meta.get(key)!r}")
+    if not np.allclose(meta["default_pose"], expected["default_pose"]) or not np.allclose(meta["command_default"], expected["command_default"]):
+        raise IncompatiblePolicy("policy was trained around a different default pose or default command")
+
+
+def newest_policy(directory: Path = POLICY_DIR) -> Path:
+    candidates = sorted(directory.glob("*.onnx"))
+    if not candidates:
+        raise FileNotFoundError(f"no trained ULC policy shipped in {directory}; train one with `ulc-teleop train`")
+    return candidates[-1]
+
+
+class UlcController(Controller):
+    """Runs an exported ULC policy (ONNX + metadata JSON beside it)."""
+
+    name = "ulc"
+    capabilities = ("velocity", "yaw_rate", "height", "torso_yaw", "torso_pitch", "torso_roll", "arms")
+
+    def __init__(self, onnx_path: Path):
+        import onnxruntime as ort
+
+        self.path = Path(onnx_path)
+        self.metadata = json.loads(self.path.with_suffix(".json").read_text())
+        check_metadata(self.metadata)
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = 1
+        options.inter_op_num_threads = 1
+        self.session = ort.InferenceSession(str(self.path), options, providers=["CPUExecutionProvider"])
+        self.policy_version = f"{self.path.stem}@{self.metadata.get('steps_trained', 0)}"
+        reached = self.metadata.get("command_ranges_reached", {})
+        self.command_range = {name: tuple(bounds) for name, bounds in reached.items()}
+        self._history = np.zeros((HISTORY, FRAME_DIM), dtype=np.float32)
+        self._last_action = np.zeros(NUM_ACTIONS)
+
+    @classmethod
+    def load_default(cls) -> "UlcController":
+        return cls(newest_policy())
+
+    def reset(self, state: LowState) -> None:
+        self._last_action[:] = 0.0
+        self._history[:] = 0.0
+        self._fresh = True
+
+    def observation(self, state: LowState, command: np.ndarray) -> np.ndarray:
+        frame = observation_frame(state.q, state.dq, state.pelvis_imu.gyroscope,
+                                  projected_gravity(state.pelvis_imu.quaternion), self._last_action, command)
+        if getattr(self, "_fresh", True):
+            self._history[:] = frame  # start with a full history of the current frame
+            self._fresh = False
+        else:
+            self._history = np.roll(self._history, -1, axis=0)
+            self._history[-1] = frame
+        return self._history.reshape(1, -1)
+
+    def compute(self, state: LowState, command: np.ndarray) -> np.ndarray:
+        obs = self.observation(state, command).astype(np.float32)
+        action = self.session.run(None, {"obs": obs})[0][0].astype(np.float64)
+        self._last_action = action
+        return joint_targets(action, command)
