@@ -15,6 +15,7 @@ from ulc_teleop.transport.messages import (
     CameraFrame,
     Command,
     ControllerStatus,
+    ControlRequest,
     EpisodeControl,
     Message,
     MessageError,
@@ -73,6 +74,7 @@ def sample_messages() -> dict[str, Message]:
         "episode": EpisodeControl(action="start", task="pick up the cup", stamp=STAMP),
         "safety": SafetyEvent(kind="tilt", mode="policy", detail="pitch 0.9 rad", stamp=STAMP),
         "controller": ControllerStatus(name="ulc", mode="policy", policy_version="v1.2", stamp=STAMP),
+        "request": ControlRequest(action="estop", stamp=STAMP),
     }
 
 
@@ -91,6 +93,10 @@ def wire(message: Message, **changes) -> bytes:
     fields = msgspec.structs.asdict(message) | changes
     plain = {k: v.tobytes() if isinstance(v, np.ndarray) else v for k, v in fields.items() if v is not ...}
     return msgspec.msgpack.encode(plain)
+
+
+def test_every_topic_has_a_sample():
+    assert set(sample_messages()) == set(TOPICS)
 
 
 @pytest.mark.parametrize("topic", list(TOPICS))

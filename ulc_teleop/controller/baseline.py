@@ -27,11 +27,13 @@ class BaselineController(Controller):
     name = "baseline"
     policy_version = f"{PACKAGE_PIN}:{MODEL_RESOURCE}"
     capabilities = ("velocity", "yaw_rate", "torso_yaw", "torso_pitch", "torso_roll", "arms")
+    # Operational range: where this controller tracks without falling, from the
+    # evaluation's reachable-range sweep (docs/results.md).  The waist joints
+    # allow far more (±2.62 yaw), but the locomotion policy falls when the
+    # upper body twists beyond about 0.85 rad or bends/rolls the waist much.
     command_range = {
         "vx": (-0.45, 0.55), "vy": (-0.45, 0.45), "wz": (-1.2, 1.2),
-        "torso_yaw": (float(_WAIST_LOW[0]), float(_WAIST_HIGH[0])),
-        "torso_roll": (float(_WAIST_LOW[1]), float(_WAIST_HIGH[1])),
-        "torso_pitch": (float(_WAIST_LOW[2]), float(_WAIST_HIGH[2])),
+        "torso_yaw": (-0.8, 0.8), "torso_roll": (-0.1, 0.1), "torso_pitch": (0.0, 0.25),
     }
 
     def __init__(self):

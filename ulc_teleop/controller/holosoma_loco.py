@@ -99,6 +99,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ulc_teleop.controller.gait import CONTROL_HZ, INITIAL_PHASE, PHASE_DT, STANDING_PHASE, STANDING_THRESHOLD, GaitClock  # noqa: F401
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 
 PACKAGE = "holosoma_inference"
@@ -106,16 +107,10 @@ PACKAGE_PIN = "holosoma-inference==0.1.3"
 MODEL_RESOURCE = "models/loco/g1_29dof/ppo_g1_29dof.onnx"
 INSTALL_HINT = f"pip install --no-deps {PACKAGE_PIN}"
 
-CONTROL_HZ = 50.0
 CONTROL_DT = 1.0 / CONTROL_HZ
-GAIT_PERIOD = 1.0
-PHASE_DT = 2.0 * math.pi / (CONTROL_HZ * GAIT_PERIOD)
 ACTION_SCALE = 0.25
 ACTION_CLIP = 100.0
-STANDING_THRESHOLD = 0.01
 NUM_DOFS = 29
-INITIAL_PHASE = (0.0, math.pi)
-STANDING_PHASE = (math.pi, math.pi)
 
 
 @dataclass(frozen=True)
@@ -273,17 +268,16 @@ class HolosomaLocomotionPolicy:
     def reset(self) -> None:
         """Zero the last action and put the gait phase at its start, (0, pi)."""
         self._last_action = np.zeros(NUM_DOFS, dtype=np.float64)  # policy order, raw
-        self._phase = np.array(INITIAL_PHASE, dtype=np.float64)
-        self._standing = False
+        self._clock = GaitClock(1)
 
     @property
     def phase(self) -> np.ndarray:
         """Gait phase (left, right) in [-pi, pi), as used by the last/next observation."""
-        return self._phase.copy()
+        return self._clock.phase[0].copy()
 
     @property
     def standing(self) -> bool:
-        return self._standing
+        return bool(self._clock.standing[0])
 
     @property
     def last_action(self) -> np.ndarray:
@@ -297,16 +291,8 @@ class HolosomaLocomotionPolicy:
         return command
 
     def advance_phase(self, velocity_command) -> np.ndarray:
-        """One tick of holosoma's ``LocomotionPolicy.update_phase_time``."""
-        command = self._command(velocity_command)
-        phase = np.fmod(self._phase + PHASE_DT + math.pi, 2.0 * math.pi) - math.pi
-        if np.linalg.norm(command[:2]) < STANDING_THRESHOLD and abs(command[2]) < STANDING_THRESHOLD:
-            phase = np.array(STANDING_PHASE, dtype=np.float64)
-            self._standing = True
-        elif self._standing:
-            phase = np.array(INITIAL_PHASE, dtype=np.float64)
-            self._standing = False
-        self._phase = phase
+        """One tick of holosoma's ``LocomotionPolicy.update_phase_time`` (see ``gait.GaitClock``)."""
+        self._clock.step(self._command(velocity_command))
         return self.phase
 
     # ------------------------------------------------------------ observation
@@ -323,11 +309,11 @@ class HolosomaLocomotionPolicy:
             "base_ang_vel": gyro,
             "command_ang_vel": command[2:3],
             "command_lin_vel": command[0:2],
-            "cos_phase": np.cos(self._phase),
+            "cos_phase": np.cos(self._clock.phase[0]),
             "dof_pos": self.to_policy(q) - self._default_policy,
             "dof_vel": self.to_policy(dq),
             "projected_gravity": gravity,
-            "sin_phase": np.sin(self._phase),
+            "sin_phase": np.sin(self._clock.phase[0]),
         }
         obs = np.empty((1, OBS_DIM), dtype=np.float32)
         for term in OBS_TERMS:

@@ -1,6 +1,6 @@
 """The ULC policy at run time: observation, ONNX inference, action processing.
 
-Observation (one frame, 114 values, terms in this order, each ``(x − offset)·scale``)::
+Observation (one frame, 118 values, terms in this order, each ``(x − offset)·scale``)::
 
     joint_pos      29   q − q_default            scale 1.0
     joint_vel      29   q̇                        scale 0.05
@@ -8,6 +8,12 @@ Observation (one frame, 114 values, terms in this order, each ``(x − offset)·
     gravity         3   projected gravity         scale 1.0
     last_action    29   a_{t−1} (raw policy out)  scale 1.0
     command        21   ULC command − default     scale 1.0
+    gait_phase      4   sin/cos of the two-foot gait clock (``gait.GaitClock``)
+
+The gait clock is the one addition to the paper's observation: it runs from
+the velocity command alone (standing parks it), so the policy needs nothing the
+operator does not send, and it makes the DAgger warm start from the
+clock-driven locomotion teacher well posed.
 
 The policy input is the last ``HISTORY`` (6) frames concatenated oldest
 first.  Action: q* = 0.25·a + q_default for legs and waist; the 14 arm joints
@@ -28,6 +34,7 @@ import numpy as np
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.base import Controller
 from ulc_teleop.controller.frames import projected_gravity
+from ulc_teleop.controller.gait import GaitClock
 from ulc_teleop.robots.base import LowState
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
 
@@ -51,16 +58,17 @@ OBSERVATION: tuple[ObsTerm, ...] = (
     ObsTerm("gravity", 3, 1.0),
     ObsTerm("last_action", NUM_ACTIONS, 1.0),
     ObsTerm("command", C.DIM, 1.0),
+    ObsTerm("gait_phase", 4, 1.0),
 )
 FRAME_DIM = sum(t.size for t in OBSERVATION)
 OBS_DIM = FRAME_DIM * HISTORY
 _SCALES = np.concatenate([np.full(t.size, t.scale) for t in OBSERVATION])
 
 
-def observation_frame(q, dq, gyro, gravity, last_action, command) -> np.ndarray:
+def observation_frame(q, dq, gyro, gravity, last_action, command, gait_phase) -> np.ndarray:
     """One observation frame; every argument may carry a leading batch dimension."""
     raw = np.concatenate(
-        [np.asarray(q) - G1_JOINTS.default, dq, gyro, gravity, last_action, np.asarray(command) - C.DEFAULT], axis=-1
+        [np.asarray(q) - G1_JOINTS.default, dq, gyro, gravity, last_action, np.asarray(command) - C.DEFAULT, gait_phase], axis=-1
     )
     return raw * _SCALES
 
@@ -136,6 +144,7 @@ class UlcController(Controller):
         self.command_range = {name: tuple(bounds) for name, bounds in reached.items()}
         self._history = np.zeros((HISTORY, FRAME_DIM), dtype=np.float32)
         self._last_action = np.zeros(NUM_ACTIONS)
+        self._clock = GaitClock(1)
 
     @classmethod
     def load_default(cls) -> "UlcController":
@@ -144,11 +153,13 @@ class UlcController(Controller):
     def reset(self, state: LowState) -> None:
         self._last_action[:] = 0.0
         self._history[:] = 0.0
+        self._clock.reset()
         self._fresh = True
 
     def observation(self, state: LowState, command: np.ndarray) -> np.ndarray:
+        self._clock.step(command[C.VELOCITY])
         frame = observation_frame(state.q, state.dq, state.pelvis_imu.gyroscope,
-                                  projected_gravity(state.pelvis_imu.quaternion), self._last_action, command)
+                                  projected_gravity(state.pelvis_imu.quaternion), self._last_action, command, self._clock.features()[0])
         if getattr(self, "_fresh", True):
             self._history[:] = frame  # start with a full history of the current frame
             self._fresh = False

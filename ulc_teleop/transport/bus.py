@@ -21,6 +21,7 @@ import re
 import socket
 import threading
 import time
+import weakref
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -44,15 +45,32 @@ class _QoS:
     congestion_control: zenoh.CongestionControl
 
 
-# Commands and state are only useful fresh: drop rather than queue when the
-# link is congested.  Episode and safety events are rare and must arrive.
+# Streams (commands, state, frames) are only useful fresh: drop rather than
+# queue when the link is congested.  Events are rare and must arrive.
 _STREAM = _QoS(zenoh.Priority.DATA, zenoh.CongestionControl.DROP)
 _QOS = {
     "cmd": _QoS(zenoh.Priority.REAL_TIME, zenoh.CongestionControl.DROP),
     "state": _QoS(zenoh.Priority.INTERACTIVE_HIGH, zenoh.CongestionControl.DROP),
-    "episode": _QoS(zenoh.Priority.DATA_HIGH, zenoh.CongestionControl.BLOCK),
+    "request": _QoS(zenoh.Priority.REAL_TIME, zenoh.CongestionControl.BLOCK),
     "safety": _QoS(zenoh.Priority.INTERACTIVE_HIGH, zenoh.CongestionControl.BLOCK),
+    "episode": _QoS(zenoh.Priority.DATA_HIGH, zenoh.CongestionControl.BLOCK),
+    "controller": _QoS(zenoh.Priority.DATA_HIGH, zenoh.CongestionControl.BLOCK),
 }
+
+
+_OPEN_BUSES: weakref.WeakSet[Bus] = weakref.WeakSet()
+
+
+def _close_open_buses() -> None:
+    for bus in list(_OPEN_BUSES):
+        bus.close()
+
+
+# zenoh runs each callback subscriber in a non-daemon Python thread that ends
+# only when the subscriber is undeclared, and the interpreter joins such
+# threads before atexit handlers run -- so a bus left open would hang exit.
+# This (private, but what concurrent.futures uses) hook runs before the join.
+threading._register_atexit(_close_open_buses)
 
 
 def make_config(
@@ -181,6 +199,7 @@ class Bus:
         self._subscriptions: set[Subscription] = set()
         self._lock = threading.Lock()
         self._last_log: dict[tuple[str, str], float] = {}
+        _OPEN_BUSES.add(self)
 
     def key(self, topic: str) -> str:
         """The zenoh key expression of ``topic``."""

@@ -179,6 +179,7 @@ class RobotState(Message):
     base_quat: Annotated[np.ndarray, Vector(4)] | None = None
     base_lin_vel: Annotated[np.ndarray, Vector(3)] | None = None
     joint_targets: Annotated[np.ndarray, Vector(NUM_JOINTS)] | None = None
+    command: Annotated[np.ndarray, Vector(DIM)] | None = None  # the ULC command the controller used this tick
 
 
 class CameraFrame(Message, dict=True):
@@ -275,6 +276,13 @@ class SafetyEvent(Message):
     detail: str = ""
 
 
+class ControlRequest(Message):
+    """An operator request to the robot node: e-stop (damp), re-arm after a trip, or reset the sim pose."""
+
+    action: Literal["estop", "rearm", "reset"]
+    stamp: float
+
+
 class ControllerStatus(Message):
     """Which controller and policy version runs, and in which mode."""
 
@@ -292,6 +300,7 @@ TOPICS: dict[str, type[Message]] = {
     "episode": EpisodeControl,
     "safety": SafetyEvent,
     "controller": ControllerStatus,
+    "request": ControlRequest,
 }
 
 

@@ -15,6 +15,7 @@ from tensordict import TensorDict
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.frames import projected_gravity, quat_to_matrix, torso_yaw_roll_pitch, world_to_heading, wrap_angle
+from ulc_teleop.controller.gait import GaitClock
 from ulc_teleop.controller.processing import CommandProcessor
 from ulc_teleop.controller.training import rewards as R
 from ulc_teleop.controller.training.config import TaskCfg
@@ -117,6 +118,7 @@ class UlcEnv:
         self._wrist_mass = model.body_mass[self._wrists].copy()
         self._floor = model.geom("floor").id
         self.payload = np.zeros((self.num_envs, 2))
+        self.gait = GaitClock(self.num_envs)
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
         self._steps_to_resample = np.zeros(self.num_envs, dtype=np.int64)
         self.action = np.zeros((self.num_envs, NUM_ACTIONS))
@@ -169,6 +171,7 @@ class UlcEnv:
             m["gravity"] + noise(o.gravity_noise, 3),
             self.action,
             self.commands.effective,
+            self.gait.features(),
         )
 
     def _privileged(self, m: dict) -> np.ndarray:
@@ -217,6 +220,7 @@ class UlcEnv:
         qpos[:, 3:7] = np.stack([np.cos(yaw / 2), np.zeros(k), np.zeros(k), np.sin(yaw / 2)], -1)
         self.physics.set_state(env_ids, qpos, np.zeros((k, self.physics.model.nv)))
         self.commands.reset(C.DEFAULT, env_ids)
+        self.gait.reset(env_ids)
         self._resample(env_ids)
         self.action[env_ids] = 0.0
         self.previous_action[env_ids] = 0.0
@@ -235,6 +239,7 @@ class UlcEnv:
         self._steps_to_resample -= 1
         self._resample(np.flatnonzero(self._steps_to_resample <= 0))
         intended, effective = self.commands.step()
+        self.gait.step(effective[:, C.VELOCITY])
         self.physics.step(joint_targets(self.action, effective))
         self.episode_length_buf += 1
         m = self._measure()

@@ -155,7 +155,7 @@ class Trainer:
                 total = loss.item()
         return total
 
-    def start_ppo(self, initial_std: float = 0.3) -> None:
+    def start_ppo(self, initial_std: float = 0.25) -> None:
         """Hand the distilled actor to PPO with a small exploration noise."""
         dist = self.actor.distribution
         with torch.no_grad():
@@ -163,8 +163,12 @@ class Trainer:
         self.state.phase = "ppo"
 
     # ---- PPO ---------------------------------------------------------------------------------
-    def ppo(self, iterations: int) -> None:
+    def ppo(self, iterations: int, critic_warmup: int = 20) -> None:
+        """PPO iterations; during the first ``critic_warmup`` the actor is frozen so a fresh critic cannot wreck it."""
         start = time.perf_counter()
+        warming = self.state.ppo_iterations < critic_warmup
+        for parameter in self.actor.parameters():
+            parameter.requires_grad_(not warming)
         self.runner.learn(iterations)
         self.state.ppo_iterations += iterations
         self.runner.current_learning_iteration = self.state.ppo_iterations

@@ -1,0 +1,1 @@
+"""Processes that wire the parts together over the bus (robot node, console, recorder)."""

@@ -1,0 +1,134 @@
+"""The robot node: controller + robot backend, speaking on the bus.
+
+It subscribes to ``cmd`` (ULC commands) and ``request`` (e-stop, re-arm,
+reset), runs the 50 Hz control loop, and publishes ``state`` every tick, the
+head cameras at ``camera_fps``, ``safety`` events as they happen and
+``controller`` status once a second.  The watchdog runs on robot time since
+the last command arrived, so a silent operator makes the robot stand still,
+then damp.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ulc_teleop.controller.base import Controller
+from ulc_teleop.controller.loop import ControlLoop, TickResult
+from ulc_teleop.controller.safety import SafetyEvent, SafetyLayer
+from ulc_teleop.robots.mujoco_backend import MujocoG1
+from ulc_teleop.transport import messages as M
+from ulc_teleop.transport.bus import Bus
+
+
+@dataclass
+class NodeConfig:
+    camera_fps: float = 15.0
+    camera_size: tuple[int, int] = (320, 240)
+    jpeg_quality: int | None = 85
+    status_period: float = 1.0
+
+
+class RobotNode:
+    def __init__(self, bus: Bus, robot: MujocoG1, controller: Controller, config: NodeConfig | None = None):
+        self.bus, self.robot, self.config = bus, robot, config or NodeConfig()
+        self.loop = ControlLoop(robot, controller, SafetyLayer(on_event=self._on_safety))
+        self._commands = bus.latest("cmd")
+        self._handled_commands = 0
+        self._requests: list[M.ControlRequest] = []
+        self._lock = threading.Lock()
+        self._request_sub = bus.subscribe("request", self._on_request)
+        self._frame_index = 0
+        self._next_camera = 0.0
+        self._next_status = 0.0
+        self.last_command_latency = float("nan")
+        self._stop = threading.Event()
+
+    # ---- bus callbacks -------------------------------------------------------------------------
+    def _on_safety(self, event: SafetyEvent) -> None:
+        self.bus.publish("safety", M.SafetyEvent(kind=event.kind, mode=event.mode.value, stamp=time.time(), detail=event.detail))
+
+    def _on_request(self, request: M.ControlRequest) -> None:
+        with self._lock:
+            self._requests.append(request)
+
+    def _apply_requests(self) -> None:
+        with self._lock:
+            requests, self._requests = self._requests, []
+        for request in requests:
+            if request.action == "estop":
+                self.loop.safety.estop(self.loop.state)
+            elif request.action == "rearm":
+                self.loop.safety.rearm(self.loop.state)
+                self.loop.controller.reset(self.loop.state)
+            elif request.action == "reset":
+                self.robot.reset()
+                self.loop.state = self.robot.read_state()
+                self.loop.safety.rearm(self.loop.state)
+                self.loop.controller.reset(self.loop.state)
+
+    # ---- one tick ------------------------------------------------------------------------------
+    def tick(self) -> TickResult:
+        self._apply_requests()
+        count = self._commands.count
+        if count > self._handled_commands:
+            self._handled_commands = count
+            message = self._commands.message
+            self.loop.submit(message.values)
+            self.last_command_latency = time.time() - message.operator_stamp
+        result = self.loop.tick()
+        self._publish_state(result)
+        if result.state.time >= self._next_camera:
+            self._next_camera += 1.0 / self.config.camera_fps
+            self._publish_cameras(result.state.time)
+        if result.state.time >= self._next_status:
+            self._next_status += self.config.status_period
+            controller = self.loop.controller
+            self.bus.publish("controller", M.ControllerStatus(
+                name=controller.name, mode=result.mode.value, policy_version=controller.policy_version, stamp=time.time()))
+        return result
+
+    def _publish_state(self, result: TickResult) -> None:
+        s, sim = result.state, self.robot.sim
+        self.bus.publish("state", M.RobotState(
+            tick=s.tick, time=s.time, q=s.q, dq=s.dq, tau_est=s.tau_est,
+            pelvis_quat=s.pelvis_imu.quaternion, pelvis_gyro=s.pelvis_imu.gyroscope, pelvis_accel=s.pelvis_imu.accelerometer,
+            torso_quat=s.torso_imu.quaternion, torso_gyro=s.torso_imu.gyroscope, stamp=time.time(),
+            base_pos=sim.base_position(), base_quat=sim.base_quaternion(), base_lin_vel=sim.base_linear_velocity(),
+            joint_targets=result.targets, command=result.command,
+        ))
+
+    def _publish_cameras(self, robot_time: float) -> None:
+        width, height = self.config.camera_size
+        left, right = self.robot.sim.render_stereo(width, height)
+        stamp = time.time()
+        for topic, image in (("camera/left", left), ("camera/right", right)):
+            self.bus.publish(topic, M.CameraFrame.from_image(
+                np.ascontiguousarray(image), index=self._frame_index, time=robot_time, stamp=stamp, jpeg_quality=self.config.jpeg_quality))
+        self._frame_index += 1
+
+    # ---- run -------------------------------------------------------------------------------------
+    def run(self, seconds: float | None = None, realtime: bool = True) -> None:
+        """Tick until ``stop()`` (or for ``seconds`` of robot time), paced to wall time when ``realtime``."""
+        start_wall, start_sim = time.perf_counter(), self.loop.state.time
+        while not self._stop.is_set():
+            result = self.tick()
+            elapsed_sim = result.state.time - start_sim
+            if seconds is not None and elapsed_sim >= seconds:
+                break
+            if realtime:
+                lag = elapsed_sim - (time.perf_counter() - start_wall)
+                if lag > 0:
+                    time.sleep(lag)
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def close(self) -> None:
+        self._request_sub.undeclare()
+        self._commands.undeclare()
+
+
