@@ -31,7 +31,8 @@ def _cmd_sim(args) -> int:
         return NOT_BUILT_EXIT
     from ulc_teleop.sim_runner import run_headless
 
-    return run_headless(seconds=args.seconds, scene=args.scene, controller=args.controller, realtime=args.realtime)
+    return run_headless(seconds=args.seconds, scene=args.scene, controller=args.controller, realtime=args.realtime,
+                        connect=args.connect, listen=args.listen)
 
 
 def _cmd_eval(args) -> int:
@@ -77,10 +78,12 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--headless", action="store_true", help="no UI: run the sim and print a status line per second")
     sim.add_argument("--seconds", type=float, default=10.0, help="headless run length in sim seconds")
     sim.add_argument("--scene", default="flat", choices=("flat", "tabletop"))
-    sim.add_argument("--controller", default="baseline", choices=("hold", "baseline", "ulc"))
+    sim.add_argument("--controller", default="baseline", choices=("baseline", "ulc"))
     sim.add_argument("--realtime", action="store_true", help="pace the headless sim to wall-clock time")
     sim.add_argument("--port", type=int, default=8080)
     sim.add_argument("--host", default="127.0.0.1")
+    sim.add_argument("--connect", action="append", help="zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
+    sim.add_argument("--listen", action="append", help="zenoh endpoint to listen on (default: loopback only)")
     sim.set_defaults(func=_cmd_sim)
 
     model = sub.add_parser("model", help="the generated G1 model files")

@@ -1,7 +1,11 @@
-"""Headless simulation: the G1 in MuJoCo under a controller, a status line per second.
+"""Headless simulation: the G1 in MuJoCo under a controller, driven over the bus.
 
-With a controller, a short scripted command sequence plays (stand, walk
-forward, turn, twist the torso, stand) so a run shows the robot moving.
+A scripted operator publishes ULC commands on ``cmd`` (stand, walk forward,
+turn, twist the torso, stand); the robot node picks them up from the bus like
+any remote operator's, and a status line is printed each second of sim time.
+The sim runs as fast as the CPU allows unless ``realtime``; each published
+command is awaited on the node's side before the tick, so a fast run stays
+deterministic and never trips the watchdog spuriously.
 """
 
 from __future__ import annotations
@@ -11,12 +15,10 @@ import time
 import numpy as np
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.loop import ControlLoop
-from ulc_teleop.controller.safety import SafetyLayer
-from ulc_teleop.robots.base import LowCmd
 from ulc_teleop.robots.mujoco_backend import MujocoG1
 
 CONTROL_DT = 0.02
+COMMAND_WAIT = 1.0  # s of wall time to wait for a command to cross the bus
 
 # (start time s, field -> value); each phase starts from the default command.
 SCRIPT = (
@@ -50,31 +52,35 @@ def make_controller(name: str):
     raise ValueError(f"unknown controller {name!r}")
 
 
-def run_headless(seconds: float, scene: str = "flat", controller: str = "baseline", realtime: bool = False) -> int:
-    robot = MujocoG1(scene=scene, realtime=realtime)
+def run_headless(seconds: float, scene: str = "flat", controller: str = "baseline", realtime: bool = False,
+                 connect: list[str] | None = None, listen: list[str] | None = None) -> int:
+    from ulc_teleop.app.robot_node import NodeConfig, RobotNode
+    from ulc_teleop.transport import messages as M
+    from ulc_teleop.transport.bus import Bus
+
+    robot = MujocoG1(scene=scene, realtime=False)
     robot.connect()
-    loop = None
-    if controller == "hold":
-        robot.send_command(LowCmd.hold(robot.read_state().q))
-    else:
-        safety = SafetyLayer(on_event=lambda e: print(f"safety: {e.kind} -> {e.mode.value}: {e.detail}", flush=True))
-        loop = ControlLoop(robot, make_controller(controller), safety)
-    wall_start = time.perf_counter()
-    next_report = 1.0
-    state = robot.read_state()
-    for _ in range(int(round(seconds / CONTROL_DT))):
-        if loop is None:
-            state = robot.step(CONTROL_DT)
-            mode = "hold"
-        else:
-            loop.submit(scripted_command(state.time))
-            result = loop.tick()
-            state, mode = result.state, result.mode.value
-        if state.time + 1e-9 >= next_report:
-            wall = time.perf_counter() - wall_start
-            base = robot.sim.base_position()
-            print(f"t={state.time:6.2f}s  rtf={state.time / wall:6.1f}x  mode={mode}  base_height={base[2]:.3f}m  "
-                  f"x={base[0]:+.2f}m y={base[1]:+.2f}m", flush=True)
-            next_report += 1.0
+    with Bus(connect=connect, listen=listen) as bus:
+        node = RobotNode(bus, robot, make_controller(controller), NodeConfig(camera_fps=0.0))
+        safety = bus.subscribe("safety", lambda e: print(f"safety: {e.kind} -> {e.mode}: {e.detail}", flush=True))
+        wall_start = time.perf_counter()
+        next_report, state_time = 1.0, robot.read_state().time
+        for seq in range(int(round(seconds / CONTROL_DT))):
+            now = time.time()
+            bus.publish("cmd", M.Command(values=scripted_command(state_time), seq=seq, stamp=now, operator_stamp=now))
+            node.wait_for_command(seq + 1, COMMAND_WAIT)
+            result = node.tick()
+            state_time = result.state.time
+            if realtime:
+                time.sleep(max(0.0, state_time - (time.perf_counter() - wall_start)))
+            if state_time + 1e-9 >= next_report:
+                wall = time.perf_counter() - wall_start
+                base = robot.sim.base_position()
+                print(f"t={state_time:6.2f}s  rtf={state_time / wall:6.1f}x  mode={result.mode.value}  "
+                      f"base_height={base[2]:.3f}m  x={base[0]:+.2f}m y={base[1]:+.2f}m  "
+                      f"cmd_latency={node.last_command_latency * 1e3:.2f}ms", flush=True)
+                next_report += 1.0
+        safety.undeclare()
+        node.close()
     robot.disconnect()
     return 0

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import select
 import subprocess
 import sys
@@ -218,11 +217,8 @@ def read_line(stream, timeout: float) -> str:
 
 def test_commands_cross_between_processes(endpoint):
     wanted = 20
-    env = os.environ | {"PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))}
-    child = subprocess.Popen(
-        [sys.executable, "-c", RECEIVER, endpoint, str(wanted)],
-        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
+    argv = [sys.executable, "-c", RECEIVER, endpoint, str(wanted)]
+    child = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert read_line(child.stdout, timeout=15) == "ready", child.stderr.read() if child.poll() is not None else ""
         with Bus(connect=[endpoint], listen=[]) as bus:
@@ -240,3 +236,10 @@ def test_commands_cross_between_processes(endpoint):
     assert seqs == sorted(set(seqs)), "in order, no duplicates"
     for s, values in received:
         np.testing.assert_allclose(values, expected_values(s), rtol=0, atol=0)
+
+
+def test_process_with_an_open_bus_still_exits():
+    """zenoh's subscriber threads would block interpreter exit if the bus stayed open."""
+    script = "from ulc_teleop.transport.bus import Bus; bus = Bus(); bus.subscribe('cmd', print); bus.latest('state')"
+    done = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=15)
+    assert done.returncode == 0, done.stderr

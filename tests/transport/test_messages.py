@@ -67,7 +67,11 @@ def sample_messages() -> dict[str, Message]:
     return {
         "cmd": command(),
         "state": robot_state(
-            base_pos=[0.1, 0.2, 0.75], base_quat=[1, 0, 0, 0], base_lin_vel=[0.3, 0, 0], joint_targets=np.zeros(29)
+            base_pos=[0.1, 0.2, 0.75],
+            base_quat=[1, 0, 0, 0],
+            base_lin_vel=[0.3, 0, 0],
+            joint_targets=np.zeros(29),
+            command=default_command(),
         ),
         "camera/left": camera_frame(),
         "camera/right": camera_frame(jpeg_quality=90),

@@ -70,6 +70,10 @@ class RobotNode:
                 self.loop.safety.rearm(self.loop.state)
                 self.loop.controller.reset(self.loop.state)
 
+    def wait_for_command(self, count: int, timeout: float) -> bool:
+        """Block until ``count`` commands have arrived (scripted, as-fast-as-possible runs)."""
+        return self._commands.wait(timeout, after=count - 1) is not None
+
     # ---- one tick ------------------------------------------------------------------------------
     def tick(self) -> TickResult:
         self._apply_requests()
@@ -81,7 +85,7 @@ class RobotNode:
             self.last_command_latency = time.time() - message.operator_stamp
         result = self.loop.tick()
         self._publish_state(result)
-        if result.state.time >= self._next_camera:
+        if self.config.camera_fps > 0 and result.state.time >= self._next_camera:
             self._next_camera += 1.0 / self.config.camera_fps
             self._publish_cameras(result.state.time)
         if result.state.time >= self._next_status:

@@ -57,6 +57,7 @@ wrist yaw link, axes of that link: x along the hand).
 """
 
 SIDES = ("left", "right")
+_LATERAL_LEG_JOINTS = G1_JOINTS.select(lambda n: any(k in n for k in ("hip_roll", "hip_yaw", "ankle_roll")))
 PALM_FRAMES = {"left": "left_palm", "right": "right_palm"}
 SOLE_FRAMES = {"left": "left_ankle_sole_ref", "right": "right_ankle_sole_ref"}
 
@@ -168,7 +169,7 @@ def _orthonormalize(r: np.ndarray) -> np.ndarray:
 
 
 def _convex_hull(points: np.ndarray) -> np.ndarray:
-    """Counter-clockwise convex hull of 2D points (monotone chain)."""
+    """Clockwise convex hull of 2D points (monotone chain); placo's CoM polygon wants clockwise."""
     pts = sorted(map(tuple, np.round(points, 12)))
 
     def cross(o, a, b):
@@ -183,7 +184,7 @@ def _convex_hull(points: np.ndarray) -> np.ndarray:
         while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
             upper.pop()
         upper.append(p)
-    return np.array(lower[:-1] + upper[:-1])
+    return np.array(lower[:-1] + upper[:-1])[::-1]
 
 
 def _as_pose(pose, name: str) -> np.ndarray:
@@ -232,10 +233,12 @@ class Retargeter:
     SOLE_WEIGHT = 100.0
     COM_WEIGHT = 0.1
     SUPPORT_WEIGHT = 1e3
+    SUPPORT_PRIORITY = "soft"
     SUPPORT_MARGIN = 0.03
     TORSO_ROLL_YAW_WEIGHT = 0.05
     TORSO_WEIGHT = 0.005
     POSTURE_WEIGHT = 1e-3
+    LATERAL_POSTURE_WEIGHT = 0.1
     DAMPING_WEIGHT = 1e-3
     HEIGHT_BOUND_WEIGHT = 100.0
     # The IK keeps the pelvis this far inside the command's height range.
@@ -298,6 +301,11 @@ class Retargeter:
         self._posture = solver.add_joints_task()
         self._posture.set_joints({n: float(v) for n, v in zip(G1_JOINTS.names, G1_JOINTS.default)})
         self._posture.configure("posture", "soft", self.POSTURE_WEIGHT)
+        # Hip roll/yaw and ankle roll held near default more firmly: a symmetric reach
+        # should bend the legs, not splay or twist them.
+        self._lateral = solver.add_joints_task()
+        self._lateral.set_joints({G1_JOINTS.names[i]: float(G1_JOINTS.default[i]) for i in _LATERAL_LEG_JOINTS})
+        self._lateral.configure("leg_lateral_posture", "soft", self.LATERAL_POSTURE_WEIGHT)
         # Damping on each step (Levenberg-Marquardt style): without it the QP steps
         # oscillate from tick to tick at the workspace boundary (joints at their limits).
         self._damping = solver.add_regularization_task(self.DAMPING_WEIGHT)
@@ -393,7 +401,7 @@ class Retargeter:
         if self._polygon is not None:
             self.solver.remove_constraint(self._polygon)
         self._polygon = self.solver.add_com_polygon_constraint([np.array(p) for p in hull], self.SUPPORT_MARGIN)
-        self._polygon.configure("support_polygon", "soft", self.SUPPORT_WEIGHT)
+        self._polygon.configure("support_polygon", self.SUPPORT_PRIORITY, self.SUPPORT_WEIGHT)
 
     def palm_poses(self) -> tuple[np.ndarray, np.ndarray]:
         """The IK state's (left, right) palm poses, 4x4, robot frame."""

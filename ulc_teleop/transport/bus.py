@@ -5,10 +5,11 @@ a listener on loopback only.  Components on other machines are joined by
 explicit ``listen``/``connect`` endpoints (e.g. the robot listens on
 ``tcp/0.0.0.0:7447`` and the operator station connects to it).
 
-Received bytes are decoded and validated on zenoh's thread before any
-callback sees them.  A bad message (a buggy or hostile sender) and a raising
-callback are caught there rather than left to zenoh: both are counted per
-topic (:attr:`Bus.dropped`, :attr:`Bus.callback_errors`) so a missing command
+Received bytes are decoded and validated on the subscription's zenoh callback
+thread (one Python thread per subscription) before any callback sees them.
+A bad message (a buggy or hostile sender) and a raising callback are caught
+there rather than left to zenoh: both are counted per topic
+(:attr:`Bus.dropped`, :attr:`Bus.callback_errors`) so a missing command
 stream can be explained, and logged at most once per :data:`LOG_INTERVAL_S`
 per topic so a flood of them cannot flood the log.
 """
@@ -213,7 +214,7 @@ class Bus:
         self._publisher(topic).put(encode(message))
 
     def subscribe(self, topic: str, callback: Callable[[Message], object]) -> Subscription:
-        """Call ``callback(message)`` on zenoh's thread for every valid message on ``topic``."""
+        """Call ``callback(message)`` for every valid message on ``topic``, on this subscription's thread."""
         cls = message_type(topic)
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -275,7 +276,8 @@ class Bus:
         with self._lock:
             counter[topic] += 1
             total = counter[topic]
-            due = now - self._last_log.get((topic, what), -LOG_INTERVAL_S) >= LOG_INTERVAL_S
+            last = self._last_log.get((topic, what))
+            due = last is None or now - last >= LOG_INTERVAL_S
             if due:
                 self._last_log[(topic, what)] = now
         if due:

@@ -32,7 +32,6 @@ from ulc_teleop.robots.g1.joints import G1_JOINTS
 
 NUM_JOINTS = G1_JOINTS.count
 MAX_IMAGE_SIDE = 4096
-JPEG_QUALITY = 90
 
 
 class MessageError(ValueError):

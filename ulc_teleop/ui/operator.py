@@ -303,7 +303,8 @@ class Operator:
             if action == "start":
                 rec.active, rec.started, rec.task = True, time.time(), task
             elif action in ("stop", "discard"):
-                rec.episodes += action == "stop" and rec.active
+                if action == "stop" and rec.active:
+                    rec.episodes += 1
                 rec.active = False
             rec.last_action = action
         self.bus.publish("episode", M.EpisodeControl(action=action, stamp=time.time(), task=task or None))
@@ -365,7 +366,6 @@ class Operator:
 
     def run(self) -> None:
         """Tick at CONTROL_HZ until :meth:`stop` (drift-free pacing)."""
-        self.load_retargeter()
         period = 1.0 / CONTROL_HZ
         next_tick = time.perf_counter()
         while not self._stop.is_set():
@@ -378,6 +378,8 @@ class Operator:
                 next_tick = time.perf_counter()  # fell behind: don't burst to catch up
 
     def start(self) -> Operator:
+        """Start streaming commands now; the IK loads beside it (hands become available when it is ready)."""
+        threading.Thread(target=self.load_retargeter, name="retargeter-load", daemon=True).start()
         self._thread = threading.Thread(target=self.run, name="operator", daemon=True)
         self._thread.start()
         return self

@@ -1,0 +1,85 @@
+"""The ULC runtime: observation layout and history order, action processing, metadata checks."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.ulc_policy import (
+    ACTION_SCALE, FRAME_DIM, HISTORY, OBS_DIM, OBSERVATION, IncompatiblePolicy, UlcController, check_metadata,
+    joint_targets, metadata_for_export, observation_frame,
+)
+from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, LEG_JOINTS
+from ulc_teleop.robots.mujoco_backend import MujocoG1
+
+
+def test_frame_layout_offsets_and_scales():
+    q = G1_JOINTS.default + 0.1
+    dq = np.full(29, 2.0)
+    frame = observation_frame(q, dq, np.array([1.0, 2.0, 3.0]), np.array([0, 0, -1.0]), np.full(29, 0.5),
+                              C.DEFAULT + 0.2, np.array([0.1, 0.2, 0.3, 0.4]))
+    assert frame.shape == (FRAME_DIM,) and FRAME_DIM == 118 and OBS_DIM == 6 * 118
+    np.testing.assert_allclose(frame[0:29], 0.1)
+    np.testing.assert_allclose(frame[29:58], 0.1)  # 2.0 * 0.05
+    np.testing.assert_allclose(frame[58:61], [0.25, 0.5, 0.75])
+    np.testing.assert_allclose(frame[61:64], [0, 0, -1])
+    np.testing.assert_allclose(frame[64:93], 0.5)
+    np.testing.assert_allclose(frame[93:114], 0.2)
+    np.testing.assert_allclose(frame[114:118], [0.1, 0.2, 0.3, 0.4])
+    assert [t.name for t in OBSERVATION] == ["joint_pos", "joint_vel", "base_ang_vel", "gravity", "last_action", "command", "gait_phase"]
+
+
+def test_arms_are_residual_on_the_commanded_arm_joints():
+    command = C.default_command()
+    command[C.ARMS] = 0.3
+    action = np.ones(29)
+    targets = joint_targets(action, command)
+    np.testing.assert_allclose(targets[ARM_JOINTS], 0.3 + ACTION_SCALE)
+    np.testing.assert_allclose(targets[LEG_JOINTS], G1_JOINTS.default[LEG_JOINTS] + ACTION_SCALE)
+
+
+def test_metadata_mismatch_is_refused():
+    meta = metadata_for_export()
+    check_metadata(meta)
+    meta["history"] = 3
+    with pytest.raises(IncompatiblePolicy, match="history"):
+        check_metadata(meta)
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    from ulc_teleop.controller.training.trainer import Trainer
+
+    directory = tmp_path_factory.mktemp("policy")
+    trainer = Trainer(directory / "run", num_envs=2, nthread=1)
+    return trainer.export(directory, "fresh")
+
+
+def test_history_is_oldest_first_and_starts_full(exported):
+    robot = MujocoG1()
+    robot.connect()
+    controller = UlcController(exported)
+    state = robot.read_state()
+    controller.reset(state)
+    first = controller.observation(state, C.default_command()).reshape(HISTORY, FRAME_DIM)
+    assert np.allclose(first, first[-1])  # filled with the first frame
+    state = robot.step(0.1)
+    second = controller.observation(state, C.default_command()).reshape(HISTORY, FRAME_DIM)
+    np.testing.assert_allclose(second[:-1], first[1:])
+    assert not np.allclose(second[-1], first[-1])
+    robot.disconnect()
+
+
+def test_controller_runs_exported_policy_with_its_metadata(exported):
+    meta = json.loads(exported.with_suffix(".json").read_text())
+    assert meta["history"] == HISTORY and meta["joint_names"] == list(G1_JOINTS.names)
+    robot = MujocoG1()
+    robot.connect()
+    controller = UlcController(exported)
+    controller.reset(robot.read_state())
+    targets = controller.compute(robot.read_state(), C.default_command())
+    assert targets.shape == (29,) and np.all(np.isfinite(targets))
+    robot.disconnect()

@@ -1,0 +1,40 @@
+"""The command line: stable interfaces that outside checks rely on."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+import mujoco
+import pytest
+
+from ulc_teleop.cli import main
+
+
+def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "ulc_teleop.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_headless_sim_walks_from_bus_commands_and_prints_status_each_second():
+    result = run_cli("sim", "--headless", "--seconds", "6")
+    assert result.returncode == 0, result.stderr
+    lines = [line for line in result.stdout.splitlines() if line.startswith("t=")]
+    assert len(lines) == 6
+    last = re.search(r"base_height=([\d.]+)m\s+x=([+-][\d.]+)m", lines[-1])
+    assert float(last.group(1)) > 0.65  # standing
+    assert float(last.group(2)) > 0.5  # the script walks forward from t = 2 s
+    assert "rtf=" in lines[0]
+
+
+def test_model_export_writes_plain_loadable_files(tmp_path):
+    assert main(["model", "export", str(tmp_path)]) == 0
+    model = mujoco.MjModel.from_xml_path(str(tmp_path / "g1.xml"))
+    assert model.nu == 29
+    assert (tmp_path / "g1.urdf").read_text().startswith("<?xml")
+
+
+@pytest.mark.parametrize("command", ["replay", "task", "real"])
+def test_unbuilt_subcommands_say_so_and_exit_2(command, capsys):
+    assert main([command]) == 2
+    assert "not built yet" in capsys.readouterr().err

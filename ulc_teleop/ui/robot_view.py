@@ -1,0 +1,234 @@
+"""The G1 in the browser: the project's primitive shapes, posed from RobotState.
+
+Every visual :data:`~ulc_teleop.robots.g1.geometry.SHAPES` entry becomes one
+instance of a batched mesh per primitive kind (box, sphere, cylinder; a
+capsule is a cylinder plus two end spheres), so the whole robot is three
+scene nodes.  Each update puts the state's joint angles and base pose into a
+local MjModel/MjData, runs ``mj_kinematics`` for the body poses, composes them
+with the shapes' fixed offsets (vectorised) and sends the three nodes' instance
+poses in one ``server.atomic()`` block: one message batch per update, applied
+by the browser in a single frame.
+
+Scene objects (table, shelf, boxes) are drawn once from the same scene model,
+at their initial poses: the bus carries the robot's state, not the objects'.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import viser
+
+from ulc_teleop.controller.frames import yaw_of
+from ulc_teleop.robots.g1.description import DEFAULT_PELVIS_HEIGHT
+from ulc_teleop.robots.g1.geometry import SHAPES, Shape
+from ulc_teleop.robots.g1.mjcf import build_model
+from ulc_teleop.robots.mujoco_backend import FOOT_BODIES, ModelIndex
+from ulc_teleop.transport.messages import RobotState
+
+# ----------------------------------------------------------------------------- unit meshes
+
+
+def unit_box() -> tuple[np.ndarray, np.ndarray]:
+    """Half extents 1 (scale by the MuJoCo half sizes); 4 vertices per face for flat normals."""
+    vertices, faces = [], []
+    for axis in range(3):
+        for sign in (1.0, -1.0):
+            normal = np.zeros(3)
+            normal[axis] = sign
+            u = np.roll(normal, 1)
+            v = np.cross(normal, u)
+            base = len(vertices)
+            vertices += [normal - u - v, normal + u - v, normal + u + v, normal - u + v]
+            faces += [(base, base + 1, base + 2), (base, base + 2, base + 3)]
+    return np.array(vertices, np.float32), np.array(faces, np.uint32)
+
+
+def unit_sphere(rings: int = 12, sectors: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    theta = np.linspace(0.0, np.pi, rings + 1)[:, None]
+    phi = np.linspace(0.0, 2 * np.pi, sectors, endpoint=False)[None, :]
+    vertices = np.stack(np.broadcast_arrays(np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)), -1)
+    i, j = np.meshgrid(np.arange(rings), np.arange(sectors), indexing="ij")
+    a, b = i * sectors + j, (i + 1) * sectors + j
+    c, d = (i + 1) * sectors + (j + 1) % sectors, i * sectors + (j + 1) % sectors
+    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return vertices.reshape(-1, 3).astype(np.float32), faces.astype(np.uint32)
+
+
+def unit_cylinder(sectors: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """Radius 1, z from -1 to 1 (scale by radius, radius, half-length); caps with their own vertices."""
+    phi = np.linspace(0.0, 2 * np.pi, sectors, endpoint=False)
+    ring = np.stack([np.cos(phi), np.sin(phi), np.zeros(sectors)], -1)
+    bottom, top = ring + [0, 0, -1], ring + [0, 0, 1]
+    vertices = np.concatenate([bottom, top, bottom, top, [[0, 0, -1], [0, 0, 1]]])
+    j, k = np.arange(sectors), (np.arange(sectors) + 1) % sectors
+    n = sectors
+    side = np.concatenate([np.stack([j, k, n + k], -1), np.stack([j, n + k, n + j], -1)])
+    centre_bottom, centre_top = 4 * n, 4 * n + 1
+    caps = np.concatenate([np.stack([np.full(n, centre_bottom), 2 * n + k, 2 * n + j], -1),
+                           np.stack([np.full(n, centre_top), 3 * n + j, 3 * n + k], -1)])
+    return vertices.astype(np.float32), np.concatenate([side, caps]).astype(np.uint32)
+
+
+MESHES = {"box": unit_box(), "sphere": unit_sphere(), "cylinder": unit_cylinder()}
+
+# ----------------------------------------------------------------------------- quaternions
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of (..., 4) w, x, y, z quaternions."""
+    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
+    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
+    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], -1)
+
+
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, np.asarray(q, np.float64))
+    return mat.reshape(3, 3) @ v
+
+
+def yaw_quat(yaw: float) -> np.ndarray:
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+# ----------------------------------------------------------------------------- instances
+
+
+@dataclass
+class Instances:
+    """One primitive kind's instances: parent body, fixed pose in the body frame, scale, colour."""
+
+    body: np.ndarray  # (N,) body ids
+    pos: np.ndarray  # (N, 3)
+    quat: np.ndarray  # (N, 4)
+    scale: np.ndarray  # (N, 3)
+    rgb: np.ndarray  # (N, 3) uint8
+
+
+def shape_instances(shapes: tuple[Shape, ...], model: mujoco.MjModel) -> dict[str, Instances]:
+    rows: dict[str, list] = {kind: [] for kind in MESHES}
+    for shape in shapes:
+        if not shape.visual:
+            continue
+        body, pos, quat = model.body(shape.body).id, np.array(shape.pos), np.array(shape.quat)
+        rgb = np.round(np.array(shape.rgba[:3]) * 255).astype(np.uint8)
+        if shape.kind in ("box", "sphere"):
+            size = shape.size if shape.kind == "box" else shape.size * 3
+            rows[shape.kind].append((body, pos, quat, size, rgb))
+        elif shape.kind in ("cylinder", "capsule"):
+            radius, half = shape.size
+            rows["cylinder"].append((body, pos, quat, (radius, radius, half), rgb))
+            if shape.kind == "capsule":
+                axis = quat_rotate(quat, np.array([0.0, 0.0, half]))
+                for end in (pos + axis, pos - axis):
+                    rows["sphere"].append((body, end, quat, (radius,) * 3, rgb))
+        else:
+            raise ValueError(f"unknown shape kind {shape.kind!r}")
+    return {
+        kind: Instances(*(np.array([row[k] for row in items], dtype=dtype) for k, dtype in
+                          enumerate((np.int64, np.float64, np.float64, np.float32, np.uint8))))
+        for kind, items in rows.items() if items
+    }
+
+
+# ----------------------------------------------------------------------------- the view
+
+
+class RobotView:
+    """Draws the G1 (and its scene) into a viser server and poses it from RobotState."""
+
+    def __init__(self, server: viser.ViserServer, scene: str = "flat", name: str = "/g1"):
+        self.server = server
+        self.model = build_model("full", scene)
+        self.data = mujoco.MjData(self.model)
+        self._qpos = ModelIndex.of(self.model).qpos
+        self._feet = np.array([self.model.body(b).id for b in FOOT_BODIES])
+        self._pelvis = self.model.body("pelvis").id
+        self.instances = shape_instances(SHAPES, self.model)
+        self.handles = {
+            kind: server.scene.add_batched_meshes_simple(
+                f"{name}/{kind}", *MESHES[kind],
+                batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (len(inst.body), 1)),
+                batched_positions=np.zeros((len(inst.body), 3)),
+                batched_scales=inst.scale, batched_colors=inst.rgb, lod="off",
+                flat_shading=kind == "box", material="standard", cast_shadow=True, receive_shadow=True,
+            )
+            for kind, inst in self.instances.items()
+        }
+        self.updates = 0
+        self.rate = 0.0  # updates per second, measured over the last second
+        self._rate_window: list[float] = []
+        self._add_scene_objects()
+        mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key("default").id)
+        mujoco.mj_kinematics(self.model, self.data)
+        self._send()
+
+    def _add_scene_objects(self) -> None:
+        """Static drawing of every non-robot geom except the floor (table, shelf, boxes at their start poses)."""
+        model, data = self.model, self.data
+        mujoco.mj_kinematics(model, data)  # qpos0: free boxes at their initial positions
+        robot_root = self._pelvis
+        for geom in range(model.ngeom):
+            if model.body_rootid[model.geom_bodyid[geom]] == robot_root or model.geom_type[geom] != mujoco.mjtGeom.mjGEOM_BOX:
+                continue
+            quat = np.zeros(4)
+            mujoco.mju_mat2Quat(quat, data.geom_xmat[geom])
+            self.server.scene.add_box(
+                f"/scene/{model.geom(geom).name or geom}", color=tuple(int(c * 255) for c in model.geom_rgba[geom][:3]),
+                dimensions=tuple(2 * model.geom_size[geom]), wxyz=quat, position=data.geom_xpos[geom].copy(),
+            )
+
+    # ---- posing ----------------------------------------------------------------------------------
+
+    def set_state(self, state: RobotState) -> None:
+        """Forward kinematics of the state: base pose (simulator truth, or the pelvis IMU at the default height) + joints."""
+        qpos = self.data.qpos
+        qpos[0:3] = state.base_pos if state.base_pos is not None else (0.0, 0.0, DEFAULT_PELVIS_HEIGHT)
+        qpos[3:7] = state.base_quat if state.base_quat is not None else state.pelvis_quat
+        qpos[self._qpos] = state.q
+        mujoco.mj_kinematics(self.model, self.data)
+
+    def update(self, state: RobotState, extra=None) -> None:
+        """Pose the robot from ``state``; ``extra()`` runs inside the same atomic block (e.g. frames that follow the robot)."""
+        self.set_state(state)
+        with self.server.atomic():
+            self._send()
+            if extra is not None:
+                extra()
+        self.updates += 1
+        now = time.perf_counter()
+        self._rate_window.append(now)
+        while self._rate_window[0] < now - 1.0:
+            self._rate_window.pop(0)
+        self.rate = (len(self._rate_window) - 1) / max(now - self._rate_window[0], 1e-9) if len(self._rate_window) > 1 else 0.0
+
+    def _send(self) -> None:
+        xpos, xquat = self.data.xpos, self.data.xquat
+        for kind, inst in self.instances.items():
+            body_quat = xquat[inst.body]
+            world_quat = quat_mul(body_quat, inst.quat)
+            mats = self.data.xmat[inst.body].reshape(-1, 3, 3)
+            world_pos = xpos[inst.body] + np.einsum("nij,nj->ni", mats, inst.pos)
+            handle = self.handles[kind]
+            handle.batched_positions = world_pos.astype(np.float32)
+            handle.batched_wxyzs = world_quat.astype(np.float32)
+
+    # ---- frames for the operator -------------------------------------------------------------------
+
+    def pelvis_ground_frame(self) -> tuple[np.ndarray, float]:
+        """Ground point under the pelvis and the pelvis heading (yaw): the retargeter's robot frame."""
+        pos = self.data.xpos[self._pelvis].copy()
+        pos[2] = 0.0
+        return pos, float(yaw_of(self.data.xquat[self._pelvis]))
+
+    def feet_frame(self) -> tuple[np.ndarray, float]:
+        """Midpoint of the feet on the ground and their mean heading: moves with the steps, not the hips."""
+        pos = self.data.xpos[self._feet].mean(axis=0)
+        pos[2] = 0.0
+        forward = sum(self.data.xmat[f].reshape(3, 3)[:, 0] for f in self._feet)
+        return pos, float(np.arctan2(forward[1], forward[0]))
