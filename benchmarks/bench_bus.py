@@ -17,6 +17,7 @@ import json
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,7 +45,7 @@ class Case:
     label: str
     topic: str
     rate_hz: float
-    build: callable
+    build: Callable[[int], Message]
 
 
 CASES = (
@@ -73,7 +74,9 @@ def run_case(case: Case, shared_memory: bool, seconds: float) -> dict:
     endpoint = free_local_endpoint()
     warmup = int(WARMUP_S * case.rate_hz)
     argv = [sys.executable, __file__, "--receive", case.topic, "--endpoint", endpoint, "--skip", str(warmup)]
-    child = subprocess.Popen(argv + ["--shm"] * shared_memory, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    if shared_memory:
+        argv.append("--shm")
+    child = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         if child.stdout.readline().strip() != "ready":
             raise RuntimeError("receiver failed to start")

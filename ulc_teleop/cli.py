@@ -70,6 +70,24 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _cmd_record(args) -> int:
+    import os
+
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")  # before huggingface_hub is imported: local datasets only
+    from ulc_teleop.recording.recorder import run_record
+
+    return run_record(args)
+
+
+def _cmd_dataset_check(args) -> int:
+    import os
+
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    from ulc_teleop.recording.check import run
+
+    return run(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ulc-teleop", description="Teleoperate a Unitree G1 with the ULC controller and record LeRobot datasets.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -118,8 +136,20 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--export", action="store_true", help="export the policy into the package when done")
     train.set_defaults(func=_cmd_train)
 
+    from ulc_teleop.recording.check import add_arguments as add_check_arguments
+    from ulc_teleop.recording.recorder import add_record_arguments
+
+    record = sub.add_parser("record", help="record LeRobot episodes from the bus (foreground, until Ctrl-C)")
+    add_record_arguments(record)
+    record.set_defaults(func=_cmd_record)
+
+    dataset = sub.add_parser("dataset", help="inspect recorded LeRobot datasets")
+    dataset_sub = dataset.add_subparsers(dest="dataset_command", required=True)
+    check = dataset_sub.add_parser("check", help="load a dataset, decode its frames, report episodes and recording problems")
+    add_check_arguments(check)
+    check.set_defaults(func=_cmd_dataset_check)
+
     for name, text in (
-        ("record", "record LeRobot episodes from the bus"),
         ("replay", "replay a recorded episode"),
         ("task", "run a headless scripted task that records episodes"),
         ("real", "drive the real G1 over Unitree DDS"),

@@ -235,7 +235,7 @@ def test_commands_cross_between_processes(endpoint):
     seqs = [s for s, _ in received]
     assert seqs == sorted(set(seqs)), "in order, no duplicates"
     for s, values in received:
-        np.testing.assert_allclose(values, expected_values(s), rtol=0, atol=0)
+        np.testing.assert_array_equal(values, expected_values(s))
 
 
 def test_process_with_an_open_bus_still_exits():

@@ -23,6 +23,9 @@ from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, LEG_JOINTS, WAIST
 _WAIST_LOW, _WAIST_HIGH = G1_JOINTS.lower[WAIST_JOINTS], G1_JOINTS.upper[WAIST_JOINTS]
 
 
+ARM_SWING = 0.3
+
+
 class BaselineController(Controller):
     name = "baseline"
     policy_version = f"{PACKAGE_PIN}:{MODEL_RESOURCE}"
@@ -34,6 +37,9 @@ class BaselineController(Controller):
     command_range = {
         "vx": (-0.45, 0.55), "vy": (-0.45, 0.45), "wz": (-1.2, 1.2),
         "torso_yaw": (-0.8, 0.8), "torso_roll": (-0.1, 0.1), "torso_pitch": (0.0, 0.25),
+        # arms: ±ARM_SWING rad around the default pose; wider swings topple the
+        # legs' policy, which never saw its arms move.
+        **{name: (float(C.DEFAULT[C.index(name)] - ARM_SWING), float(C.DEFAULT[C.index(name)] + ARM_SWING)) for name in C.ARM_FIELDS},
     }
 
     def __init__(self):

@@ -140,8 +140,10 @@ class UlcController(Controller):
         options.inter_op_num_threads = 1
         self.session = ort.InferenceSession(str(self.path), options, providers=["CPUExecutionProvider"])
         self.policy_version = f"{self.path.stem}@{self.metadata.get('steps_trained', 0)}"
-        reached = self.metadata.get("command_ranges_reached", {})
-        self.command_range = {name: tuple(bounds) for name, bounds in reached.items()}
+        # Evaluated over the whole command space (the paper's protocol); the
+        # ranges the curriculum reached are in the metadata for reporting.
+        self.command_range = {}
+        self.ranges_reached = self.metadata.get("command_ranges_reached", {})
         self._history = np.zeros((HISTORY, FRAME_DIM), dtype=np.float32)
         self._last_action = np.zeros(NUM_ACTIONS)
         self._clock = GaitClock(1)

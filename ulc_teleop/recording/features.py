@@ -21,7 +21,7 @@ Per frame:
     the joint position targets the controller sent (names = joint names).
 ``timing.robot_time`` float64 (1)
     robot clock of the recorded state sample, seconds.
-``timing.image_time`` float64 (2)
+``timing.camera_time`` float64 (2)
     robot clock of the left/right camera frames recorded with it (a repeated
     value is a re-used, i.e. duplicated, camera frame).
 ``timing.command_latency`` float32 (1)
@@ -60,7 +60,7 @@ STATE = "observation.state"
 ACTION = "action"
 JOINT_TARGETS = "action.joint_targets"
 ROBOT_TIME = "timing.robot_time"
-IMAGE_TIME = "timing.image_time"
+CAMERA_TIME = "timing.camera_time"  # not "image": LeRobot treats any key containing "image" as an image
 COMMAND_LATENCY = "timing.command_latency"
 COMMAND_LATENCY_KNOWN = "timing.command_latency_known"
 
@@ -97,7 +97,7 @@ def dataset_features(image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE) -> dict[s
         ACTION: {"dtype": "float32", "shape": (ACTION_DIM,), "names": list(ACTION_NAMES)},
         JOINT_TARGETS: {"dtype": "float32", "shape": (len(JOINT_NAMES),), "names": list(JOINT_NAMES)},
         ROBOT_TIME: {"dtype": "float64", "shape": (1,), "names": None},
-        IMAGE_TIME: {"dtype": "float64", "shape": (len(CAMERAS),), "names": list(CAMERAS)},
+        CAMERA_TIME: {"dtype": "float64", "shape": (len(CAMERAS),), "names": list(CAMERAS)},
         COMMAND_LATENCY: {"dtype": "float32", "shape": (1,), "names": None},
         COMMAND_LATENCY_KNOWN: {"dtype": "int64", "shape": (1,), "names": None},
     })

@@ -60,6 +60,7 @@ import logging
 import math
 import os
 import shutil
+import sys
 import threading
 import time
 from collections import deque
@@ -273,12 +274,17 @@ def read_sidecar(root: Path) -> dict:
 # ---- the recorder -------------------------------------------------------------------------------------
 
 
-def _quiet_libav() -> None:
-    """libx264/svt-av1 log every stream at info level through FFmpeg's default callback."""
+def _quiet_libraries() -> None:
+    """libx264/svt-av1 log every stream at info level; datasets draws progress bars (LeRobot re-enables them)."""
+    os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1: errors only
+    with contextlib.suppress(Exception):
+        import datasets
+
+        datasets.disable_progress_bars()
     with contextlib.suppress(Exception):
         import av
 
-        av.logging.set_level(av.logging.ERROR)
+        av.logging.set_libav_level(av.logging.ERROR)  # FFmpeg's own callback, which LeRobot restores per episode
 
 
 class Recorder:
@@ -327,7 +333,8 @@ class Recorder:
         self._dataset = None
         self._episode: dict | None = None
         self._last_saved: int | None = None
-        _quiet_libav()
+        self.last_save_s = 0.0
+        _quiet_libraries()
         if vcodec == "auto":
             raise ValueError("vcodec='auto' may select a GPU encoder that fails without a GPU; name the encoder (libsvtav1, h264, ...)")
 
@@ -446,7 +453,7 @@ class Recorder:
             F.ACTION: action,
             F.JOINT_TARGETS: targets,
             F.ROBOT_TIME: np.array([state.time], np.float64),
-            F.IMAGE_TIME: np.asarray(image_times, np.float64).reshape(len(F.CAMERAS)),
+            F.CAMERA_TIME: np.asarray(image_times, np.float64).reshape(len(F.CAMERAS)),
             F.COMMAND_LATENCY: latency,
             F.COMMAND_LATENCY_KNOWN: known,
             "task": self._episode["task"],
@@ -489,6 +496,7 @@ class Recorder:
             raise ValueError("the episode has no frames; nothing was saved")
         index = self._dataset.meta.total_episodes
         started = time.perf_counter()
+        _quiet_libraries()
         try:
             dropped = self._encoder_drops()
             self._dataset.save_episode()
@@ -502,7 +510,8 @@ class Recorder:
                 "robot_time": episode["robot_time"], "controller": episode["controller"], "started": episode["started"],
                 "saved": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             }
-            self._sidecar["controller"] = episode["controller"]
+            if episode["controller"]:
+                self._sidecar["controller"] = episode["controller"]
             self._write_sidecar()
             commit(self.root)
         except BaseException as error:  # noqa: BLE001 -- Ctrl-C mid-save must roll back as well
@@ -850,3 +859,70 @@ class BusRecorder:
             # the next slot after t: skipped slots (a state gap) stay visible as a gap in robot time
             self._k = max(self._k + 1, math.floor((t - self._t0) * fps + 1e-6) + 1)
         self._next_t = self._t0 + self._k / fps
+
+
+# ---- ulc-teleop record ---------------------------------------------------------------------------------------
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"320x240"`` -> (320, 240)."""
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"image size must look like 320x240, got {text!r}") from None
+    return width, height
+
+
+def run_record(args) -> int:
+    """``ulc-teleop record``: record from the bus in the foreground until Ctrl-C (or SIGTERM)."""
+    import signal
+
+    from ulc_teleop.transport.bus import Bus
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    root = Path(args.dataset_root) if args.dataset_root else default_root(args.repo_id)
+    try:
+        recorder = Recorder(root, args.repo_id, fps=args.fps, vcodec=args.vcodec,
+                            image_size=parse_size(args.image_size) if args.image_size else None,
+                            min_free_bytes=int(args.min_free_mb * 1024**2))
+    except (ValueError, RecordingError) as error:
+        print(f"ulc-teleop record: {error}", file=sys.stderr)
+        return 1
+
+    def terminate(_signum, _frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    bus = Bus(connect=args.connect, listen=args.listen, robot=args.robot)
+    bus_recorder = BusRecorder(bus, recorder, default_task=args.task).start()
+    log.info("recording into %s (%d episodes so far, %d fps, %dx%d, %s); episode control on %s; Ctrl-C to quit",
+             root, recorder.num_episodes, recorder.fps, *recorder.image_size, recorder.vcodec, bus.key("episode"))
+    try:
+        while bus_recorder.is_alive():
+            bus_recorder.join(0.5)
+    except KeyboardInterrupt:
+        log.info("stopping")
+    finally:
+        bus_recorder.stop()
+        recorder.close()
+        bus.close()
+        signal.signal(signal.SIGTERM, previous)
+    if bus_recorder.error is not None:
+        print(f"ulc-teleop record: {bus_recorder.error}", file=sys.stderr)
+        return 1
+    log.info("%s holds %d episodes (%d saved now)", root, recorder.num_episodes, len(bus_recorder.saved))
+    return 0
+
+
+def add_record_arguments(parser) -> None:
+    parser.add_argument("--dataset-root", metavar="DIR", help="the dataset directory (default datasets/<repo-id>); appended to if it exists")
+    parser.add_argument("--repo-id", default=DEFAULT_REPO_ID, help="LeRobot repo id (a name only: nothing is pushed)")
+    parser.add_argument("--fps", type=int, help="dataset fps (default 30, or the existing dataset's)")
+    parser.add_argument("--image-size", metavar="WxH", help="stored camera size (default 320x240, or the existing dataset's)")
+    parser.add_argument("--vcodec", help=f"video encoder (default {DEFAULT_VCODEC}, or the existing dataset's); e.g. libsvtav1, h264")
+    parser.add_argument("--task", default=DEFAULT_TASK, help="task text for episodes started without one")
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447")
+    parser.add_argument("--listen", action="append", metavar="ENDPOINT", help="zenoh endpoint to listen on (default loopback)")
+    parser.add_argument("--robot", default="g1", help="robot name in the bus keys")
+    parser.add_argument("--min-free-mb", type=float, default=DEFAULT_MIN_FREE_BYTES / 1024**2,
+                        help="stop recording below this much free disk space")

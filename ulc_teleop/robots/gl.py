@@ -2,7 +2,9 @@
 
 EGL (hardware where a GPU exists, Mesa's llvmpipe otherwise) is the fastest
 offscreen path; OSMesa is the fallback when no EGL library is installed.  An
-explicit ``MUJOCO_GL`` from the user always wins.
+explicit ``MUJOCO_GL`` from the user always wins.  mujoco fixes its GL backend
+when it is first imported, so ``import ulc_teleop`` must come before
+``import mujoco`` in scripts that render (the package's own modules do).
 """
 
 from __future__ import annotations

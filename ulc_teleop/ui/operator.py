@@ -164,9 +164,15 @@ class Operator:
     second to load); ``None`` disables the hands.
     """
 
-    def __init__(self, bus: Bus, retargeter_factory: Callable[[], object] | None = None, scheme: WalkScheme = WalkScheme()):
+    def __init__(self, bus: Bus, retargeter_factory: Callable[[], object] | None = None, scheme: WalkScheme = WalkScheme(),
+                 command_range: dict[str, tuple[float, float]] | None = None):
         self.bus = bus
         self.walk = Walk(scheme)
+        # Every target is kept inside the controller's operational range (where it tracks without falling).
+        self.lower, self.upper = np.array(C.LOWER), np.array(C.UPPER)
+        for name, (lo, hi) in (command_range or {}).items():
+            i = C.index(name)
+            self.lower[i], self.upper[i] = max(lo, C.LOWER[i]), min(hi, C.UPPER[i])
         self.manual = Posture(float(C.DEFAULT[C.HEIGHT]), (0.0, 0.0, 0.0))
         self.limiter = RateLimiter(dt=1.0 / CONTROL_HZ)
         self.latency = Latency()
@@ -330,7 +336,7 @@ class Operator:
                 self.retarget_result = result
                 self.hand_solution = self.retargeter.palm_poses()
                 self.latency.record("retarget_solve", result.solve_seconds)
-            values = np.clip(self.limiter.step(np.clip(target, C.LOWER, C.UPPER)), C.LOWER, C.UPPER)
+            values = np.clip(self.limiter.step(np.clip(target, self.lower, self.upper)), C.LOWER, C.UPPER)
             self.seq += 1
             stamp = time.time()
             message = M.Command(values=values, seq=self.seq, stamp=stamp, operator_stamp=now if event is None else event)
@@ -350,8 +356,11 @@ class Operator:
         if key not in self._sent:
             self._sent[key] = (stamp, event)
             self._sent_order.append(key)
-        while self._sent_order and (len(self._sent_order) > 500 or self._sent[self._sent_order[0]][0] < stamp - 2.0):
-            self._sent.pop(self._sent_order.popleft(), None)
+        while self._sent_order:
+            oldest = self._sent.get(self._sent_order[0])
+            if oldest is not None and len(self._sent_order) <= 500 and oldest[0] >= stamp - 2.0:
+                break
+            self._sent.pop(self._sent_order.popleft(), None)  # expired, or already matched by a state
 
     def _on_state(self, state: M.RobotState) -> None:
         self.state = state

@@ -1,0 +1,215 @@
+"""The console end to end, with a Python client speaking viser's browser protocol.
+
+A real :class:`~ulc_teleop.ui.console.SimConsole` (loopback bus, robot node at
+real time, viser server on a free port) and a websocket client that sends what
+the browser sends -- msgpack dicts ``{"type": <message class>, ...fields}`` over
+a ``viser-v<version>`` subprotocol -- and decodes what the server broadcasts
+(zstd-compressed msgpack batches, ``viser.infra._infra._message_producer``).
+The client drags a wrist gizmo, walks with keys, hold buttons and Space, hits
+the e-stop and re-arms; the test checks the ``cmd`` stream on the bus and what
+the simulated robot did.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections import deque
+
+import msgspec
+import numpy as np
+import pytest
+import viser
+import zstandard
+from websockets.sync.client import connect
+
+from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.frames import yaw_of
+from ulc_teleop.controller.safety import Mode
+from ulc_teleop.ui.console import SimConsole
+
+pytestmark = pytest.mark.timeout(60)
+
+VX = C.index("vx")
+LEFT_ARM = slice(C.ARMS.start, C.ARMS.start + 7)
+RIGHT_ARM = slice(C.ARMS.start + 7, C.DIM)
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def wait_until(condition, timeout: float, poll: float = 0.02):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(poll)
+    return condition()
+
+
+class ViserClient:
+    """The browser's side of the viser websocket, enough to click, hold, press hotkeys and drag gizmos."""
+
+    def __init__(self, url: str):
+        self.ws = connect(url.replace("http://", "ws://"), subprotocols=[f"viser-v{viser.__version__}"], max_size=None)
+        self.messages: list[dict] = []
+        self._lock = threading.Lock()
+        self._zstd = zstandard.ZstdDecompressor()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        # A browser reports its camera first; viser counts the client as connected (callbacks fire) from then on.
+        self.send(type="ViewerCameraMessage", wxyz=[1.0, 0.0, 0.0, 0.0], position=[2.0, -2.0, 1.5], fov=1.0, near=0.01,
+                  far=100.0, image_height=800, image_width=1280, look_at=[0.0, 0.0, 0.7], up_direction=[0.0, 0.0, 1.0])
+
+    def _read(self) -> None:
+        try:
+            for raw in self.ws:
+                inner_size, packed_size = int.from_bytes(raw[0:8], "little"), int.from_bytes(raw[8:16], "little")
+                batch = msgspec.msgpack.decode(self._zstd.decompress(raw[16:16 + packed_size], max_output_size=inner_size))
+                with self._lock:
+                    self.messages.extend(batch["messages"])
+        except Exception:  # noqa: BLE001 -- closed
+            pass
+
+    def find(self, predicate, timeout: float = 10.0) -> dict:
+        def search():
+            with self._lock:
+                return next((m for m in reversed(self.messages) if predicate(m)), None)
+
+        message = wait_until(search, timeout)
+        assert message is not None, "expected message never arrived"
+        return message
+
+    def gui(self, label: str) -> str:
+        """uuid of the GUI element whose label starts with ``label``."""
+        return self.find(lambda m: m["type"].startswith("Gui") and str((m.get("props") or {}).get("label", "")).startswith(label))["uuid"]
+
+    def command(self, label: str) -> str:
+        return self.find(lambda m: m["type"] == "RegisterCommandMessage" and m["props"]["label"] == label)["uuid"]
+
+    def send(self, **message) -> None:
+        self.ws.send(msgspec.msgpack.encode(message))
+
+    def click(self, uuid: str) -> None:
+        self.send(type="GuiUpdateMessage", uuid=uuid, updates={"value": True})
+
+    def choose(self, uuid: str, option: str) -> None:
+        self.send(type="GuiUpdateMessage", uuid=uuid, updates={"value": option})
+
+    def hotkey(self, label: str) -> None:
+        self.send(type="CommandTriggerMessage", uuid=self.command(label))
+
+    def hold(self, uuid: str, seconds: float, hz: float = 20.0) -> None:
+        """Press and hold a button: the browser repeats GuiButtonHoldMessage at the registered rate."""
+        for _ in range(int(seconds * hz)):
+            self.send(type="GuiButtonHoldMessage", uuid=uuid, frequency=hz)
+            time.sleep(1.0 / hz)
+
+    def drag(self, name: str, wxyz, positions, period: float = 0.04) -> None:
+        self.send(type="TransformControlsDragStartMessage", name=name, owner="")
+        for position in positions:
+            self.send(type="TransformControlsUpdateMessage", name=name, wxyz=list(map(float, wxyz)),
+                      position=list(map(float, position)), owner="")
+            time.sleep(period)
+        self.send(type="TransformControlsDragEndMessage", name=name, owner="")
+
+    def close(self) -> None:
+        self.ws.close()
+
+
+@pytest.fixture
+def sim():
+    with SimConsole(port=free_port(), controller="baseline", scene="flat") as session:
+        yield session
+
+
+@pytest.fixture
+def client(sim):
+    browser = ViserClient(sim.console.url)
+    yield browser
+    browser.close()
+
+
+def test_console_drives_robot_over_websocket(sim, client):
+    commands: deque = deque(maxlen=500)
+    safety: list = []
+    sim.bus.subscribe("cmd", commands.append)
+    sim.bus.subscribe("safety", safety.append)
+    latest = lambda: commands[-1].values  # noqa: E731
+    assert wait_until(lambda: len(commands) > 5 and sim.console.operator.state is not None, 10.0), "no command stream"
+    assert wait_until(lambda: sim.console.operator.retargeter is not None, 15.0), sim.console.operator.retargeter_error
+
+    # ---- hands: engage (gizmos jump to the palms), drag the left one up and forward ----------------
+    hands = client.gui("Engage hands")
+    client.click(hands)
+    name = "/robot_frame/left_palm"
+    start = np.array(client.find(lambda m: m["type"] == "SetPositionMessage" and m["name"] == name)["position"])
+    wxyz = client.find(lambda m: m["type"] == "SetOrientationMessage" and m["name"] == name)["wxyz"]
+    assert wait_until(lambda: sim.console.operator.hands_engaged, 5.0)
+    time.sleep(0.3)
+    before = latest().copy()
+    wrist = sim.robot.model.body("left_wrist_yaw_link").id
+    wrist_before = sim.robot.data.xpos[wrist].copy()
+    goal = start + np.array([0.12, 0.0, 0.20])
+    client.drag(name, wxyz, np.linspace(start, goal, 15))
+    time.sleep(1.5)
+    after = latest().copy()
+    result = sim.console.operator.retarget_result
+    assert result.position_error.max() < 0.03, f"IK palm errors {result.position_error} m"  # right palm held too
+    left_change = np.linalg.norm(after[LEFT_ARM] - before[LEFT_ARM])
+    assert left_change > 0.3, "left arm command did not follow the gizmo"
+    assert after[C.index("left_shoulder_pitch_joint")] < before[C.index("left_shoulder_pitch_joint")] - 0.2  # raised forward
+    # whole-body IK: the right arm only compensates the torso's motion to keep its palm where it was
+    assert np.linalg.norm(after[RIGHT_ARM] - before[RIGHT_ARM]) < 0.5 * left_change
+    wrist_after = sim.robot.data.xpos[wrist].copy()
+    assert wrist_after[2] - wrist_before[2] > 0.1, f"simulated wrist rose only {wrist_after[2] - wrist_before[2]:.3f} m"
+    client.click(hands)  # release
+    assert wait_until(lambda: not sim.console.operator.hands_engaged, 5.0)
+
+    # ---- keys: three presses of W step vx to 0.3, then it decays to 0 without presses --------------
+    for _ in range(3):
+        client.hotkey("walk forward")
+        time.sleep(0.03)
+    assert wait_until(lambda: latest()[VX] >= 0.299, 2.0), f"vx {latest()[VX]}"
+    peak = time.monotonic()
+    assert wait_until(lambda: latest()[VX] == 0.0, 3.0), f"vx did not decay: {latest()[VX]}"
+    assert time.monotonic() - peak > 0.5, "decayed before the key grace period"
+
+    # ---- hold button: Forward walks the robot --------------------------------------------------------
+    base0, yaw0 = sim.robot.sim.base_position(), float(yaw_of(sim.robot.sim.base_quaternion()))
+    client.hold(client.gui("Forward"), seconds=3.0)
+    assert abs(latest()[VX] - 0.4) < 1e-9
+    moved = sim.robot.sim.base_position() - base0
+    forward = moved[0] * np.cos(yaw0) + moved[1] * np.sin(yaw0)
+    assert forward > 0.4, f"robot walked only {forward:.2f} m forward"
+    assert wait_until(lambda: latest()[VX] == 0.0, 1.5), "vx did not drop after releasing the hold button"
+
+    # ---- Space stops at once --------------------------------------------------------------------------
+    for _ in range(5):
+        client.hotkey("walk forward")
+    assert wait_until(lambda: latest()[VX] >= 0.2, 2.0)
+    client.hotkey("stop walking")
+    t0 = time.monotonic()
+    assert wait_until(lambda: latest()[VX] == 0.0, 1.0)
+    assert time.monotonic() - t0 < 0.8
+
+    # ---- e-stop: safety event on the bus, robot damps, the panel says so; re-arm ----------------------
+    height0 = sim.robot.sim.base_position()[2]
+    client.click(client.gui("EMERGENCY STOP"))
+    event = wait_until(lambda: next((e for e in safety if e.kind == "estop"), None), 3.0)
+    assert event is not None and event.mode == "damp"
+    assert sim.node.loop.safety.mode is Mode.DAMP
+    assert wait_until(lambda: height0 - sim.robot.sim.base_position()[2] > 0.05, 3.0), "robot did not sink when damped"
+    client.find(lambda m: m["type"] == "GuiUpdateMessage" and "DAMP" in str(m["updates"].get("_markdown", "")), timeout=3.0)
+    client.choose(client.gui("robot"), "Re-arm")
+    assert wait_until(lambda: any(e.kind == "rearm" for e in safety), 3.0)
+    assert sim.node.loop.safety.mode is Mode.RUN
+
+    # the stream kept flowing at ~50 Hz with increasing sequence numbers
+    seqs = [c.seq for c in commands]
+    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)

@@ -1,0 +1,421 @@
+"""The browser console: a viser app that teleoperates the G1 over the bus.
+
+Inputs go to the :class:`~ulc_teleop.ui.operator.Operator` (the single home of
+operator state, streaming ``cmd`` at 50 Hz); the robot comes back as ``state``,
+``camera/left``, ``safety`` and ``controller`` messages.  The 3D view is the
+G1 drawn from its primitive shapes (:mod:`ulc_teleop.ui.robot_view`), the scene
+objects, two wrist gizmos (palm targets, retargeted to arms/torso/height while
+engaged) and translucent ghosts where the IK puts the palms (the commanded
+hands).  A left panel shows the head camera and the robot's status; the main
+panel holds the controls.
+
+Keyboard (viser hotkeys fire on key-down; see :mod:`ulc_teleop.ui.operator`):
+W/S forward/back, A/D strafe left/right, Q/E turn left/right -- each press steps
+the speed, holding a key ramps it, it decays to zero about a second after the
+last press; Space stops; Esc is the e-stop; 1-4 are the presets.
+
+:class:`SimConsole` runs everything in one process (loopback bus, robot node
+thread at real time, viser server); ``ulc-teleop sim`` starts it.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+
+import numpy as np
+import viser
+
+from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.frames import quat_to_matrix, torso_yaw_roll_pitch, world_to_heading
+from ulc_teleop.transport import messages as M
+from ulc_teleop.transport.bus import Bus
+from ulc_teleop.ui.operator import PRESETS, WALK_KEYS, Operator
+from ulc_teleop.ui.robot_view import RobotView, yaw_quat
+
+VIEW_HZ = 40.0
+PANEL_HZ = 4.0
+SIDES = ("left", "right")
+KEY_HELP = {"W": "walk forward", "S": "walk back", "A": "strafe left", "D": "strafe right", "Q": "turn left", "E": "turn right"}
+GHOST_RGB = (60, 200, 120)
+
+
+def _pose_matrix(position, wxyz) -> np.ndarray:
+    pose = np.eye(4)
+    pose[:3, :3] = quat_to_matrix(np.asarray(wxyz, dtype=np.float64))
+    pose[:3, 3] = position
+    return pose
+
+
+def _matrix_wxyz(pose: np.ndarray) -> np.ndarray:
+    return viser.transforms.SO3.from_matrix(pose[:3, :3]).wxyz
+
+
+def _planar(pos: np.ndarray, yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, pos[0]], [s, c, pos[1]], [0.0, 0.0, 1.0]])
+
+
+def has_subscribers(bus: Bus, topic: str) -> bool | None:
+    """Whether anything subscribes to ``topic`` (zenoh matching status); None when unknown."""
+    try:
+        # Bus has no public matching query; its publisher is the zenoh object that knows.
+        return bool(bus._publisher(topic).matching_status.matching)
+    except Exception:  # noqa: BLE001
+        return None
+
+
+class Telemetry:
+    """What the robot reports, kept for display: status, safety trips, camera, smoothed measured velocity."""
+
+    def __init__(self, bus: Bus):
+        self.controller = bus.latest("controller")
+        self.camera = bus.latest("camera/left")
+        self.trips: deque[M.SafetyEvent] = deque(maxlen=8)
+        self.mode = "?"
+        self.velocity = np.zeros(3)  # vx, vy (heading frame), wz; low-passed
+        self._subs = [bus.subscribe("safety", self._on_safety), bus.subscribe("state", self._on_state)]
+
+    def _on_safety(self, event: M.SafetyEvent) -> None:
+        self.trips.appendleft(event)
+        self.mode = event.mode
+
+    def _on_state(self, state: M.RobotState) -> None:
+        if state.base_lin_vel is None:
+            return
+        vxy = world_to_heading(state.base_lin_vel, state.pelvis_quat)[:2]
+        wz = (quat_to_matrix(state.pelvis_quat) @ state.pelvis_gyro)[2]
+        self.velocity += 0.1 * (np.array([vxy[0], vxy[1], wz]) - self.velocity)
+
+    def close(self) -> None:
+        for sub in (*self._subs, self.controller, self.camera):
+            sub.undeclare()
+
+
+class Console:
+    """The viser app: widgets -> :class:`Operator`; robot state -> 3D view and panels."""
+
+    def __init__(self, bus: Bus, *, host: str = "127.0.0.1", port: int = 8080, scene: str = "flat",
+                 command_range: dict[str, tuple[float, float]] | None = None, operator: Operator | None = None,
+                 view_hz: float = VIEW_HZ):
+        from ulc_teleop.retarget import Retargeter
+
+        self.bus = bus
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.operator = operator or Operator(bus, retargeter_factory=Retargeter, command_range=command_range)
+        self.telemetry = Telemetry(bus)
+        self.view = RobotView(self.server, scene=scene)
+        self.view_hz = view_hz
+        self.camera_rate = 0.0
+        self._ranges = {f: (float(C.LOWER[C.index(f)]), float(C.UPPER[C.index(f)])) for f in C.BASE_FIELDS}
+        self._ranges.update(command_range or {})
+        self._anchor_offset = np.eye(3)  # robot frame relative to the feet, fixed at engage
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._build_scene()
+        self._build_gui()
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.server.get_host()}:{self.server.get_port()}"
+
+    # ---- scene ------------------------------------------------------------------------------------
+
+    def _build_scene(self) -> None:
+        scene = self.server.scene
+        self.server.initial_camera.position = (1.75, -1.9, 1.35)
+        self.server.initial_camera.look_at = (0.3, 0.0, 0.6)
+        scene.add_grid("/ground", width=12, height=12, cell_size=0.25, section_size=1.0, plane_color=(232, 234, 238), plane_opacity=1.0)
+        # Palm targets and ghosts live in the robot frame (ground under the pelvis, x forward): the retargeter's frame.
+        self.robot_frame = scene.add_frame("/robot_frame", show_axes=False)
+        self.gizmos = {side: scene.add_transform_controls(f"/robot_frame/{side}_palm", scale=0.18, line_width=2.0,
+                                                         depth_test=False, visible=False) for side in SIDES}
+        self.ghosts = {side: scene.add_icosphere(f"/robot_frame/{side}_ghost", radius=0.035, color=GHOST_RGB,
+                                                 opacity=0.55, visible=False) for side in SIDES}
+        for side, gizmo in self.gizmos.items():
+            gizmo.on_update(lambda event, side=side: self._on_gizmo(side, event))
+
+    def _on_gizmo(self, side: str, event) -> None:
+        gizmo = self.gizmos[side]
+        self.operator.set_hand_target(side, _pose_matrix(gizmo.position, gizmo.wxyz))
+
+    def _follow_robot(self) -> None:
+        """Inside the view's atomic block: move the robot frame (and ghosts) with the robot."""
+        pos, yaw = self.view.pelvis_ground_frame()
+        if self.operator.hands_engaged:
+            feet = _planar(*self.view.feet_frame()) @ self._anchor_offset
+            pos, yaw = np.array([feet[0, 2], feet[1, 2], 0.0]), float(np.arctan2(feet[1, 0], feet[0, 0]))
+        self.robot_frame.position = pos
+        self.robot_frame.wxyz = yaw_quat(yaw)
+        solution = self.operator.hand_solution
+        if self.operator.hands_engaged and solution is not None:
+            for side, pose in zip(SIDES, solution):
+                self.ghosts[side].position = pose[:3, 3]
+
+    # ---- GUI --------------------------------------------------------------------------------------
+
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        gui.configure_theme(control_width="medium", show_logo=False, show_share_button=False, brand_color=(40, 90, 160))
+        gui.main_panel.dock_right()
+        gui.set_panel_label("ULC teleop")
+        op = self.operator
+
+        # Left panel: what the robot reports.
+        robot = gui.add_panel()
+        robot.dock_left()
+        robot.set_width(330)
+        with robot.add_tab("Robot", icon=viser.Icon.ROBOT):
+            self.camera_image = gui.add_image(np.zeros((240, 320, 3), np.uint8), label="head camera (left eye)", format="jpeg",
+                                              jpeg_quality=80)
+            self.status_md = gui.add_markdown("")
+            self.telemetry_md = gui.add_markdown("")
+            self.latency_md = gui.add_markdown("")
+            self.safety_md = gui.add_markdown("")
+
+        # Main panel: the controls.
+        estop = gui.add_button("EMERGENCY STOP  (Esc)", color="red", icon=viser.Icon.HAND_STOP)
+        estop.on_click(lambda _: op.request("estop"))
+        actions = gui.add_button_group("robot", ("Re-arm", "Reset pose"))
+        actions.on_click(self._once(actions, {"Re-arm": lambda: op.request("rearm"), "Reset pose": self._reset}))
+
+        with gui.add_folder("Walk"):
+            gui.add_markdown("Keys: **W/S** fwd/back, **A/D** strafe, **Q/E** turn (each press steps; "
+                             "hold to ramp; decays in ~1 s), **Space** stop. Or hold:")
+            for button, label, icon in (("forward", "Forward", viser.Icon.ARROW_UP), ("back", "Back", viser.Icon.ARROW_DOWN),
+                                        ("left", "Turn left", viser.Icon.ROTATE),
+                                        ("right", "Turn right", viser.Icon.ROTATE_CLOCKWISE)):
+                gui.add_button(label, icon=icon).on_hold(lambda _, b=button: op.hold(b), callback_hz=20.0)
+            gui.add_button("Stop", icon=viser.Icon.PLAYER_STOP).on_click(lambda _: op.stop_walking())
+
+        with gui.add_folder("Posture"):
+            self.sliders = {
+                name: gui.add_slider(label, min=self._ranges[name][0], max=self._ranges[name][1], step=0.01,
+                                     initial_value=float(C.DEFAULT[C.index(name)]))
+                for name, label in (("height", "height (m)"), ("torso_yaw", "torso yaw"), ("torso_roll", "torso roll"),
+                                    ("torso_pitch", "torso pitch"))
+            }
+            for slider in self.sliders.values():
+                slider.on_update(self._on_slider)
+            presets = gui.add_button_group("presets (1-4)", tuple(PRESETS))
+            presets.on_click(self._once(presets, {name: (lambda n=name: self._preset(n)) for name in PRESETS}))
+
+        with gui.add_folder("Hands"):
+            self.hands_button = gui.add_button("Engage hands", icon=viser.Icon.HAND_GRAB)
+            self.hands_button.on_click(lambda _: self._toggle_hands())
+            self.hands_md = gui.add_markdown("Drag the wrist gizmos; the ghosts show the commanded palms.")
+
+        with gui.add_folder("Recording"):
+            self.task_text = gui.add_text("task", initial_value="")
+            episode = gui.add_button_group("episode", ("start", "stop", "discard"))
+            episode.on_click(self._once(episode, {a: (lambda a=a: op.episode(a, self.task_text.value)) for a in ("start", "stop", "discard")}))
+            label = gui.add_button_group("label", ("success", "failure"))
+            label.on_click(self._once(label, {a: (lambda a=a: op.episode(f"mark_{a}")) for a in ("success", "failure")}))
+            self.recording_md = gui.add_markdown("")
+
+        for key in WALK_KEYS:
+            gui.add_command(KEY_HELP[key], hotkey=key).on_trigger(lambda _, k=key: op.press(k))
+        gui.add_command("stop walking", hotkey="space").on_trigger(lambda _: op.stop_walking())
+        gui.add_command("e-stop", hotkey="escape").on_trigger(lambda _: op.request("estop"))
+        for number, name in enumerate(PRESETS, start=1):
+            gui.add_command(f"preset: {name}", hotkey=str(number)).on_trigger(lambda _, n=name: self._preset(n))
+
+    @staticmethod
+    def _once(group, actions: dict):
+        """A button group used as a row of buttons: run the clicked option's action, then clear it so it can repeat."""
+
+        def on_update(event) -> None:
+            if event.client_id is None or group.value not in actions:
+                return
+            choice = group.value
+            group.value = ""
+            actions[choice]()
+
+        return on_update
+
+    def _on_slider(self, event) -> None:
+        if event.client_id is None:  # our own write-back
+            return
+        values = {name: slider.value for name, slider in self.sliders.items()}
+        self.operator.set_posture(values["height"], (values["torso_yaw"], values["torso_roll"], values["torso_pitch"]))
+
+    def _show_posture(self, posture) -> None:
+        for name, value in zip(("height", "torso_yaw", "torso_roll", "torso_pitch"), (posture.height, *posture.torso)):
+            lo, hi = self._ranges[name]
+            self.sliders[name].value = float(np.clip(round(value, 2), lo, hi))
+
+    def _preset(self, name: str) -> None:
+        self._set_hands_ui(False)
+        self._show_posture(self.operator.apply_preset(name))
+
+    def _reset(self) -> None:
+        self._set_hands_ui(False)
+        self.operator.request("reset")
+        self._show_posture(PRESETS["home"])
+
+    def _toggle_hands(self) -> None:
+        if self.operator.hands_engaged:
+            self._set_hands_ui(False)
+            self._show_posture(self.operator.release_hands())
+            return
+        palms = self.operator.engage_hands()
+        if palms is None:
+            self.hands_md.content = f"Hands unavailable: {self.operator.retargeter_error or 'no robot state yet'}"
+            return
+        # Freeze the robot frame relative to the feet (the IK plants them), so hip sway does not move the targets.
+        self._anchor_offset = np.linalg.inv(_planar(*self.view.feet_frame())) @ _planar(*self.view.pelvis_ground_frame())
+        with self.server.atomic():
+            for side, pose in zip(SIDES, palms):
+                self.gizmos[side].position = pose[:3, 3]
+                self.gizmos[side].wxyz = _matrix_wxyz(pose)
+                self.ghosts[side].position = pose[:3, 3]
+            self._set_hands_ui(True)
+
+    def _set_hands_ui(self, engaged: bool) -> None:
+        for side in SIDES:
+            self.gizmos[side].visible = engaged
+            self.ghosts[side].visible = engaged
+        for slider in self.sliders.values():
+            slider.disabled = engaged
+        self.hands_button.label = "Release hands" if engaged else "Engage hands"
+        self.hands_button.icon = viser.Icon.HAND_OFF if engaged else viser.Icon.HAND_GRAB
+        if not engaged:
+            self.operator.release_hands()
+
+    # ---- panels -----------------------------------------------------------------------------------
+
+    def _refresh_panels(self) -> None:
+        op, tel, state = self.operator, self.telemetry, self.operator.state
+        status = tel.controller.message
+        mode = tel.mode if status is None or (tel.trips and tel.trips[0].stamp > status.stamp) else status.mode
+        self.status_md.content = (
+            f"**controller** `{status.name if status else '-'}` · **mode** `{mode.upper() if mode else '-'}`  \n"
+            f"**policy** {status.policy_version if status else '-'}  \n"
+            f"3D view {self.view.rate:.0f} Hz · camera {self.camera_rate:.0f} fps · cmd #{op.seq}"
+        )
+        if state is not None and state.command is not None:
+            cmd = state.command
+            measured_torso = torso_yaw_roll_pitch(state.pelvis_quat, state.torso_quat)
+            height = state.base_pos[2] if state.base_pos is not None else float("nan")
+            rows = [("height m", cmd[C.HEIGHT], height), *((f"torso {n}", cmd[C.TORSO][i], measured_torso[i])
+                                                          for i, n in enumerate(("yaw", "roll", "pitch"))),
+                    *((name, cmd[i], tel.velocity[i]) for i, name in enumerate(("vx m/s", "vy m/s", "wz rad/s")))]
+            self.telemetry_md.content = "| | command | measured |\n|:--|--:|--:|\n" + "\n".join(
+                f"| {name} | {c:+.2f} | {m:+.2f} |" for name, c, m in rows)
+        lat = op.latency
+        ms = lambda s: "–" if np.isnan(s) else f"{s * 1e3:.1f}"  # noqa: E731
+        stages = (("input → retarget done", lat.input_to_retarget), ("retarget solve (IK)", lat.retarget_solve),
+                  ("retarget → command", lat.retarget_to_command), ("input → command", lat.input_to_command),
+                  ("command → robot state", lat.command_to_state), ("**input → robot state**", lat.total))
+        self.latency_md.content = "| latency | ms |\n|:--|--:|\n" + "\n".join(f"| {name} | {ms(s)} |" for name, s in stages)
+        trips = [f"- `{time.strftime('%H:%M:%S', time.localtime(e.stamp))}` **{e.kind}** → {e.mode}" + (f": {e.detail}" if e.detail else "")
+                 for e in tel.trips]
+        self.safety_md.content = "**safety**  \n" + ("\n".join(trips) if trips else "no trips")
+        rec = op.recording
+        listening = has_subscribers(self.bus, "episode")
+        recorder = "no recorder" if listening is False else ("recorder listening" if listening else "recorder unknown")
+        state_text = f"**● REC** {time.time() - rec.started:.0f} s" if rec.active else "idle"
+        self.recording_md.content = f"{state_text} · {recorder} · {rec.episodes} saved" + (f" · last: {rec.last_action}" if rec.last_action else "")
+        result = op.retarget_result
+        if op.hands_engaged and result is not None:
+            self.hands_md.content = (f"IK error L {result.position_error[0] * 100:.1f} cm, R {result.position_error[1] * 100:.1f} cm · "
+                                     f"solve {result.solve_seconds * 1e3:.1f} ms")
+
+    # ---- loops ------------------------------------------------------------------------------------
+
+    def _view_loop(self) -> None:
+        period, next_tick = 1.0 / self.view_hz, time.perf_counter()
+        last_state, last_frame, next_panel = None, -1, 0.0
+        frame_times: deque[float] = deque(maxlen=32)
+        while not self._stop.is_set():
+            state = self.operator.state
+            if state is not None and state is not last_state:
+                self.view.update(state, extra=self._follow_robot)
+                last_state = state
+            frame = self.telemetry.camera.message
+            if frame is not None and frame.index != last_frame:
+                self.camera_image.image = frame.image
+                last_frame = frame.index
+                frame_times.append(time.perf_counter())
+                span = frame_times[-1] - frame_times[0]
+                self.camera_rate = (len(frame_times) - 1) / span if span > 0 else 0.0
+            now = time.perf_counter()
+            if now >= next_panel:
+                next_panel = now + 1.0 / PANEL_HZ
+                self._refresh_panels()
+            next_tick += period
+            delay = next_tick - time.perf_counter()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_tick = time.perf_counter()
+
+    def start(self) -> Console:
+        self.operator.start()
+        thread = threading.Thread(target=self._view_loop, name="console-view", daemon=True)
+        thread.start()
+        self._threads.append(thread)
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(timeout=2.0)
+        self.operator.stop()
+        self.telemetry.close()
+        self.server.stop()
+
+
+class SimConsole:
+    """Everything in one process: loopback bus, the simulated robot node (thread, real time) and the console."""
+
+    def __init__(self, *, port: int = 8080, host: str = "127.0.0.1", controller: str = "baseline", scene: str = "flat"):
+        from ulc_teleop.app.robot_node import RobotNode
+        from ulc_teleop.robots.mujoco_backend import MujocoG1
+        from ulc_teleop.sim_runner import make_controller
+
+        control = make_controller(controller)
+        self.bus = Bus()
+        self.robot = MujocoG1(scene=scene)
+        self.robot.connect()
+        self.node = RobotNode(self.bus, self.robot, control)
+        self.console = Console(self.bus, host=host, port=port, scene=scene, command_range=getattr(control, "command_range", None))
+        self._node_thread = threading.Thread(target=self._run_node, name="robot-node", daemon=True)
+
+    def _run_node(self) -> None:
+        try:
+            self.node.run()
+        finally:
+            self.robot.disconnect()  # in this thread: it owns the camera renderers' GL context
+
+    def start(self) -> SimConsole:
+        self.console.start()  # commands flow before the robot's watchdog starts counting
+        self._node_thread.start()
+        return self
+
+    def close(self) -> None:
+        self.node.stop()
+        self._node_thread.join(timeout=5.0)
+        self.console.close()
+        self.node.close()
+        self.bus.close()
+
+    def __enter__(self) -> SimConsole:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "baseline", scene: str = "flat") -> int:
+    """``ulc-teleop sim``: serve the console until Ctrl-C."""
+    with SimConsole(port=port, host=host, controller=controller, scene=scene) as sim:
+        url = sim.console.url
+        print(f"ULC teleop console: {url}" + ("  (listening on all interfaces)" if host in ("0.0.0.0", "::") else ""), flush=True)
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            print("stopping", flush=True)
+    return 0
