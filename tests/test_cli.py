@@ -34,7 +34,7 @@ def test_model_export_writes_plain_loadable_files(tmp_path):
     assert (tmp_path / "g1.urdf").read_text().startswith("<?xml")
 
 
-@pytest.mark.parametrize("command", ["replay", "task", "real"])
+@pytest.mark.parametrize("command", ["real"])
 def test_unbuilt_subcommands_say_so_and_exit_2(command, capsys):
     assert main([command]) == 2
     assert "not built yet" in capsys.readouterr().err

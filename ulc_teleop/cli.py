@@ -27,8 +27,10 @@ def _cmd_model_export(args) -> int:
 
 def _cmd_sim(args) -> int:
     if not args.headless:
-        print("ulc-teleop sim: the browser console is not built yet; use --headless", file=sys.stderr)
-        return NOT_BUILT_EXIT
+        from ulc_teleop.ui.console import run as run_console
+
+        return run_console(port=args.port, host=args.host, controller=args.controller, scene=args.scene,
+                           connect=args.connect, listen=args.listen)
     from ulc_teleop.sim_runner import run_headless
 
     return run_headless(seconds=args.seconds, scene=args.scene, controller=args.controller, realtime=args.realtime,
@@ -84,6 +86,18 @@ def _cmd_dataset_check(args) -> int:
 
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from ulc_teleop.recording.check import run
+
+    return run(args)
+
+
+def _cmd_task(args) -> int:
+    from ulc_teleop.tasks.runner import run_cli
+
+    return run_cli(args)
+
+
+def _cmd_replay(args) -> int:
+    from ulc_teleop.replay import run
 
     return run(args)
 
@@ -149,9 +163,18 @@ def build_parser() -> argparse.ArgumentParser:
     add_check_arguments(check)
     check.set_defaults(func=_cmd_dataset_check)
 
+    from ulc_teleop.replay import add_arguments as add_replay_arguments
+    from ulc_teleop.tasks.runner import add_arguments as add_task_arguments
+
+    task = sub.add_parser("task", help="run headless scripted tasks in the sim and record them as LeRobot episodes")
+    add_task_arguments(task)
+    task.set_defaults(func=_cmd_task)
+
+    replay = sub.add_parser("replay", help="re-execute a recorded episode's commands in the sim and report tracking drift")
+    add_replay_arguments(replay)
+    replay.set_defaults(func=_cmd_replay)
+
     for name, text in (
-        ("replay", "replay a recorded episode"),
-        ("task", "run a headless scripted task that records episodes"),
         ("real", "drive the real G1 over Unitree DDS"),
     ):
         sub.add_parser(name, help=f"{text} (not built yet)").set_defaults(func=_not_built(name))

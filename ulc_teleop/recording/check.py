@@ -123,8 +123,16 @@ def _check(root: Path, report: DatasetReport, decode: bool) -> None:
                 report.errors.append(f"{path.relative_to(root)} is not a readable parquet file: {error}")
     if report.errors:
         return
+    episode_rows = sum(t.num_rows for name, t in tables.items() if name.startswith("meta/episodes/"))
+    frame_rows = sum(t.num_rows for name, t in tables.items() if name.startswith("data/"))
+    if episode_rows != info["total_episodes"]:
+        report.errors.append(f"episode metadata holds {episode_rows} episodes, info.json says {info['total_episodes']}")
+    if frame_rows != report.total_frames:
+        report.errors.append(f"data files hold {frame_rows} frames, info.json says {report.total_frames}")
+    if report.errors:
+        return  # LeRobot would fall back to downloading from the hub
 
-    from ulc_teleop.recording.recorder import read_sidecar, uncommitted
+    from ulc_teleop.recording.recorder import read_sidecar, recording_in_progress, uncommitted
 
     try:
         sidecar = read_sidecar(root)
@@ -133,7 +141,9 @@ def _check(root: Path, report: DatasetReport, decode: bool) -> None:
         sidecar = {}
     report.controller = sidecar.get("controller", {})
     leftovers = uncommitted(root)
-    if leftovers:
+    if recording_in_progress(root):
+        report.warnings.append("a recorder is writing to this dataset now: this report covers its saved episodes")
+    elif leftovers:
         report.warnings.append("an interrupted recording left files that the next recording session removes: "
                                + ", ".join(leftovers[:5]) + (" ..." if len(leftovers) > 5 else ""))
 
@@ -147,10 +157,6 @@ def _check(root: Path, report: DatasetReport, decode: bool) -> None:
     fps = dataset.fps
     episodes = dataset.meta.episodes.to_pandas()
     data = pa.concat_tables([t for name, t in sorted(tables.items()) if name.startswith("data/")]).to_pandas()
-    if len(data) != report.total_frames:
-        report.errors.append(f"data files hold {len(data)} frames, info.json says {report.total_frames}")
-    if len(episodes) != info["total_episodes"]:
-        report.errors.append(f"episode metadata holds {len(episodes)} episodes, info.json says {info['total_episodes']}")
     labels = sidecar.get("episodes", {})
     frames_by_episode = {int(e): rows for e, rows in data.groupby("episode_index")}
     video_keys = [k for k, ft in dataset.meta.features.items() if ft["dtype"] == "video"]

@@ -26,7 +26,7 @@ Per frame:
     value is a re-used, i.e. duplicated, camera frame).
 ``timing.command_latency`` float32 (1)
     operator input -> robot state, seconds (``RobotState.stamp`` minus the
-    ``operator_stamp`` of the newest command received); both are wall clocks,
+    ``operator_stamp`` of the command in effect); both are wall clocks,
     possibly of two machines, so skew can make it slightly negative.  When
     unknown (no command yet, or the operator is silent) it is ``0.0`` and
     ``timing.command_latency_known`` is ``0`` -- never NaN, never a magic

@@ -265,6 +265,38 @@ def recover(root: Path) -> list[str]:
     return actions
 
 
+def _lock(root: Path) -> int:
+    """Hold ``.ulc_teleop/lock`` exclusively while recording (released by the kernel even on SIGKILL)."""
+    import fcntl
+
+    path = root / STATE_DIR / "lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise RecordingError(f"another recorder is writing to {root}") from None
+    return fd
+
+
+def recording_in_progress(root: Path) -> bool:
+    """Whether a live Recorder holds the dataset's lock."""
+    import fcntl
+
+    path = Path(root) / STATE_DIR / "lock"
+    if not path.exists():
+        return False
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        return False
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)
+
+
 def read_sidecar(root: Path) -> dict:
     """``meta/ulc_teleop.json``: controller info and per-episode labels (empty dict if absent)."""
     path = Path(root) / SIDECAR
@@ -272,6 +304,24 @@ def read_sidecar(root: Path) -> dict:
 
 
 # ---- the recorder -------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _private_arrow_cache(directory: Path):
+    """Resuming loads the episode metadata through ``datasets``, which caches an Arrow copy of it in
+    ``~/.cache/huggingface/datasets`` -- a new copy of all episodes after every saved episode.  Keep
+    that copy in one directory of the dataset's own instead, replaced at each re-open."""
+    import datasets.config
+
+    shutil.rmtree(directory, ignore_errors=True)  # the previous writer is gone; mapped files may be unlinked
+    directory.mkdir(parents=True, exist_ok=True)
+    previous = datasets.config.HF_DATASETS_CACHE
+    datasets.config.HF_DATASETS_CACHE = directory
+    try:
+        yield
+    finally:
+        datasets.config.HF_DATASETS_CACHE = previous
+
 
 
 def _quiet_libraries() -> None:
@@ -319,7 +369,6 @@ class Recorder:
         encoder_threads: int | None = None,
         min_free_bytes: int = DEFAULT_MIN_FREE_BYTES,
     ):
-        from lerobot.configs import RGBEncoderConfig
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
         self._LeRobotDataset = LeRobotDataset
@@ -333,13 +382,29 @@ class Recorder:
         self._dataset = None
         self._episode: dict | None = None
         self._last_saved: int | None = None
-        self.last_save_s = 0.0
+        self.last_save_s = 0.0  # wall time of the last save_episode(), and its steps
+        self.last_save_steps: dict[str, float] = {}
         _quiet_libraries()
         if vcodec == "auto":
             raise ValueError("vcodec='auto' may select a GPU encoder that fails without a GPU; name the encoder (libsvtav1, h264, ...)")
 
+        self._lock_fd: int | None = None
+        try:
+            self._setup(fps, image_size, vcodec, crf)
+        except BaseException:
+            dataset, self._dataset = self._dataset, None
+            if dataset is not None:
+                with contextlib.suppress(Exception):
+                    dataset.finalize()
+            self._release()
+            raise
+
+    def _setup(self, fps, image_size, vcodec, crf) -> None:
+        from lerobot.configs import RGBEncoderConfig
+
         existing = (self.root / "meta/info.json").exists()
         if existing:
+            self._lock_fd = _lock(self.root)
             recover(self.root)
             info = json.loads((self.root / "meta/info.json").read_text())
             self.fps = int(info["fps"])
@@ -382,11 +447,12 @@ class Recorder:
                     raise ValueError(f"{self.root} exists, is not empty and holds no LeRobot dataset (no meta/info.json)")
                 self.root.rmdir()
             self.root.parent.mkdir(parents=True, exist_ok=True)
-            self._dataset = LeRobotDataset.create(
-                repo_id, self.fps, F.dataset_features(self.image_size), root=self.root, robot_type=F.ROBOT_TYPE,
-                use_videos=True, rgb_encoder=self._rgb_encoder, streaming_encoding=streaming,
-                encoder_queue_maxsize=self._queue_size(), encoder_threads=encoder_threads,
+            self._dataset = self._LeRobotDataset.create(
+                self.repo_id, self.fps, F.dataset_features(self.image_size), root=self.root, robot_type=F.ROBOT_TYPE,
+                use_videos=True, rgb_encoder=self._rgb_encoder, streaming_encoding=self._streaming,
+                encoder_queue_maxsize=self._queue_size(), encoder_threads=self._encoder_threads,
             )
+            self._lock_fd = _lock(self.root)
             self._sidecar = self._new_sidecar()
             self._write_sidecar()
             commit(self.root)
@@ -411,8 +477,10 @@ class Recorder:
         return self._failed
 
     def set_controller_info(self, info: dict) -> None:
-        """Controller name / policy version for episodes started from now on."""
+        """Controller name / policy version for episodes started from now on (and the current one, if unknown so far)."""
         self._controller = dict(info)
+        if self._episode is not None and not self._episode["controller"]:
+            self._episode["controller"] = dict(info)
 
     # ---- episodes -------------------------------------------------------------------------------------
     def start_episode(self, task: str = DEFAULT_TASK) -> None:
@@ -426,14 +494,14 @@ class Recorder:
             self._open()
         self._episode = {"task": task, "frames": 0, "success": None, "controller": dict(self._controller),
                          "started": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-                         "robot_time": None, "last_time": None}
+                         "robot_time": None}
 
     def add_frame(self, state, left: np.ndarray, right: np.ndarray, command_latency: float | None = None,
-                  image_times: tuple[float, float] | None = None) -> None:
+                  camera_times: tuple[float, float] | None = None) -> None:
         """Append one frame: a RobotState, the left and right head images (H x W x 3 uint8).
 
         ``command_latency`` is operator input -> robot state in seconds (None or
-        NaN when unknown); ``image_times`` the robot times of the two camera
+        NaN when unknown); ``camera_times`` the robot times of the two camera
         frames (default: the state's time).  Images of another size are resized.
         Raises ValueError (and records nothing) for a state that lacks what
         the dataset needs; RecordingError / DiskFullError when writing failed.
@@ -444,8 +512,8 @@ class Recorder:
         action, targets = F.action_vectors(state)
         observation = F.state_vector(state)
         latency, known = F.latency_values(command_latency)
-        if image_times is None:
-            image_times = (state.time, state.time)
+        if camera_times is None:
+            camera_times = (state.time, state.time)
         frame = {
             F.IMAGE_KEYS["head_left"]: self._image(left),
             F.IMAGE_KEYS["head_right"]: self._image(right),
@@ -453,7 +521,7 @@ class Recorder:
             F.ACTION: action,
             F.JOINT_TARGETS: targets,
             F.ROBOT_TIME: np.array([state.time], np.float64),
-            F.CAMERA_TIME: np.asarray(image_times, np.float64).reshape(len(F.CAMERAS)),
+            F.CAMERA_TIME: np.asarray(camera_times, np.float64).reshape(len(F.CAMERAS)),
             F.COMMAND_LATENCY: latency,
             F.COMMAND_LATENCY_KNOWN: known,
             "task": self._episode["task"],
@@ -497,12 +565,15 @@ class Recorder:
         index = self._dataset.meta.total_episodes
         started = time.perf_counter()
         _quiet_libraries()
+        steps = {}
         try:
             dropped = self._encoder_drops()
             self._dataset.save_episode()
+            steps["lerobot_save_episode"] = time.perf_counter() - started
             dropped = max(dropped, self._encoder_drops())
             self._dataset.finalize()
             self._dataset = None
+            steps["finalize"] = time.perf_counter() - started - sum(steps.values())
             if dropped:
                 raise RecordingError(f"the video encoder dropped {dropped} frame(s), so the videos would not match the data")
             self._sidecar["episodes"][str(index)] = {
@@ -514,15 +585,18 @@ class Recorder:
                 self._sidecar["controller"] = episode["controller"]
             self._write_sidecar()
             commit(self.root)
+            steps["commit"] = time.perf_counter() - started - sum(steps.values())
         except BaseException as error:  # noqa: BLE001 -- Ctrl-C mid-save must roll back as well
             self._fail(error, f"saving episode {index}")
         self._episode = None
         self._last_saved = index
-        self.last_save_s = time.perf_counter() - started
         try:
             self._open()  # ready for the next episode at once
         except Exception as error:  # noqa: BLE001 -- the episode is saved; start_episode() retries
             log.warning("re-opening %s for the next episode failed: %s", self.root, error)
+        steps["reopen"] = time.perf_counter() - started - sum(steps.values())
+        self.last_save_s = time.perf_counter() - started
+        self.last_save_steps = steps
         return index
 
     def discard_episode(self) -> None:
@@ -542,8 +616,16 @@ class Recorder:
             log.warning("closing the recorder with an unsaved episode of %d frames: discarded", self._episode["frames"])
             self.discard_episode()
         dataset, self._dataset = self._dataset, None
-        if dataset is not None:
-            dataset.finalize()
+        try:
+            if dataset is not None:
+                dataset.finalize()
+        finally:
+            self._release()
+
+    def _release(self) -> None:
+        fd, self._lock_fd = getattr(self, "_lock_fd", None), None
+        if fd is not None:
+            os.close(fd)
 
     def __enter__(self) -> Recorder:
         return self
@@ -556,10 +638,11 @@ class Recorder:
         return 2 * self.fps
 
     def _open(self) -> None:
-        self._dataset = self._LeRobotDataset.resume(
-            self.repo_id, root=self.root, rgb_encoder=self._rgb_encoder, streaming_encoding=self._streaming,
-            encoder_queue_maxsize=self._queue_size(), encoder_threads=self._encoder_threads,
-        )
+        with _private_arrow_cache(self.root / STATE_DIR / "arrow_cache"):
+            self._dataset = self._LeRobotDataset.resume(
+                self.repo_id, root=self.root, rgb_encoder=self._rgb_encoder, streaming_encoding=self._streaming,
+                encoder_queue_maxsize=self._queue_size(), encoder_threads=self._encoder_threads,
+            )
 
     def _new_sidecar(self) -> dict:
         return {"format": SIDECAR_FORMAT, "robot_type": F.ROBOT_TYPE, "controller": dict(self._controller), "episodes": {}}
@@ -669,7 +752,10 @@ class BusRecorder:
     Frames are sampled on *robot time* at the dataset fps: the first state
     after an episode starts is recorded, then the first state at or after each
     ``t0 + k / fps`` together with the newest left/right camera frames and the
-    command latency.  A stalled state stream therefore records nothing (the
+    command latency (``state.stamp`` minus the ``operator_stamp`` of the newest
+    command sent at or before ``state.stamp``; unknown when that command is
+    older than ``command_timeout`` or there is none -- both wall clocks, so
+    operator and robot machines need synchronised clocks).  A stalled state stream therefore records nothing (the
     gap shows in ``timing.robot_time``) rather than duplicates, and a sim
     running faster than real time is still recorded at the dataset rate.  With
     the 50 Hz state stream and 30 fps, consecutive samples are 20 or 40 ms
@@ -694,8 +780,9 @@ class BusRecorder:
         self._state = None
         self._state_seq = 0
         self._images: dict[str, object] = {}
-        self._command = None
+        self._commands: deque = deque(maxlen=256)  # ~5 s of 50 Hz commands
         self._status = None
+        self._applied_status = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._next_t: float | None = None
@@ -723,7 +810,7 @@ class BusRecorder:
             self._wake.notify()
 
     def _on_command(self, message) -> None:
-        self._command = (message, time.monotonic())
+        self._commands.append(message)  # deque.append is atomic: no lock needed
 
     def _on_status(self, message) -> None:
         self._status = message
@@ -777,6 +864,7 @@ class BusRecorder:
                     state, seq = self._state, self._state_seq
                 for control in controls:
                     self._handle(control)
+                self._apply_status()
                 if seq != seen and state is not None:
                     seen = seq
                     if self.recorder.recording:
@@ -788,11 +876,15 @@ class BusRecorder:
             self.error = error
             log.exception("bus recorder crashed")
 
+    def _apply_status(self) -> None:
+        status = self._status
+        if status is not None and status is not self._applied_status:
+            self._applied_status = status
+            self.recorder.set_controller_info({"name": status.name, "policy_version": status.policy_version})
+
     def _handle(self, control) -> None:
         recorder = self.recorder
-        if self._status is not None:
-            recorder.set_controller_info({"name": self._status.name, "policy_version": self._status.policy_version,
-                                          "mode": self._status.mode})
+        self._apply_status()
         if control.action == "start":
             if recorder.recording:
                 log.warning("episode start while recording: ignored")
@@ -824,6 +916,13 @@ class BusRecorder:
                     raise
                 log.warning("%s ignored: %s", control.action, error)
 
+    def _command_at(self, stamp: float):
+        """The newest command sent at or before ``stamp`` (wall clocks): the one in effect for that state."""
+        for command in reversed(list(self._commands)):
+            if command.stamp <= stamp:
+                return command
+        return None
+
     def _skip(self, reason: str) -> None:
         count = self.skipped.get(reason, 0) + 1
         self.skipped[reason] = count
@@ -841,12 +940,12 @@ class BusRecorder:
         if left is None or right is None:
             self._skip("no camera frames received yet")
             return
-        command = self._command
         latency = None
-        if command is not None and time.monotonic() - command[1] <= self.command_timeout:
-            latency = state.stamp - command[0].operator_stamp
+        command = self._command_at(state.stamp)
+        if command is not None and state.stamp - command.stamp <= self.command_timeout:
+            latency = state.stamp - command.operator_stamp
         try:
-            self.recorder.add_frame(state, left.image, right.image, latency, image_times=(left.time, right.time))
+            self.recorder.add_frame(state, left.image, right.image, latency, camera_times=(left.time, right.time))
         except ValueError as error:
             self._skip(str(error))
             return
@@ -880,6 +979,7 @@ def run_record(args) -> int:
     from ulc_teleop.transport.bus import Bus
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("lerobot").setLevel(logging.WARNING)  # it logs the codec choice at every (re)open
     root = Path(args.dataset_root) if args.dataset_root else default_root(args.repo_id)
     try:
         recorder = Recorder(root, args.repo_id, fps=args.fps, vcodec=args.vcodec,

@@ -14,15 +14,16 @@ control tick with placo:
 * torso: kept near upright with a low weight (roll and yaw a little more
   firmly than pitch), so a low or far target pitches the torso (hips + waist)
   and lowers the pelvis instead of leaving the hand short;
-* posture: a weak pull toward the default standing pose (hip roll/yaw and
-  ankle roll held more firmly, so reaching bends the legs rather than splaying
-  or twisting them);
+* posture: a weak pull toward the default standing pose, pelvis height
+  included (hip roll/yaw and ankle roll held more firmly, so reaching bends
+  the legs rather than splaying or twisting them);
 * joint limits and joint velocity limits (placo constraints, the velocity
   limits holding over a whole tick);
-* the command ranges: pelvis height in [0.30, 0.75] m and torso yaw, roll and
-  pitch inside their ranges are one-sided bounds of the IK itself (strong
-  tasks switched on at a range edge only), so the IK never leans on a posture
-  ULC cannot be asked for;
+* the command ranges: pelvis height in [0.31, 0.76] m (the command's 0.75 m
+  top is the 0.76 m default stance clipped) and torso yaw, roll and pitch
+  inside their ranges are one-sided bounds of the IK itself (strong tasks
+  switched on at a range edge only), so the IK does not lean on a posture ULC
+  cannot be asked for;
 * step damping that grows with the remaining palm error (Levenberg-Marquardt
   style), which keeps the solver from oscillating against joint velocity limits
   when a target is out of reach.
@@ -52,7 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ulc_teleop.controller import commands
-from ulc_teleop.robots.g1.description import FOOT_CONTACT_POINTS, SITES
+from ulc_teleop.robots.g1.description import DEFAULT_PELVIS_HEIGHT, FOOT_CONTACT_POINTS, SITES
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
 from ulc_teleop.robots.g1.urdf import build_urdf
 
@@ -266,7 +267,7 @@ class Retargeter:
     SOLE_WEIGHT = 100.0
     SUPPORT_WEIGHT = 1e3  # CoM inside the support polygon (soft inequality)
     SUPPORT_MARGIN = 0.03  # m inside the feet's contact hull
-    COM_WEIGHT = 0.1  # CoM xy over the midpoint of the soles
+    COM_WEIGHT = 0.01  # CoM xy over the midpoint of the soles (weak: the polygon keeps balance)
     TORSO_ROLL_YAW_WEIGHT = 0.03
     TORSO_WEIGHT = 1e-3
     HEIGHT_WEIGHT = 0.01
@@ -275,7 +276,7 @@ class Retargeter:
     LATERAL_POSTURE_WEIGHT = 0.1  # hip roll/yaw, ankle roll
     DAMPING_WEIGHT = 1e-3  # step regularization ...
     DAMPING_PER_ERROR = 1.0  # ... plus this times the weighted squared palm error
-    BOUND_WEIGHT = 100.0
+    BOUND_WEIGHT = 1e3
     HEIGHT_MARGIN = 0.01  # the IK keeps the pelvis this far above the command's minimum
 
     def __init__(self, position_weight=1.0, orientation_weight=0.1, iterations_per_tick=3, dt=0.02):
@@ -289,7 +290,7 @@ class Retargeter:
         self.orientation_weight = float(orientation_weight)
         self.iterations_per_tick = int(iterations_per_tick)
         self.dt = float(dt)
-        self._workspace = (np.array(self.WORKSPACE_LOWER, dtype=np.float64), np.array(self.WORKSPACE_UPPER, dtype=np.float64))
+        self._workspace = (np.array(self.WORKSPACE_LOWER, dtype=float), np.array(self.WORKSPACE_UPPER, dtype=float))
 
         fd, path = tempfile.mkstemp(suffix=".urdf", prefix="g1_retarget_")
         try:
@@ -325,7 +326,8 @@ class Retargeter:
         self._com_task = solver.add_com_task(np.zeros(3))
         self._com_task.configure("com", "soft", self.COM_WEIGHT)
         self._com_task.mask.set_axises("xy")
-        self._polygon = None
+        self._polygon = solver.add_com_polygon_constraint([np.zeros(2)] * 3, self.SUPPORT_MARGIN)
+        self._polygon.configure("support_polygon", "soft", self.SUPPORT_WEIGHT)
         # Torso near upright: roll and yaw (about world x and z) more firmly than pitch.
         self._torso_roll_yaw = solver.add_orientation_task("torso_link", np.eye(3))
         self._torso_roll_yaw.configure("torso_roll_yaw", "soft", self.TORSO_ROLL_YAW_WEIGHT)
@@ -342,8 +344,8 @@ class Retargeter:
         self._lateral = solver.add_joints_task()
         self._lateral.set_joints({G1_JOINTS.names[i]: default[G1_JOINTS.names[i]] for i in _LATERAL_LEG_JOINTS})
         self._lateral.configure("leg_lateral_posture", "soft", self.LATERAL_POSTURE_WEIGHT)
-        # Pelvis height pulled weakly toward the default: small hand motions are made with the
-        # arms, and the legs bend only when the hands need them to.
+        # Pelvis height pulled weakly toward the default stance (the joints posture tasks do not
+        # cover the floating base); it keeps the legs from squatting further than the hands need.
         self._height_task = solver.add_position_task("pelvis", np.array([0.0, 0.0, commands.DEFAULT_HEIGHT]))
         self._height_task.mask.set_axises("z")
         self._height_task.configure("pelvis_height", "soft", self.HEIGHT_WEIGHT)
@@ -353,20 +355,31 @@ class Retargeter:
         # torso angles (torso orientation tasks masked to the one rotation axis each angle moves).
         height_task = solver.add_position_task("pelvis", np.zeros(3))
         height_task.mask.set_axises("z")
-        self._height_bound = _Bound("height_bound", height_task, _HEIGHT_RANGE[0] + self.HEIGHT_MARGIN, _HEIGHT_RANGE[1], self.BOUND_WEIGHT)
+        # The command's top (0.75 m) is the default standing pose's 0.76 m clipped: the IK may stand that tall.
+        top = max(_HEIGHT_RANGE[1], DEFAULT_PELVIS_HEIGHT)
+        bottom = _HEIGHT_RANGE[0] + self.HEIGHT_MARGIN
+        self._height_bound = _Bound("height_bound", height_task, bottom, top, self.BOUND_WEIGHT)
         self._torso_bounds = []
         for i, (name, axis, frame) in enumerate((("yaw", "z", "task"), ("roll", "x", "custom"), ("pitch", "y", "local"))):
             task = solver.add_orientation_task("torso_link", np.eye(3))
             task.mask.set_axises(axis, frame)
-            self._torso_bounds.append(_Bound(f"torso_{name}_bound", task, float(_TORSO_LO[i]), float(_TORSO_HI[i]), self.BOUND_WEIGHT))
+            bound = _Bound(f"torso_{name}_bound", task, float(_TORSO_LO[i]), float(_TORSO_HI[i]), self.BOUND_WEIGHT)
+            self._torso_bounds.append(bound)
 
         self._targets: dict[str, np.ndarray] = {}
+        self.qp_failures = 0  # QP steps placo could not solve (state held); should stay 0
         self.engage()
 
     # ------------------------------------------------------------------ state
 
-    def engage(self, q_joints: np.ndarray | None = None, height: float | None = None, torso=(0, 0, 0)) -> tuple[np.ndarray, np.ndarray]:
-        """Reset the IK state to the robot's current posture (DDS joint vector; default pose when None) and return the current (left, right) palm poses as 4x4 matrices in the robot frame: operator targets start at the robot's hands.
+    def engage(
+        self, q_joints: np.ndarray | None = None, height: float | None = None, torso=(0, 0, 0)
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Reset the IK state to the robot's current posture and return its (left, right) palm poses.
+
+        ``q_joints`` is the DDS joint vector (the default pose when None); the
+        palm poses are 4x4 matrices in the robot frame: operator targets start
+        at the robot's hands.
 
         The pelvis is placed at ``(0, 0, height)`` with zero heading, oriented
         so the torso has the ULC ``torso`` (yaw, roll, pitch) given the waist
@@ -431,11 +444,15 @@ class Retargeter:
         return palms
 
     def _set_support_polygon(self, soles: dict[str, np.ndarray]) -> None:
+        import placo
+
         points = [(soles[s][:3, :3] @ c + soles[s][:3, 3])[:2] for s in SIDES for c in self._contacts_in_sole]
-        if self._polygon is not None:
-            self.solver.remove_constraint(self._polygon)
-        self._polygon = self.solver.add_com_polygon_constraint(_clockwise_hull(np.array(points)), self.SUPPORT_MARGIN)
-        self._polygon.configure("support_polygon", "soft", self.SUPPORT_WEIGHT)
+        polygon = placo.vector_Vector2d()
+        for vertex in _clockwise_hull(np.array(points)):
+            polygon.append(vertex)
+        # Updated in place: re-adding a constraint would change the QP's assembly order
+        # (and its last bits), and the retargeter must be deterministic.
+        self._polygon.polygon = polygon
 
     def palm_poses(self) -> tuple[np.ndarray, np.ndarray]:
         """The IK state's (left, right) palm poses, 4x4, robot frame."""
@@ -503,7 +520,7 @@ class Retargeter:
 
     def _iterate(self) -> None:
         """One QP step (solve + integrate), with error-scaled damping and the command-range bounds."""
-        robot, solver = self.robot, self.solver
+        robot = self.robot
         robot.update_kinematics()
         error = 0.0
         for side in SIDES:
@@ -513,7 +530,7 @@ class Retargeter:
             error += self.orientation_weight * _rotation_angle(palm[:3, :3].T @ target[:3, :3]) ** 2
         self._damping.configure("damping", "soft", self.DAMPING_WEIGHT + self.DAMPING_PER_ERROR * error)
 
-        z0, angles0, r_pelvis0, _ = self._measures()
+        _, angles0, r_pelvis0, _ = self._measures()
         if self._height_bound.edge is not None:
             self._height_bound.task.target_world = np.array([0.0, 0.0, self._height_bound.edge])
         for i, bound in enumerate(self._torso_bounds):
@@ -521,8 +538,8 @@ class Retargeter:
                 self._aim_torso_bound(i, angles0, r_pelvis0)
 
         q0 = np.array(robot.state.q)
-        solver.solve(True)
-        robot.update_kinematics()
+        if not self._step(q0):
+            return
         z, angles, _, _ = self._measures()
 
         newly = False
@@ -538,14 +555,26 @@ class Retargeter:
         if newly:  # redo the step with the new bounds on
             robot.state.q = q0
             robot.update_kinematics()
-            solver.solve(True)
-            robot.update_kinematics()
+            if not self._step(q0):
+                return
             z, angles, _, _ = self._measures()
         if self._height_bound.edge is not None:
             self._height_bound.release_if_inside(z)
         for i, bound in enumerate(self._torso_bounds):
             if bound.edge is not None:
                 bound.release_if_inside(angles[i])
+
+    def _step(self, q0: np.ndarray) -> bool:
+        """solve + integrate; a QP the solver cannot solve leaves the state at ``q0`` (counted, never raised)."""
+        try:
+            self.solver.solve(True)
+        except RuntimeError:
+            self.qp_failures += 1
+            self.robot.state.q = q0
+            self.robot.update_kinematics()
+            return False
+        self.robot.update_kinematics()
+        return True
 
     def _result(self, goals: dict[str, np.ndarray]) -> RetargetResult:
         robot = self.robot

@@ -20,6 +20,7 @@ thread at real time, viser server); ``ulc-teleop sim`` starts it.
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from collections import deque
@@ -31,10 +32,10 @@ from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.frames import quat_to_matrix, torso_yaw_roll_pitch, world_to_heading
 from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
-from ulc_teleop.ui.operator import PRESETS, WALK_KEYS, Operator
+from ulc_teleop.ui.operator import PRESETS, WALK_KEYS, Operator, Posture
 from ulc_teleop.ui.robot_view import RobotView, yaw_quat
 
-VIEW_HZ = 40.0
+VIEW_HZ = 50.0  # at most; the view follows the 50 Hz state stream
 PANEL_HZ = 4.0
 SIDES = ("left", "right")
 KEY_HELP = {"W": "walk forward", "S": "walk back", "A": "strafe left", "D": "strafe right", "Q": "turn left", "E": "turn right"}
@@ -124,14 +125,20 @@ class Console:
 
     def _build_scene(self) -> None:
         scene = self.server.scene
-        self.server.initial_camera.position = (1.75, -1.9, 1.35)
-        self.server.initial_camera.look_at = (0.3, 0.0, 0.6)
-        scene.add_grid("/ground", width=12, height=12, cell_size=0.25, section_size=1.0, plane_color=(232, 234, 238), plane_opacity=1.0)
+        self.server.initial_camera.position = (1.5, -1.65, 1.3)
+        self.server.initial_camera.look_at = (0.3, 0.05, 0.6)
+        # Fixed lights instead of the HDR environment map: the same look in every browser, crisp contrast for the
+        # dark/silver robot, and nothing to prefilter (slow in software WebGL).
+        scene.configure_environment_map(None)
+        scene.add_light_hemisphere("/lights/sky", sky_color=(255, 255, 255), ground_color=(110, 110, 120), intensity=2.2,
+                                   position=(0.0, 0.0, 10.0))
+        scene.add_grid("/ground", width=12, height=12, cell_size=0.25, section_size=1.0, plane_color=(232, 234, 238),
+                       plane_opacity=1.0)
         # Palm targets and ghosts live in the robot frame (ground under the pelvis, x forward): the retargeter's frame.
         self.robot_frame = scene.add_frame("/robot_frame", show_axes=False)
         self.gizmos = {side: scene.add_transform_controls(f"/robot_frame/{side}_palm", scale=0.18, line_width=2.0,
                                                          depth_test=False, visible=False) for side in SIDES}
-        self.ghosts = {side: scene.add_icosphere(f"/robot_frame/{side}_ghost", radius=0.035, color=GHOST_RGB,
+        self.ghosts = {side: scene.add_icosphere(f"/robot_frame/{side}_ghost", radius=0.04, color=GHOST_RGB,
                                                  opacity=0.55, visible=False) for side in SIDES}
         for side, gizmo in self.gizmos.items():
             gizmo.on_update(lambda event, side=side: self._on_gizmo(side, event))
@@ -176,7 +183,7 @@ class Console:
 
         # Main panel: the controls.
         estop = gui.add_button("EMERGENCY STOP  (Esc)", color="red", icon=viser.Icon.HAND_STOP)
-        estop.on_click(lambda _: op.request("estop"))
+        estop.on_click(lambda _: self._estop())
         actions = gui.add_button_group("robot", ("Re-arm", "Reset pose"))
         actions.on_click(self._once(actions, {"Re-arm": lambda: op.request("rearm"), "Reset pose": self._reset}))
 
@@ -203,13 +210,14 @@ class Console:
 
         with gui.add_folder("Hands"):
             self.hands_button = gui.add_button("Engage hands", icon=viser.Icon.HAND_GRAB)
-            self.hands_button.on_click(lambda _: self._toggle_hands())
+            self.hands_button.on_click(lambda _: self.toggle_hands())
             self.hands_md = gui.add_markdown("Drag the wrist gizmos; the ghosts show the commanded palms.")
 
         with gui.add_folder("Recording"):
             self.task_text = gui.add_text("task", initial_value="")
             episode = gui.add_button_group("episode", ("start", "stop", "discard"))
-            episode.on_click(self._once(episode, {a: (lambda a=a: op.episode(a, self.task_text.value)) for a in ("start", "stop", "discard")}))
+            episode.on_click(self._once(episode, {a: (lambda a=a: op.episode(a, self.task_text.value))
+                                                  for a in ("start", "stop", "discard")}))
             label = gui.add_button_group("label", ("success", "failure"))
             label.on_click(self._once(label, {a: (lambda a=a: op.episode(f"mark_{a}")) for a in ("success", "failure")}))
             self.recording_md = gui.add_markdown("")
@@ -217,7 +225,7 @@ class Console:
         for key in WALK_KEYS:
             gui.add_command(KEY_HELP[key], hotkey=key).on_trigger(lambda _, k=key: op.press(k))
         gui.add_command("stop walking", hotkey="space").on_trigger(lambda _: op.stop_walking())
-        gui.add_command("e-stop", hotkey="escape").on_trigger(lambda _: op.request("estop"))
+        gui.add_command("e-stop", hotkey="escape").on_trigger(lambda _: self._estop())
         for number, name in enumerate(PRESETS, start=1):
             gui.add_command(f"preset: {name}", hotkey=str(number)).on_trigger(lambda _, n=name: self._preset(n))
 
@@ -249,15 +257,19 @@ class Console:
         self._set_hands_ui(False)
         self._show_posture(self.operator.apply_preset(name))
 
+    def _estop(self) -> None:
+        self.operator.request("estop")
+        self._set_hands_ui(False)
+
     def _reset(self) -> None:
         self._set_hands_ui(False)
         self.operator.request("reset")
         self._show_posture(PRESETS["home"])
 
-    def _toggle_hands(self) -> None:
+    def toggle_hands(self) -> None:
         if self.operator.hands_engaged:
-            self._set_hands_ui(False)
-            self._show_posture(self.operator.release_hands())
+            self._set_hands_ui(False)  # releases: the posture stays where the hands left it
+            self._show_posture(self.operator.manual)
             return
         palms = self.operator.engage_hands()
         if palms is None:
@@ -291,7 +303,7 @@ class Console:
         mode = tel.mode if status is None or (tel.trips and tel.trips[0].stamp > status.stamp) else status.mode
         self.status_md.content = (
             f"**controller** `{status.name if status else '-'}` · **mode** `{mode.upper() if mode else '-'}`  \n"
-            f"**policy** {status.policy_version if status else '-'}  \n"
+            f"**policy** {status.policy_version.replace('/', '/\u200b') if status else '-'}  \n"
             f"3D view {self.view.rate:.0f} Hz · camera {self.camera_rate:.0f} fps · cmd #{op.seq}"
         )
         if state is not None and state.command is not None:
@@ -309,47 +321,51 @@ class Console:
                   ("retarget → command", lat.retarget_to_command), ("input → command", lat.input_to_command),
                   ("command → robot state", lat.command_to_state), ("**input → robot state**", lat.total))
         self.latency_md.content = "| latency | ms |\n|:--|--:|\n" + "\n".join(f"| {name} | {ms(s)} |" for name, s in stages)
-        trips = [f"- `{time.strftime('%H:%M:%S', time.localtime(e.stamp))}` **{e.kind}** → {e.mode}" + (f": {e.detail}" if e.detail else "")
-                 for e in tel.trips]
+        trips = [f"- `{time.strftime('%H:%M:%S', time.localtime(e.stamp))}` **{e.kind}** → {e.mode}"
+                 + (f": {e.detail}" if e.detail else "") for e in tel.trips]
         self.safety_md.content = "**safety**  \n" + ("\n".join(trips) if trips else "no trips")
         rec = op.recording
         listening = has_subscribers(self.bus, "episode")
         recorder = "no recorder" if listening is False else ("recorder listening" if listening else "recorder unknown")
         state_text = f"**● REC** {time.time() - rec.started:.0f} s" if rec.active else "idle"
-        self.recording_md.content = f"{state_text} · {recorder} · {rec.episodes} saved" + (f" · last: {rec.last_action}" if rec.last_action else "")
+        last = f" · last: {rec.last_action}" if rec.last_action else ""
+        self.recording_md.content = f"{state_text} · {recorder} · {rec.episodes} saved{last}"
         result = op.retarget_result
+        if op.hands_engaged:  # the sliders show what the hands command
+            value = op.limiter.value
+            self._show_posture(Posture(float(value[C.HEIGHT]), tuple(value[C.TORSO])))
         if op.hands_engaged and result is not None:
-            self.hands_md.content = (f"IK error L {result.position_error[0] * 100:.1f} cm, R {result.position_error[1] * 100:.1f} cm · "
+            error = result.position_error * 100
+            self.hands_md.content = (f"IK error L {error[0]:.1f} cm, R {error[1]:.1f} cm · "
                                      f"solve {result.solve_seconds * 1e3:.1f} ms")
 
     # ---- loops ------------------------------------------------------------------------------------
 
     def _view_loop(self) -> None:
-        period, next_tick = 1.0 / self.view_hz, time.perf_counter()
-        last_state, last_frame, next_panel = None, -1, 0.0
+        """Pose the robot on every new state (at most ``view_hz``), show new camera frames, refresh the panels."""
+        min_period = 1.0 / self.view_hz
+        last_state, last_frame, last_view, next_panel = None, -1, 0.0, 0.0
         frame_times: deque[float] = deque(maxlen=32)
+        arrived = self.operator.state_arrived
         while not self._stop.is_set():
+            pending = self.operator.state is not last_state  # a state came too soon after the last view: show it on time
+            arrived.wait(max(last_view + min_period - time.perf_counter(), 0.0) if pending else 0.1)
+            arrived.clear()
+            now = time.perf_counter()
             state = self.operator.state
-            if state is not None and state is not last_state:
+            if state is not None and state is not last_state and now - last_view >= min_period * 0.95:
                 self.view.update(state, extra=self._follow_robot)
-                last_state = state
+                last_state, last_view = state, now
             frame = self.telemetry.camera.message
             if frame is not None and frame.index != last_frame:
                 self.camera_image.image = frame.image
                 last_frame = frame.index
-                frame_times.append(time.perf_counter())
+                frame_times.append(now)
                 span = frame_times[-1] - frame_times[0]
                 self.camera_rate = (len(frame_times) - 1) / span if span > 0 else 0.0
-            now = time.perf_counter()
             if now >= next_panel:
                 next_panel = now + 1.0 / PANEL_HZ
                 self._refresh_panels()
-            next_tick += period
-            delay = next_tick - time.perf_counter()
-            if delay > 0:
-                self._stop.wait(delay)
-            else:
-                next_tick = time.perf_counter()
 
     def start(self) -> Console:
         self.operator.start()
@@ -370,13 +386,14 @@ class Console:
 class SimConsole:
     """Everything in one process: loopback bus, the simulated robot node (thread, real time) and the console."""
 
-    def __init__(self, *, port: int = 8080, host: str = "127.0.0.1", controller: str = "baseline", scene: str = "flat"):
+    def __init__(self, *, port: int = 8080, host: str = "127.0.0.1", controller: str = "baseline", scene: str = "flat",
+                 connect: list[str] | None = None, listen: list[str] | None = None):
         from ulc_teleop.app.robot_node import RobotNode
         from ulc_teleop.robots.mujoco_backend import MujocoG1
         from ulc_teleop.sim_runner import make_controller
 
         control = make_controller(controller)
-        self.bus = Bus()
+        self.bus = Bus(connect=connect, listen=listen)  # loopback only unless endpoints are given (e.g. a recorder elsewhere)
         self.robot = MujocoG1(scene=scene)
         self.robot.connect()
         self.node = RobotNode(self.bus, self.robot, control)
@@ -408,9 +425,17 @@ class SimConsole:
         self.close()
 
 
-def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "baseline", scene: str = "flat") -> int:
-    """``ulc-teleop sim``: serve the console until Ctrl-C."""
-    with SimConsole(port=port, host=host, controller=controller, scene=scene) as sim:
+def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "baseline", scene: str = "flat",
+        connect: list[str] | None = None, listen: list[str] | None = None) -> int:
+    """``ulc-teleop sim``: serve the console until Ctrl-C (exit 2 when the controller cannot be built)."""
+    from ulc_teleop.sim_runner import make_controller
+
+    try:
+        make_controller(controller)
+    except (ImportError, OSError, ValueError) as error:
+        print(f"ulc-teleop sim: cannot build the {controller!r} controller: {error}", file=sys.stderr)
+        return 2
+    with SimConsole(port=port, host=host, controller=controller, scene=scene, connect=connect, listen=listen) as sim:
         url = sim.console.url
         print(f"ULC teleop console: {url}" + ("  (listening on all interfaces)" if host in ("0.0.0.0", "::") else ""), flush=True)
         try:

@@ -96,11 +96,10 @@ class Walk:
 # ---------------------------------------------------------------------------------------- presets
 
 
-def _arms(left: tuple[float, ...], right_roll_yaw_flip: bool = True) -> np.ndarray:
+def _arms(left: tuple[float, ...]) -> np.ndarray:
     """14 arm targets from the left arm's 7; the right arm mirrors it (roll and yaw joints flip sign)."""
     left = np.asarray(left, dtype=np.float64)
-    right = left * np.array([1, -1, -1, 1, -1, 1, -1]) if right_roll_yaw_flip else left
-    return np.concatenate([left, right])
+    return np.concatenate([left, left * np.array([1, -1, -1, 1, -1, 1, -1])])
 
 
 @dataclass(frozen=True)
@@ -195,6 +194,7 @@ class Operator:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.state: M.RobotState | None = None
+        self.state_arrived = threading.Event()  # set on every robot state (the console's view waits on it)
         self._state_sub = bus.subscribe("state", self._on_state)
         if retargeter_factory is None:
             self.retargeter_error = "hands disabled"
@@ -364,6 +364,7 @@ class Operator:
 
     def _on_state(self, state: M.RobotState) -> None:
         self.state = state
+        self.state_arrived.set()
         if state.command is None:
             return
         with self._lock:

@@ -150,23 +150,21 @@ class RobotView:
         self._feet = np.array([self.model.body(b).id for b in FOOT_BODIES])
         self._pelvis = self.model.body("pelvis").id
         self.instances = shape_instances(SHAPES, self.model)
-        self.handles = {
-            kind: server.scene.add_batched_meshes_simple(
-                f"{name}/{kind}", *MESHES[kind],
-                batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (len(inst.body), 1)),
-                batched_positions=np.zeros((len(inst.body), 3)),
-                batched_scales=inst.scale, batched_colors=inst.rgb, lod="off",
-                flat_shading=kind == "box", material="standard", cast_shadow=True, receive_shadow=True,
-            )
-            for kind, inst in self.instances.items()
-        }
         self.updates = 0
         self.rate = 0.0  # updates per second, measured over the last second
         self._rate_window: list[float] = []
         self._add_scene_objects()
+        # Created in the default standing pose, so a browser shows the robot even before the first update.
         mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key("default").id)
         mujoco.mj_kinematics(self.model, self.data)
-        self._send()
+        self.handles = {}
+        for kind, inst in self.instances.items():
+            positions, wxyzs = self._poses(inst)
+            self.handles[kind] = server.scene.add_batched_meshes_simple(
+                f"{name}/{kind}", *MESHES[kind], batched_wxyzs=wxyzs, batched_positions=positions,
+                batched_scales=inst.scale, batched_colors=inst.rgb, lod="off",
+                flat_shading=kind == "box", material="standard", cast_shadow=True, receive_shadow=True,
+            )
 
     def _add_scene_objects(self) -> None:
         """Static drawing of every non-robot geom except the floor (table, shelf, boxes at their start poses)."""
@@ -207,16 +205,16 @@ class RobotView:
             self._rate_window.pop(0)
         self.rate = (len(self._rate_window) - 1) / max(now - self._rate_window[0], 1e-9) if len(self._rate_window) > 1 else 0.0
 
+    def _poses(self, inst: Instances) -> tuple[np.ndarray, np.ndarray]:
+        """World (positions, wxyzs) of a kind's instances: body pose (from the last kinematics) ∘ fixed offset."""
+        mats = self.data.xmat[inst.body].reshape(-1, 3, 3)
+        positions = self.data.xpos[inst.body] + np.einsum("nij,nj->ni", mats, inst.pos)
+        return positions.astype(np.float32), quat_mul(self.data.xquat[inst.body], inst.quat).astype(np.float32)
+
     def _send(self) -> None:
-        xpos, xquat = self.data.xpos, self.data.xquat
         for kind, inst in self.instances.items():
-            body_quat = xquat[inst.body]
-            world_quat = quat_mul(body_quat, inst.quat)
-            mats = self.data.xmat[inst.body].reshape(-1, 3, 3)
-            world_pos = xpos[inst.body] + np.einsum("nij,nj->ni", mats, inst.pos)
             handle = self.handles[kind]
-            handle.batched_positions = world_pos.astype(np.float32)
-            handle.batched_wxyzs = world_quat.astype(np.float32)
+            handle.batched_positions, handle.batched_wxyzs = self._poses(inst)
 
     # ---- frames for the operator -------------------------------------------------------------------
 

@@ -1,0 +1,596 @@
+"""Recording LeRobot datasets: round trip, append, bus sampling, crash safety (kill -9) and a full disk.
+
+Small on purpose (64x48 images, a few frames per episode): a training job may
+share the CPU.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import queue
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")  # before huggingface_hub is imported
+
+import numpy as np
+import pytest
+
+import ulc_teleop
+from ulc_teleop.controller import commands
+from ulc_teleop.controller.frames import torso_yaw_roll_pitch
+from ulc_teleop.recording import features as F
+from ulc_teleop.recording.recorder import (
+    SIDECAR,
+    BusRecorder,
+    DiskFullError,
+    Recorder,
+    RecordingError,
+    latest_commit,
+    read_sidecar,
+    recording_in_progress,
+    recover,
+    uncommitted,
+)
+from ulc_teleop.robots.g1.joints import G1_JOINTS
+from ulc_teleop.transport.bus import Bus, free_local_endpoint
+from ulc_teleop.transport.messages import CameraFrame, Command, EpisodeControl, RobotState
+
+REPO = Path(ulc_teleop.__file__).resolve().parents[1]
+REPO_ID = "test/ulc_teleop"
+SIZE = (64, 48)  # width, height
+VCODEC = "libsvtav1"  # the default; explicit so an "auto" pick never needs a GPU
+CODEC_TOLERANCE = 8.0  # mean absolute grey-level error of a decoded frame
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _arrow_cache_in_tmp(tmp_path_factory):
+    """Loading a dataset caches an Arrow copy of it under ~/.cache/huggingface/datasets; keep test copies in tmp."""
+    import datasets.config
+
+    previous = datasets.config.HF_DATASETS_CACHE
+    datasets.config.HF_DATASETS_CACHE = tmp_path_factory.mktemp("arrow_cache")
+    yield
+    datasets.config.HF_DATASETS_CACHE = previous
+
+
+# ---- synthetic robot data ------------------------------------------------------------------------------
+
+
+def _unit_quaternion(rng) -> np.ndarray:
+    q = np.array([1.0, 0.0, 0.0, 0.0]) + 0.1 * rng.normal(size=4)
+    return q / np.linalg.norm(q)
+
+
+def make_state(tick: int, rng, time_s: float | None = None, stamp: float | None = None) -> RobotState:
+    return RobotState(
+        tick=tick, time=tick * 0.02 if time_s is None else time_s,
+        q=rng.normal(size=29), dq=rng.normal(size=29), tau_est=rng.normal(size=29),
+        pelvis_quat=_unit_quaternion(rng), pelvis_gyro=rng.normal(size=3), pelvis_accel=[0.0, 0.0, 9.81],
+        torso_quat=_unit_quaternion(rng), torso_gyro=rng.normal(size=3), stamp=time.time() if stamp is None else stamp,
+        base_pos=[0.1, 0.2, 0.7 + 0.05 * rng.random()], base_quat=[1.0, 0.0, 0.0, 0.0], base_lin_vel=[0.0, 0.0, 0.0],
+        joint_targets=rng.normal(size=29), command=rng.normal(size=commands.DIM),
+    )
+
+
+def make_image(frame: int, camera: int = 0, size=SIZE) -> np.ndarray:
+    """A smooth moving pattern (codec-friendly, different every frame and per camera)."""
+    width, height = size
+    y, x = np.mgrid[0:height, 0:width].astype(np.float64)
+    channels = [128 + 100 * np.sin(x / 7 + frame / 2 + camera), 128 + 100 * np.cos(y / 5 - frame / 3),
+                128 + 90 * np.sin((x + y) / 9 + frame / 4 + 2 * camera)]
+    return np.clip(np.stack(channels, -1), 0, 255).astype(np.uint8)
+
+
+def record_episode(recorder: Recorder, frames: int, rng, task: str, success: bool | None = None, first_tick: int = 0):
+    """Record one episode; returns what went in (states, images, latencies)."""
+    recorder.start_episode(task)
+    states, lefts, rights, latencies = [], [], [], []
+    for i in range(frames):
+        state = make_state(first_tick + i, rng, time_s=(first_tick + i) / recorder.fps)
+        left, right = make_image(first_tick + i, 0), make_image(first_tick + i, 1)
+        latency = None if i == 0 else 0.001 * i
+        recorder.add_frame(state, left, right, latency)
+        states.append(state), lefts.append(left), rights.append(right), latencies.append(latency)
+    if success is not None:
+        recorder.mark(success)
+    index = recorder.save_episode()
+    return index, states, lefts, rights, latencies
+
+
+def load(root: Path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset(REPO_ID, root=root)
+
+
+def to_hwc_uint8(tensor) -> np.ndarray:
+    return np.clip(np.round(tensor.numpy().transpose(1, 2, 0) * 255), 0, 255).astype(np.uint8)
+
+
+def wait_until(condition, timeout: float, poll: float = 0.02, step=None) -> bool:
+    """Poll ``condition``; ``step()`` (e.g. ticking a robot node) runs instead of sleeping when given."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        step() if step is not None else time.sleep(poll)
+    return True
+
+
+# ---- schema ------------------------------------------------------------------------------------------------
+
+
+def test_features_follow_the_command_layout_and_joint_table():
+    features = F.dataset_features((320, 240))
+    assert features["action"]["names"] == list(commands.FIELDS) and features["action"]["shape"] == (commands.DIM,)
+    assert features["action.joint_targets"]["names"] == list(G1_JOINTS.names)
+    names = features["observation.state"]["names"]
+    assert len(names) == F.STATE_DIM == 29 + 29 + 4 + 3 + 1 + 3
+    assert names[:29] == [f"{j}.q" for j in G1_JOINTS.names] and names[29:58] == [f"{j}.dq" for j in G1_JOINTS.names]
+    assert names[F.ROOT_HEIGHT] == "root_height" and names[F.TORSO] == ["torso_yaw", "torso_roll", "torso_pitch"]
+    for camera in ("head_left", "head_right"):
+        assert features[f"observation.images.{camera}"] == {"dtype": "video", "shape": (240, 320, 3), "names": ["height", "width", "channels"]}
+    assert not any("image" in key for key in features if not key.startswith("observation.images"))  # LeRobot treats those as images
+
+    rng = np.random.default_rng(1)
+    state = make_state(3, rng)
+    vector = F.state_vector(state)
+    assert vector.dtype == np.float32 and vector.shape == (F.STATE_DIM,)
+    np.testing.assert_array_equal(vector[F.Q], np.float32(state.q))
+    np.testing.assert_array_equal(vector[F.PELVIS_QUAT], np.float32(state.pelvis_quat))
+    assert vector[F.ROOT_HEIGHT] == np.float32(state.base_pos[2])
+    np.testing.assert_array_equal(vector[F.TORSO], np.float32(torso_yaw_roll_pitch(state.pelvis_quat, state.torso_quat)))
+    latency, known = F.latency_values(float("nan"))
+    assert latency[0] == 0.0 and known[0] == 0
+
+
+# ---- round trip and append ------------------------------------------------------------------------------------
+
+
+def test_round_trip_two_episodes_then_append(tmp_path):
+    root = tmp_path / "ds"
+    rng = np.random.default_rng(0)
+    controller = {"name": "ulc", "policy_version": "test-1"}
+    with Recorder(root, REPO_ID, fps=30, image_size=SIZE, vcodec=VCODEC, controller_info=controller) as recorder:
+        first = record_episode(recorder, 6, rng, "pick the cube", success=True)
+        second = record_episode(recorder, 9, rng, "wave", success=False, first_tick=100)
+        assert (first[0], second[0]) == (0, 1) and recorder.num_episodes == 2
+
+    dataset = load(root)
+    assert dataset.num_episodes == 2 and dataset.num_frames == 15 and dataset.fps == 30
+    assert dataset.meta.robot_type == "unitree_g1_29dof"
+    raw = dataset.hf_dataset.with_format(None)  # python floats: float64 columns exactly as stored
+    position = 0
+    for index, states, lefts, rights, latencies in (first, second):
+        for i, state in enumerate(states):
+            item = dataset[position]
+            assert int(item["episode_index"]) == index and int(item["frame_index"]) == i
+            np.testing.assert_array_equal(item["observation.state"].numpy(), F.state_vector(state))
+            np.testing.assert_array_equal(item["action"].numpy(), np.float32(state.command))
+            np.testing.assert_array_equal(item["action.joint_targets"].numpy(), np.float32(state.joint_targets))
+            assert raw[position]["timing.robot_time"] == state.time  # float64, exact
+            assert float(item["timing.command_latency"]) == np.float32(latencies[i] or 0.0)
+            assert int(item["timing.command_latency_known"]) == (latencies[i] is not None)
+            for key, images in (("observation.images.head_left", lefts), ("observation.images.head_right", rights)):
+                decoded = to_hwc_uint8(item[key])
+                error = np.mean(np.abs(decoded.astype(float) - images[i]))
+                assert error < CODEC_TOLERANCE, f"{key} frame {position}: mean error {error:.1f}"
+            position += 1
+    assert dataset[0]["task"] == "pick the cube" and dataset[6]["task"] == "wave"
+
+    sidecar = read_sidecar(root)
+    assert sidecar["controller"] == controller
+    assert [sidecar["episodes"][k]["success"] for k in ("0", "1")] == [True, False]
+    assert sidecar["episodes"]["1"]["frames"] == 9 and sidecar["episodes"]["1"]["controller"] == controller
+
+    # Appending: same root and repo id, settings taken from the dataset.
+    with Recorder(root, REPO_ID) as recorder:
+        assert (recorder.fps, recorder.image_size, recorder.vcodec) == (30, SIZE, VCODEC)
+        third = record_episode(recorder, 4, rng, "pick the cube", first_tick=200)
+    assert third[0] == 2
+    dataset = load(root)
+    assert dataset.num_episodes == 3 and dataset.num_frames == 19
+    np.testing.assert_array_equal(dataset[0]["observation.state"].numpy(), F.state_vector(first[1][0]))
+    np.testing.assert_array_equal(dataset[15]["action"].numpy(), np.float32(third[1][0].command))
+    assert read_sidecar(root)["episodes"]["2"]["success"] is None
+    assert uncommitted(root) == []
+
+    with pytest.raises(ValueError, match="fps"):
+        Recorder(root, REPO_ID, fps=15)
+    with pytest.raises(ValueError, match="encoded with"):
+        Recorder(root, REPO_ID, vcodec="h264")
+
+
+def test_discard_mark_after_save_and_bad_input(tmp_path):
+    root = tmp_path / "ds"
+    rng = np.random.default_rng(2)
+    with Recorder(root, REPO_ID, image_size=SIZE, vcodec=VCODEC) as recorder:
+        with pytest.raises(RecordingError, match="another recorder"):
+            Recorder(root, REPO_ID)  # one writer per dataset (a lock the kernel drops even on kill -9)
+        assert recording_in_progress(root)
+        recorder.start_episode("thrown away")
+        for i in range(3):
+            recorder.add_frame(make_state(i, rng), make_image(i), make_image(i, 1), 0.01)
+        recorder.discard_episode()
+        assert not recorder.recording
+        record_episode(recorder, 3, rng, "kept")
+        recorder.mark(True)  # between episodes: labels the last saved one
+        recorder.start_episode("resized")
+        state = make_state(0, rng)
+        recorder.add_frame(state, make_image(0, size=(128, 96)), make_image(0, 1, size=(128, 96)))  # resized to 64x48
+        with pytest.raises(ValueError, match="base_pos"):
+            recorder.add_frame(RobotState(**{**{f: getattr(state, f) for f in state.__struct_fields__}, "base_pos": None}),
+                               make_image(1), make_image(1, 1))
+        assert recorder.episode_frames == 1
+        recorder.save_episode()
+    assert not recording_in_progress(root)
+    dataset = load(root)
+    assert dataset.num_episodes == 2 and dataset.num_frames == 4
+    assert dataset[0]["task"] == "kept"
+    assert read_sidecar(root)["episodes"]["0"]["success"] is True
+
+
+def test_auto_codec_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="GPU"):
+        Recorder(tmp_path / "ds", REPO_ID, vcodec="auto")
+
+
+# ---- the bus -------------------------------------------------------------------------------------------------
+
+
+class FakeRobot(threading.Thread):
+    """Publishes state and commands at 50 Hz and both head cameras at 30 Hz, paced to wall time."""
+
+    def __init__(self, bus: Bus, camera_hz: float = 30.0):
+        super().__init__(daemon=True)
+        self.bus, self.camera_hz = bus, camera_hz
+        self.rng = np.random.default_rng(5)
+        self.published: dict[float, RobotState] = {}
+        self.halt = threading.Event()
+
+    def run(self) -> None:
+        start, tick, next_camera = time.perf_counter(), 0, 0.0
+        while not self.halt.is_set():
+            t = tick * 0.02
+            now = time.time()
+            self.bus.publish("cmd", Command(values=commands.default_command(), seq=tick, stamp=now - 0.002, operator_stamp=now - 0.005))
+            state = make_state(tick, self.rng, time_s=t, stamp=now)
+            self.published[t] = state
+            self.bus.publish("state", state)
+            if t >= next_camera - 1e-9:
+                next_camera += 1.0 / self.camera_hz
+                for c, topic in enumerate(("camera/left", "camera/right")):
+                    self.bus.publish(topic, CameraFrame.from_image(make_image(tick, c), index=tick, time=t, stamp=now))
+            tick += 1
+            lag = tick * 0.02 - (time.perf_counter() - start)
+            if lag > 0:
+                time.sleep(lag)
+
+
+def send_control(bus: Bus, action: str, done, task: str | None = None, timeout: float = 20.0, step=None) -> None:
+    """Publish an episode control until ``done()``: the first puts on a fresh connection can be lost."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        bus.publish("episode", EpisodeControl(action=action, stamp=time.time(), task=task))
+        if wait_until(done, 1.5, step=step):
+            return
+    pytest.fail(f"episode {action!r} had no effect within {timeout} s")
+
+
+@pytest.mark.timeout(120)
+def test_bus_recorder_samples_at_dataset_fps(tmp_path):
+    root = tmp_path / "ds"
+    endpoint = free_local_endpoint()
+    with Bus(listen=[endpoint]) as robot_bus, Bus(connect=[endpoint]) as recorder_bus:
+        robot = FakeRobot(robot_bus)
+        recorder = Recorder(root, REPO_ID, image_size=SIZE, vcodec=VCODEC)
+        bus_recorder = BusRecorder(recorder_bus, recorder).start()
+        robot.start()
+        try:
+            for episode, task in enumerate(("first", "second")):
+                send_control(robot_bus, "start", lambda: recorder.recording, task=task)
+                assert wait_until(lambda: recorder.episode_frames >= 15, 20)
+                send_control(robot_bus, "stop", lambda e=episode: len(bus_recorder.saved) > e)
+            send_control(robot_bus, "mark_success", lambda: read_sidecar(root)["episodes"]["1"]["success"] is True)
+            send_control(robot_bus, "start", lambda: recorder.recording, task="discarded")
+            send_control(robot_bus, "discard", lambda: not recorder.recording)
+        finally:
+            robot.halt.set()
+            robot.join()
+            bus_recorder.stop()
+            recorder.close()
+        assert bus_recorder.error is None and bus_recorder.saved == [0, 1]
+
+    dataset = load(root)
+    assert dataset.num_episodes == 2
+    raw = dataset.hf_dataset.with_format(None)  # python floats: float64 columns exactly as stored
+    for episode in range(2):
+        rows = [r for r in raw if r["episode_index"] == episode]
+        times = np.array([r["timing.robot_time"] for r in rows])
+        steps = np.diff(times)
+        # robot-time sampling on the 50 Hz tick grid: 20 or 40 ms apart, 33 ms on average -- and,
+        # when a starved CPU delays the recorder thread past a tick, a longer (visible) gap
+        assert np.all(steps > 0.019), steps  # never the same state twice
+        np.testing.assert_allclose(steps / 0.02, np.round(steps / 0.02), atol=1e-6)
+        assert np.mean(steps < 0.041) > 0.8 and abs(np.mean(steps) - 1 / 30) < 0.01, steps
+        for r in rows:  # every frame is a published state, recorded exactly
+            np.testing.assert_array_equal(np.float32(r["observation.state"]), F.state_vector(robot.published[r["timing.robot_time"]]))
+            assert r["timing.command_latency_known"] == 1 and 0 <= r["timing.command_latency"] < 1.0
+            assert all(t <= r["timing.robot_time"] for t in r["timing.camera_time"])
+    assert [dataset[0]["task"], dataset[len(dataset) - 1]["task"]] == ["first", "second"]
+
+
+class _Hold:
+    """A controller that holds the default pose (enough to publish real sim data)."""
+
+    name, policy_version = "hold", "test"
+
+    def reset(self, state) -> None:
+        pass
+
+    def compute(self, state, command) -> np.ndarray:
+        return G1_JOINTS.default.copy()
+
+
+@pytest.mark.timeout(180)
+def test_records_the_simulated_robot_node(tmp_path):
+    from ulc_teleop.app.robot_node import NodeConfig, RobotNode
+    from ulc_teleop.robots.mujoco_backend import MujocoG1
+
+    root = tmp_path / "ds"
+    endpoint = free_local_endpoint()
+    robot = MujocoG1()
+    robot.connect()
+    robot.reset()
+    with Bus(listen=[endpoint]) as robot_bus, Bus(connect=[endpoint]) as recorder_bus:
+        node = RobotNode(robot_bus, robot, _Hold(), NodeConfig(camera_fps=30, camera_size=SIZE, jpeg_quality=None))
+        recorder = Recorder(root, REPO_ID, image_size=SIZE, vcodec=VCODEC)
+        bus_recorder = BusRecorder(recorder_bus, recorder).start()
+
+        def tick() -> None:  # in this thread: the EGL renderer belongs to the thread that created it
+            node.tick()
+            time.sleep(0.01)
+
+        try:
+            assert wait_until(lambda: bus_recorder._status is not None, 30, step=tick), "no ControllerStatus arrived"
+            send_control(robot_bus, "start", lambda: recorder.recording, task="stand", step=tick)
+            assert wait_until(lambda: recorder.episode_frames >= 20, 30, step=tick)
+            send_control(robot_bus, "stop", lambda: bus_recorder.saved == [0], step=tick)
+        finally:
+            bus_recorder.stop()
+            recorder.close()
+            node.close()
+            robot.disconnect()
+    assert bus_recorder.error is None
+    dataset = load(root)
+    item = dataset[len(dataset) - 1]
+    assert 0.5 < float(item["observation.state"][F.ROOT_HEIGHT]) < 1.0  # the pelvis, standing
+    assert read_sidecar(root)["episodes"]["0"]["controller"]["name"] == "hold"  # from the node's ControllerStatus
+    assert float(item["observation.images.head_left"].std()) > 0.01  # a real rendering, not a blank frame
+
+
+# ---- crash safety ---------------------------------------------------------------------------------------------
+
+
+def _reader(stream, lines: queue.Queue) -> None:
+    for line in stream:
+        lines.put(line)
+
+
+def _wait_line(lines: queue.Queue, seen: list[str], needle: str, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if any(needle in line for line in seen):
+            return
+        try:
+            seen.append(lines.get(timeout=0.2))
+        except queue.Empty:
+            pass
+    pytest.fail(f"{needle!r} not seen in the recorder's output:\n{''.join(seen[-30:])}")
+
+
+@pytest.mark.timeout(240)
+def test_kill_9_mid_episode_keeps_every_saved_episode(tmp_path):
+    """`ulc-teleop record` in a real subprocess: 2 episodes saved, a 3rd under way, then SIGKILL."""
+    root = tmp_path / "ds"
+    endpoint = free_local_endpoint()
+    with Bus(listen=[endpoint]) as bus:
+        robot = FakeRobot(bus)
+        robot.start()
+        child = subprocess.Popen(
+            [sys.executable, "-m", "ulc_teleop.cli", "record", "--dataset-root", str(root), "--repo-id", REPO_ID,
+             "--connect", endpoint, "--image-size", "64x48", "--vcodec", VCODEC, "--min-free-mb", "1"],
+            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, "HF_HUB_OFFLINE": "1"},
+        )
+        lines: queue.Queue = queue.Queue()
+        seen: list[str] = []
+        threading.Thread(target=_reader, args=(child.stdout, lines), daemon=True).start()
+        try:
+            _wait_line(lines, seen, "recording into", 120)
+
+            def logged(needle):
+                def done():
+                    while not lines.empty():
+                        seen.append(lines.get())
+                    return sum(needle in line for line in seen)
+                return done
+
+            for episode in range(3):
+                started = logged("episode started")
+                count = started()
+                send_control(bus, "start", lambda: started() > count, task=f"task {episode}")
+                time.sleep(1.5)  # ~45 frames (fewer on a starved CPU, never none)
+                if episode < 2:
+                    send_control(bus, "stop", logged(f"episode {episode} saved"))
+            assert child.poll() is None
+            child.send_signal(signal.SIGKILL)
+            child.wait(10)
+        finally:
+            robot.halt.set()
+            robot.join()
+            if child.poll() is None:
+                child.kill()
+    assert child.returncode == -signal.SIGKILL
+
+    dataset = load(root)  # plain LeRobot, no recovery first
+    assert dataset.num_episodes == 2
+    assert [int(n) for n in dataset.meta.episodes["length"]] == [int(read_sidecar(root)["episodes"][k]["frames"]) for k in ("0", "1")]
+    assert dataset[len(dataset) - 1]["task"] == "task 1"
+    # What the killed episode left (its encoder's staging mp4) is cleaned up by the next session, which appends.
+    with Recorder(root, REPO_ID) as recorder:
+        assert uncommitted(root) == [] and recorder.num_episodes == 2
+        assert record_episode(recorder, 3, np.random.default_rng(9), "after the crash")[0] == 2
+    assert load(root).num_episodes == 3
+
+
+_KILLED_IN_SAVE = r"""
+import sys, time
+sys.path.insert(0, {tests!r})
+from test_recorder import Recorder, record_episode, REPO_ID, SIZE, VCODEC
+import numpy as np
+import lerobot.datasets.dataset_metadata as dm
+rng = np.random.default_rng(0)
+recorder = Recorder({root!r}, REPO_ID, image_size=SIZE, vcodec=VCODEC)
+record_episode(recorder, 5, rng, "one")
+record_episode(recorder, 5, rng, "two")
+write_stats = dm.write_stats
+def hang(*args, **kwargs):  # inside save_episode: data and videos written, info.json says 3 episodes
+    write_stats(*args, **kwargs)
+    print("IN_SAVE", flush=True)
+    time.sleep(600)
+dm.write_stats = hang
+record_episode(recorder, 5, rng, "three")
+"""
+
+
+@pytest.mark.timeout(180)
+def test_kill_9_inside_save_episode_is_rolled_back(tmp_path):
+    root = tmp_path / "ds"
+    script = _KILLED_IN_SAVE.format(tests=str(Path(__file__).parent), root=str(root))
+    child = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                             text=True, env={**os.environ, "HF_HUB_OFFLINE": "1"})
+    try:
+        assert child.stdout.readline().strip() == "IN_SAVE"
+        child.send_signal(signal.SIGKILL)
+        child.wait(10)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    left = uncommitted(root)
+    assert any("info.json" in item for item in left) and any("data/" in item for item in left)
+    recover(root)
+    assert uncommitted(root) == []
+    dataset = load(root)
+    assert dataset.num_episodes == 2 and dataset.num_frames == 10
+    with Recorder(root, REPO_ID) as recorder:
+        assert record_episode(recorder, 2, np.random.default_rng(3), "three")[0] == 2
+    assert load(root).num_episodes == 3
+
+
+# ---- a full disk ------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """An 8 MB tmpfs (root only); skipped where mounting is not allowed."""
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("mounting a tmpfs needs root")
+    mount_point = tmp_path / "disk"
+    mount_point.mkdir()
+    result = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=8m", "tmpfs", str(mount_point)], capture_output=True)
+    if result.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs: {result.stderr.decode().strip()}")
+    try:
+        yield mount_point
+    finally:
+        subprocess.run(["umount", "-l", str(mount_point)], check=False)
+
+
+def _fill(directory: Path) -> Path:
+    filler = directory / "filler"
+    with open(filler, "wb") as handle:
+        try:
+            while True:
+                handle.write(b"\0" * 65536)
+                handle.flush()
+        except OSError as error:
+            assert error.errno == errno.ENOSPC
+    return filler
+
+
+def test_full_tmpfs_stops_recording_and_keeps_the_dataset_loadable(small_disk):
+    from ulc_teleop.recording.check import check_dataset
+
+    root = small_disk / "ds"
+    rng = np.random.default_rng(4)
+    recorder = Recorder(root, REPO_ID, image_size=SIZE, vcodec=VCODEC, min_free_bytes=0)
+    record_episode(recorder, 5, rng, "before the disk filled up")
+    filler = _fill(small_disk)
+    with pytest.raises(DiskFullError, match="disk full") as caught:
+        record_episode(recorder, 30, rng, "no room")
+    assert "1 saved episodes" in str(caught.value)
+    assert isinstance(recorder.failed, DiskFullError)
+    with pytest.raises(DiskFullError):
+        recorder.start_episode("again")  # stopped for good
+    recorder.close()
+    assert load(root).num_episodes == 1  # while the disk is still full
+    assert check_dataset(root, REPO_ID).ok
+    filler.unlink()
+    with Recorder(root, REPO_ID, min_free_bytes=0) as recorder:
+        assert record_episode(recorder, 3, rng, "after cleaning up")[0] == 1
+    assert load(root).num_episodes == 2
+
+
+def test_enospc_during_save_rolls_back(tmp_path, monkeypatch):
+    """Wherever a write fails with ENOSPC -- here the info.json rewrite, after the episode's data and videos were written."""
+    import lerobot.datasets.dataset_metadata as dm
+
+    root = tmp_path / "ds"
+    rng = np.random.default_rng(6)
+    recorder = Recorder(root, REPO_ID, image_size=SIZE, vcodec=VCODEC, min_free_bytes=0)
+    record_episode(recorder, 4, rng, "saved")
+    files_before = latest_commit(root)["files"]
+
+    def no_space(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(dm, "write_info", no_space)
+    with pytest.raises(DiskFullError, match="disk full while saving episode 1"):
+        record_episode(recorder, 4, rng, "lost")
+    monkeypatch.undo()
+    with pytest.raises(DiskFullError):
+        recorder.add_frame(make_state(0, rng), make_image(0), make_image(0, 1))
+    recorder.close()
+    assert uncommitted(root) == [] and latest_commit(root)["files"] == files_before
+    dataset = load(root)
+    assert dataset.num_episodes == 1 and dataset.num_frames == 4
+
+
+def test_low_free_space_refuses_to_start_or_continue(tmp_path, monkeypatch):
+    root = tmp_path / "ds"
+    rng = np.random.default_rng(7)
+    recorder = Recorder(root, REPO_ID, image_size=SIZE, vcodec=VCODEC, min_free_bytes=0)
+    recorder.min_free_bytes = 1 << 60
+    with pytest.raises(DiskFullError, match="not starting"):
+        recorder.start_episode("no room")
+    recorder.min_free_bytes = 0
+    recorder.start_episode("room at first")
+    recorder.add_frame(make_state(0, rng), make_image(0), make_image(0, 1))
+    recorder.min_free_bytes = 1 << 60
+    with pytest.raises(DiskFullError, match="discarded"):
+        for i in range(1, 20):
+            recorder.add_frame(make_state(i, rng), make_image(i), make_image(i, 1))
+    assert not recorder.recording
+    recorder.close()
+    assert (root / SIDECAR).exists() and uncommitted(root) == []
+
+
+def test_recording_error_is_a_runtime_error():
+    assert issubclass(DiskFullError, RecordingError) and issubclass(RecordingError, RuntimeError)
