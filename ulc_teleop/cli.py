@@ -97,6 +97,10 @@ def _cmd_task(args) -> int:
 
 
 def _cmd_replay(args) -> int:
+    if args.view:
+        from ulc_teleop.ui.playback import serve
+
+        return serve(Path(args.dataset_root), args.repo_id, args.episode, args.host, args.port)
     from ulc_teleop.replay import run
 
     return run(args)

@@ -340,3 +340,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--max-base-drift", type=float, default=DEFAULT_MAX_BASE_DRIFT, metavar="M",
                         help=f"fail above this horizontal base-position error, when recorded (default {DEFAULT_MAX_BASE_DRIFT} m)")
     parser.add_argument("--json", metavar="PATH", help="also write the report as JSON")
+    parser.add_argument("--view", action="store_true",
+                        help="state playback instead: show the recorded states and camera frames in a browser (play/pause, scrubber)")
+    parser.add_argument("--port", type=int, default=8081, help="playback server port (with --view)")
+    parser.add_argument("--host", default="127.0.0.1", help="playback server address (with --view)")

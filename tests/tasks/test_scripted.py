@@ -49,6 +49,28 @@ def test_scene_randomization_is_seeded_and_plausible(name):
         assert first.robot[0] < TABLE_EDGE_X - 0.15  # the robot starts clear of the table
 
 
+def test_command_pipeline_is_the_live_operator_path():
+    """Palms -> Retargeter -> ULC command (+ velocity, + twist on the torso yaw) -> commands.MAX_RATE rate limiter."""
+    from ulc_teleop.controller import commands as C
+    from ulc_teleop.retarget import Retargeter
+    from ulc_teleop.robots.g1.joints import G1_JOINTS
+    from ulc_teleop.tasks.scripted import CommandPipeline, Intent, Observation
+
+    pipeline = CommandPipeline(Retargeter())
+    obs = Observation(t=0.0, q=np.array(G1_JOINTS.default), torso=np.zeros(3), base_pos=np.array([0.0, 0.0, 0.76]),
+                      base_yaw=0.0, objects={})
+    left, right = pipeline.engage(obs)
+    step = C.MAX_RATE * 0.02
+    command = None
+    for _ in range(100):
+        command = pipeline.command(Intent(np.array([0.3, 0.0, 0.0]), left, right, 0.4, "test"))
+    assert command[C.index("vx")] == pytest.approx(0.3)
+    assert command[C.index("torso_yaw")] == pytest.approx(pipeline.last_result.torso[0] + 0.4, abs=1e-6)
+    # The first command after a jump moves at most one rate-limited step.
+    jumped = pipeline.command(Intent(np.array([-0.3, 0.0, 0.0]), left, right, -0.4, "test"))
+    assert np.all(np.abs(jumped - command) <= step + 1e-9)
+
+
 def _labels(root):
     from ulc_teleop.recording.recorder import read_sidecar
     from ulc_teleop.tasks.runner import read_task_sidecar

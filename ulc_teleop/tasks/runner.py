@@ -163,7 +163,7 @@ class OracleController(Controller):
     whole-body IK's pelvis pose (height, pitch, hip shift for balance), and
     walking moves the whole robot kinematically by the commanded velocity.
     The joints do run on the motors' PD: legs and waist toward the IK's joint
-    solution (the waist yaw plus the operator's twist), arms toward the
+    solution (the waist turned by the operator's twist), arms toward the
     command's arm targets, so contact forces (pushing, squeezing, lifting a
     box) are the arms' real PD forces.  The gantry also carries the robot's
     own weight (an upward force of m g on every robot body; the boxes keep
@@ -224,8 +224,13 @@ class OracleController(Controller):
         if pipeline.engaged:
             ik = pipeline.retargeter
             targets = np.array(ik.joint_positions(), dtype=np.float64)
-            targets[G1_JOINTS.names.index("waist_yaw_joint")] += pipeline.twist
             pelvis = np.array(ik.robot.get_T_world_frame("pelvis"))
+            if pipeline.twist:
+                # The command's torso is the IK's turned about the vertical by the twist; the waist joints
+                # (yaw, roll, pitch: R = Rz Rx Ry relative to the pelvis) that realise it on the IK's pelvis:
+                torso = rot_z(pipeline.twist) @ np.array(ik.robot.get_T_world_frame("torso_link"))[:3, :3]
+                waist = [G1_JOINTS.names.index(f"waist_{n}_joint") for n in ("yaw", "roll", "pitch")]
+                targets[waist] = _zxy(pelvis[:3, :3].T @ torso)
             self._gantry(pelvis)
         targets[ARM_JOINTS] = command[C.ARMS]
         return targets
@@ -252,6 +257,11 @@ class OracleController(Controller):
         data.qpos[0:3] = position
         data.qpos[3:7] = Rotation.from_matrix(rotation).as_quat(scalar_first=True)
         self._last = (position, rotation)
+
+
+def _zxy(r: np.ndarray) -> np.ndarray:
+    """(z, x, y) angles of R = Rz(a) Rx(b) Ry(c)."""
+    return np.array([np.arctan2(-r[0, 1], r[1, 1]), np.arcsin(np.clip(r[2, 1], -1.0, 1.0)), np.arctan2(-r[2, 0], r[2, 2])])
 
 
 def make_task_controller(name: str, pipeline: CommandPipeline):

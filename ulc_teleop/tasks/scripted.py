@@ -59,16 +59,18 @@ torso pitch mostly with the hips would be stopped by the safety layer (one
 that bends the waist first stays near 0.7 rad).
 
 The torso twist is the operator's chest yaw: the palm targets are handed to
-the IK in the robot frame rotated by the twist and the twist is added to the
-commanded torso yaw, so arms and torso together put the hands where the script
-wants them (a torso that yaws by the command rotates everything above the
-waist-yaw joint, which sits on the pelvis axis).
+the IK rotated by minus the twist about the vertical through the pelvis, and
+the twist is added to the commanded torso yaw.  The command's torso
+orientation is Rz(yaw) Rx(roll) Ry(pitch) in the heading frame, so adding to
+the yaw turns the whole retargeted upper body about the vertical by the
+twist, about the waist (on the pelvis): arms and torso together put the hands
+where the script wants them.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Iterator
+from typing import Iterator
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -265,12 +267,13 @@ class Intent:
     phase: str
 
 
-def twisted(pose: np.ndarray, twist: float) -> np.ndarray:
-    """A robot-frame palm target as seen from a torso twisted by ``twist`` about the vertical pelvis axis."""
+def twisted(pose: np.ndarray, twist: float, pivot=(0.0, 0.0)) -> np.ndarray:
+    """A robot-frame palm target as seen from a torso twisted by ``twist`` about the vertical through ``pivot`` (x, y)."""
     out = np.eye(4)
     r = rot_z(-twist)
+    centre = np.array([pivot[0], pivot[1], 0.0])
     out[:3, :3] = r @ pose[:3, :3]
-    out[:3, 3] = r @ pose[:3, 3]
+    out[:3, 3] = r @ (pose[:3, 3] - centre) + centre
     return out
 
 
@@ -307,7 +310,9 @@ class CommandPipeline:
         target = C.default_command()
         target[C.VELOCITY] = intent.velocity
         if self.engaged:
-            result = self.retargeter.solve(twisted(intent.left, intent.twist), twisted(intent.right, intent.twist))
+            # The twist turns the torso about the waist, which sits on the pelvis: pivot at the IK's pelvis.
+            pivot = np.array(self.retargeter.robot.get_T_world_frame("pelvis"))[:2, 3] if intent.twist else (0.0, 0.0)
+            result = self.retargeter.solve(twisted(intent.left, intent.twist, pivot), twisted(intent.right, intent.twist, pivot))
             target = result.apply_to(target)
             target[C.index("torso_yaw")] += intent.twist
             self.last_result = result
@@ -703,5 +708,3 @@ def get_task(name: str) -> Task:
 def list_tasks() -> list[str]:
     return [task.summary() for task in TASKS.values()]
 
-
-ScriptFactory = Callable[[ScriptContext], Iterator[Intent]]
