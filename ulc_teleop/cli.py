@@ -30,7 +30,7 @@ def _cmd_sim(args) -> int:
         from ulc_teleop.ui.console import run as run_console
 
         return run_console(port=args.port, host=args.host, controller=args.controller, scene=args.scene,
-                           connect=args.connect, listen=args.listen)
+                           connect=args.connect, listen=args.listen, record_repo_id=args.record, dataset_root=args.dataset_root)
     from ulc_teleop.sim_runner import run_headless
 
     return run_headless(seconds=args.seconds, scene=args.scene, controller=args.controller, realtime=args.realtime,
@@ -120,6 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--host", default="127.0.0.1")
     sim.add_argument("--connect", action="append", help="zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
     sim.add_argument("--listen", action="append", help="zenoh endpoint to listen on (default: loopback only)")
+    sim.add_argument("--record", metavar="REPO_ID", help="record episodes from the console's Recording panel into this LeRobot dataset")
+    sim.add_argument("--dataset-root", help="dataset directory for --record (default datasets/<repo-id>)")
     sim.set_defaults(func=_cmd_sim)
 
     model = sub.add_parser("model", help="the generated G1 model files")

@@ -24,6 +24,7 @@ import sys
 import threading
 import time
 from collections import deque
+from pathlib import Path
 
 import numpy as np
 import viser
@@ -426,7 +427,8 @@ class SimConsole:
 
 
 def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "baseline", scene: str = "flat",
-        connect: list[str] | None = None, listen: list[str] | None = None) -> int:
+        connect: list[str] | None = None, listen: list[str] | None = None,
+        record_repo_id: str | None = None, dataset_root: str | None = None) -> int:
     """``ulc-teleop sim``: serve the console until Ctrl-C (exit 2 when the controller cannot be built)."""
     from ulc_teleop.sim_runner import make_controller
 
@@ -438,9 +440,27 @@ def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "baseline",
     with SimConsole(port=port, host=host, controller=controller, scene=scene, connect=connect, listen=listen) as sim:
         url = sim.console.url
         print(f"ULC teleop console: {url}" + ("  (listening on all interfaces)" if host in ("0.0.0.0", "::") else ""), flush=True)
+        recording = _start_recorder(sim.bus, record_repo_id, dataset_root) if record_repo_id else None
         try:
             while True:
                 time.sleep(1.0)
         except KeyboardInterrupt:
             print("stopping", flush=True)
+        finally:
+            if recording is not None:
+                recording.stop()
+                recording.recorder.close()
     return 0
+
+
+def _start_recorder(bus: Bus, repo_id: str, dataset_root: str | None):
+    """The LeRobot recorder on the console's own bus, so the episode controls record without a second process."""
+    import os
+
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    from ulc_teleop.recording.recorder import BusRecorder, Recorder, default_root
+
+    root = Path(dataset_root) if dataset_root else default_root(repo_id)
+    recorder = Recorder(root, repo_id)
+    print(f"recording into {root} ({recorder.num_episodes} episodes so far); use the Recording panel", flush=True)
+    return BusRecorder(bus, recorder).start()
