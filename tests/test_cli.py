@@ -38,3 +38,15 @@ def test_model_export_writes_plain_loadable_files(tmp_path):
 def test_unbuilt_subcommands_say_so_and_exit_2(command, capsys):
     assert main([command]) == 2
     assert "not built yet" in capsys.readouterr().err
+
+
+def test_episode_control_from_the_shell_reaches_the_bus():
+    from ulc_teleop.transport.bus import Bus, free_local_endpoint
+
+    endpoint = free_local_endpoint()
+    with Bus(listen=[endpoint]) as bus:
+        received = bus.latest("episode")
+        result = run_cli("episode", "start", "--task", "wave", "--connect", endpoint, "--settle", "1.0")
+        assert result.returncode == 0, result.stderr
+        message = received.wait(5.0)
+    assert message is not None and message.action == "start" and message.task == "wave"

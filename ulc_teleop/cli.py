@@ -106,6 +106,21 @@ def _cmd_replay(args) -> int:
     return run(args)
 
 
+def _cmd_episode(args) -> int:
+    """Publish one episode-control message (start, stop, discard, mark_success, mark_failure) on the bus."""
+    import time
+
+    from ulc_teleop.transport import messages as M
+    from ulc_teleop.transport.bus import Bus
+
+    with Bus(connect=args.connect, listen=[], robot=args.robot) as bus:
+        time.sleep(args.settle)  # let the session reach its peers before the one-shot message
+        bus.publish("episode", M.EpisodeControl(action=args.action, stamp=time.time(), task=args.task))
+        time.sleep(0.2)
+    print(f"sent episode {args.action}" + (f" ({args.task})" if args.task else ""))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ulc-teleop", description="Teleoperate a Unitree G1 with the ULC controller and record LeRobot datasets.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -162,6 +177,15 @@ def build_parser() -> argparse.ArgumentParser:
     record = sub.add_parser("record", help="record LeRobot episodes from the bus (foreground, until Ctrl-C)")
     add_record_arguments(record)
     record.set_defaults(func=_cmd_record)
+
+    episode = sub.add_parser("episode", help="episode control from the shell: start, stop, discard, mark success/failure")
+    episode.add_argument("action", choices=("start", "stop", "discard", "mark_success", "mark_failure"))
+    episode.add_argument("--task", help="task text for a started episode")
+    episode.add_argument("--connect", action="append", required=True,
+                         help="the recorder's zenoh endpoint, e.g. tcp/127.0.0.1:7447 (start sim/record with --listen on it)")
+    episode.add_argument("--robot", default="g1")
+    episode.add_argument("--settle", type=float, default=1.0, help="seconds to wait for the connection before sending")
+    episode.set_defaults(func=_cmd_episode)
 
     dataset = sub.add_parser("dataset", help="inspect recorded LeRobot datasets")
     dataset_sub = dataset.add_subparsers(dest="dataset_command", required=True)
