@@ -83,3 +83,17 @@ def test_controller_runs_exported_policy_with_its_metadata(exported):
     targets = controller.compute(robot.read_state(), C.default_command())
     assert targets.shape == (29,) and np.all(np.isfinite(targets))
     robot.disconnect()
+
+
+def test_the_newest_shipped_policy_loads_by_default_and_is_small():
+    from ulc_teleop.controller.ulc_policy import POLICY_DIR, newest_policy
+
+    if not list(POLICY_DIR.glob("*.onnx")):
+        pytest.skip("no policy shipped")
+    path = newest_policy()
+    assert path.stat().st_size < 10 * 1024**2
+    controller = UlcController.load_default()
+    meta = controller.metadata
+    for key in ("alpha2", "alpha3", "steps_trained", "wall_time_seconds", "git_commit", "command_ranges_reached"):
+        assert key in meta
+    assert meta["steps_trained"] > 0

@@ -232,16 +232,19 @@ def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = Fa
         print(f"resumed {trainer.checkpoint_path}: {trainer.state}")
     deadline = time.monotonic() + minutes * 60
     last_save = time.monotonic()
-    while time.monotonic() < deadline:
-        if trainer.state.phase == "distill":
-            remaining = distill_iterations - trainer.state.distill_iterations
-            trainer.distill(min(10, remaining), distill_iterations)
-            if trainer.state.distill_iterations >= distill_iterations:
-                trainer.start_ppo()
-        else:
-            trainer.ppo(chunk)
-        if time.monotonic() - last_save > checkpoint_minutes * 60:
-            trainer.save()
-            last_save = time.monotonic()
+    try:
+        while time.monotonic() < deadline:
+            if trainer.state.phase == "distill":
+                remaining = distill_iterations - trainer.state.distill_iterations
+                trainer.distill(min(10, remaining), distill_iterations)
+                if trainer.state.distill_iterations >= distill_iterations:
+                    trainer.start_ppo()
+            else:
+                trainer.ppo(chunk)
+            if time.monotonic() - last_save > checkpoint_minutes * 60:
+                trainer.save()
+                last_save = time.monotonic()
+    except KeyboardInterrupt:
+        print("interrupted: saving the checkpoint of the last finished chunk", flush=True)
     trainer.save()
     return trainer
