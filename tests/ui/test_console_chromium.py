@@ -21,7 +21,7 @@ from PIL import Image
 import ulc_teleop
 from ulc_teleop.ui.console import SimConsole
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = pytest.mark.timeout(150)
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 ARTIFACTS = Path(ulc_teleop.__file__).resolve().parents[1] / "artifacts"
@@ -47,14 +47,19 @@ def solid(mask: np.ndarray, radius: int = 2) -> np.ndarray:
     return out
 
 
-def screenshot(url: str, path: Path, profile: Path, budget_ms: int = 4000) -> None:
+def screenshot(url: str, path: Path, profile: Path, budget_ms: int = 4000) -> bool:
+    """One headless screenshot; False when Chromium hangs (virtual time can stall behind the live websocket)."""
     command = [
         CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
         "--disable-background-networking", "--no-first-run", f"--user-data-dir={profile}",
         f"--screenshot={path}", f"--window-size={WIDTH},{HEIGHT}", f"--virtual-time-budget={budget_ms}", url,
     ]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=25)
+    try:
+        result = subprocess.run(command, capture_output=True, text=True, timeout=30)
+    except subprocess.TimeoutExpired:
+        return False
     assert result.returncode == 0 and path.exists(), f"chromium failed ({result.returncode}): {result.stderr[-2000:]}"
+    return True
 
 
 @pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="chromium not installed (scripts/setup.sh --test)")
@@ -69,9 +74,12 @@ def test_console_renders_in_chromium(tmp_path):
             time.sleep(0.1)
         console.toggle_hands()  # gizmos and ghosts at the palms, so the screenshot shows them too
         assert console.operator.hands_engaged, console.operator.retargeter_error
-        # On a loaded machine the app may not have painted within the first virtual-time budget: retry once, longer.
-        for attempt, budget in enumerate((4000, 9000)):
-            screenshot(console.url, png, tmp_path / f"chromium-profile-{attempt}", budget)
+        # On a loaded machine the app may not have painted within the first virtual-time budget, or Chromium
+        # may stall: retry, longer.
+        pixels = np.zeros((HEIGHT, WIDTH, 3), dtype=np.int16)
+        for attempt, budget in enumerate((4000, 9000, 6000)):
+            if not screenshot(console.url, png, tmp_path / f"chromium-profile-{attempt}", budget):
+                continue
             pixels = np.asarray(Image.open(png).convert("RGB")).astype(np.int16)
             if pixels.std() > 25:
                 break
