@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from ulc_teleop.controller.frames import projected_gravity
+from ulc_teleop.controller.gait import PHASE_DT
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 
 pytest.importorskip("onnxruntime")
@@ -95,8 +96,8 @@ def test_command_is_clipped_to_training_range(fresh):
 def test_gait_phase(fresh):
     walk = [0.4, 0.0, 0.0]
     fresh.advance_phase(walk)
-    np.testing.assert_allclose(fresh.phase, [hl.PHASE_DT, hl.PHASE_DT - math.pi])
-    assert hl.PHASE_DT == pytest.approx(2 * math.pi / 50)
+    np.testing.assert_allclose(fresh.phase, [PHASE_DT, PHASE_DT - math.pi])
+    assert PHASE_DT == pytest.approx(2 * math.pi / 50)
     for _ in range(49):
         fresh.advance_phase(walk)
     # one full 1.0 s gait period at 50 Hz: back to the start (0, pi) == (0, -pi)

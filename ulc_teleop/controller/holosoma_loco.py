@@ -99,7 +99,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ulc_teleop.controller.gait import CONTROL_HZ, INITIAL_PHASE, PHASE_DT, STANDING_PHASE, STANDING_THRESHOLD, GaitClock  # noqa: F401
+from ulc_teleop.controller.gait import CONTROL_HZ, GaitClock
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 
 PACKAGE = "holosoma_inference"

@@ -208,9 +208,10 @@ class UlcEnv:
         self.payload[env] = self.rng.uniform(*ev.wrist_mass, size=2)
         model.body_mass[self._wrists] = self._wrist_mass + self.payload[env]
 
-    def _reset_envs(self, env_ids: np.ndarray) -> None:
+    def _reset_envs(self, env_ids: np.ndarray) -> dict | None:
+        """Reset the given envs; returns the fresh measurement of all envs (None when nothing was reset)."""
         if len(env_ids) == 0:
-            return
+            return None
         for env in env_ids:
             self._randomise(env)
         k = len(env_ids)
@@ -231,6 +232,7 @@ class UlcEnv:
         m = self._measure()
         frame = self._observation_frame(m)
         self.history[env_ids] = frame[env_ids, None, :]
+        return m
 
     # ---- step ----------------------------------------------------------------------------------
     def step(self, actions: torch.Tensor):
@@ -253,8 +255,8 @@ class UlcEnv:
         self.history[:, -1] = self._observation_frame(m)
         done = terminated | time_out
         extras = {"time_outs": torch.as_tensor(time_out), "log": self._log(done)}
-        self._reset_envs(np.flatnonzero(done))
-        obs = self._observations(self._measure()) if done.any() else self._observations(m)
+        after_reset = self._reset_envs(np.flatnonzero(done))
+        obs = self._observations(m if after_reset is None else after_reset)
         return obs, torch.as_tensor(reward, dtype=torch.float32), torch.as_tensor(done), extras
 
     def _terminated(self, m: dict) -> np.ndarray:
