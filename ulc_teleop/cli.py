@@ -166,7 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--minutes", type=float, default=60.0, help="wall-clock budget for this invocation")
     train.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.pt")
     train.add_argument("--num-envs", type=int, default=None)
-    train.add_argument("--distill-iterations", type=int, default=60)
+    train.add_argument("--distill-iterations", type=int, default=200)
     train.add_argument("--torch-threads", type=int, default=1)
     train.add_argument("--export", action="store_true", help="export the policy into the package when done")
     train.set_defaults(func=_cmd_train)

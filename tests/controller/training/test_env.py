@@ -106,3 +106,16 @@ def test_export_runtime_round_trip(trainer, tmp_path):
     actual = controller.session.run(None, {"obs": obs["policy"].numpy()})[0]
     np.testing.assert_allclose(actual, expected, atol=1e-5)
     assert controller.metadata["steps_trained"] == trainer.state.env_steps
+
+
+def test_standing_pose_measures_flat_feet_and_upright_torso():
+    """Frame sensors are body frames: at the default pose the soles are flat and the torso upright."""
+    env = UlcEnv(TaskCfg(num_envs=2), seed=0, nthread=1)
+    env.physics.set_state(np.arange(2), np.tile(env._default_qpos, (2, 1)), np.zeros((2, env.physics.model.nv)))
+    m = env._measure()
+    from ulc_teleop.controller.frames import projected_gravity
+
+    np.testing.assert_allclose(projected_gravity(m["feet_quat"])[..., 2], -1.0, atol=2e-3)
+    np.testing.assert_allclose(m["torso"], 0.0, atol=2e-3)
+    assert np.all(m["feet_pos"][:, 0, 1] > 0.05) and np.all(m["feet_pos"][:, 1, 1] < -0.05)  # left foot on the left
+    env.close()

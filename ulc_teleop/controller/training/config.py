@@ -114,3 +114,18 @@ def ppo_cfg(profile: str) -> dict:
 
 
 PROFILES = {"paper": 8192, "cpu": 64}
+
+
+def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
+    """The task for a profile: the paper's gates, or the cpu profile's.
+
+    The cpu profile opens the height stage once velocity tracking reaches the
+    level of its warm-start teacher (the holosoma policy scores R_vel ≈ 0.73
+    in this env): the paper's 0.8 is what a policy trained from scratch on
+    8192 envs reaches, which 2 cores cannot afford before T2 and T3 even start.
+    Every other threshold is the paper's.
+    """
+    cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
+    if profile == "cpu":
+        cfg.curriculum.velocity = 0.7
+    return cfg

@@ -41,9 +41,9 @@ class Curriculum:
         self.alpha3 = 0.0
         self.updates = 0
         self.history: list[tuple[int, float, float]] = []
-        self._reset_tracking()
+        self.reset_tracking()
 
-    def _reset_tracking(self) -> None:
+    def reset_tracking(self) -> None:
         self._sums = dict.fromkeys(self.TRACKED, 0.0)
         self._count = 0
 
@@ -71,7 +71,7 @@ class Curriculum:
             advanced = True
         if advanced:
             self.history.append((self.updates, self.alpha2, self.alpha3))
-            self._reset_tracking()
+            self.reset_tracking()
         return advanced
 
     def state_dict(self) -> dict:
@@ -128,6 +128,8 @@ class UlcEnv:
         self.previous_contact = np.zeros((self.num_envs, 2), dtype=bool)
         self.previous_joint_vel = np.zeros((self.num_envs, NUM_ACTIONS))
         self.episode_sums: dict[str, np.ndarray] = {}
+        self.last_kernels: dict[str, np.ndarray] = {}
+        self.last_time_outs = np.zeros(self.num_envs, dtype=bool)
         self._reset_envs(np.arange(self.num_envs))
 
     # ---- state views -------------------------------------------------------------------------
@@ -149,7 +151,7 @@ class UlcEnv:
             "gravity": projected_gravity(pelvis_quat),
             "v_heading": world_to_heading(p.qvel[:, 0:3], pelvis_quat),
             "height": p.qpos[:, 2],
-            "torso": torso_yaw_roll_pitch(pelvis_quat, p.sensor("torso_link_quat")),
+            "torso": torso_yaw_roll_pitch(pelvis_quat, p.sensor("torso_quat")),
             "com": p.sensor("com"),
             "feet_pos": np.stack([p.sensor(f"{f}_pos") for f in FEET], axis=1),
             "feet_vel": np.stack([p.sensor(f"{f}_linvel") for f in FEET], axis=1),
@@ -250,6 +252,7 @@ class UlcEnv:
         time_out = self.episode_length_buf.numpy() >= self.max_episode_length
         reward += self.cfg.rewards.termination * terminated * DT
         self.curriculum.record(kernels)
+        self.last_kernels, self.last_time_outs = kernels, time_out
         self.previous_joint_vel[:] = m["dq"]
         self.history[:, :-1] = self.history[:, 1:]
         self.history[:, -1] = self._observation_frame(m)

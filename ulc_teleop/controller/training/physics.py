@@ -27,15 +27,16 @@ FEET = d.FOOT_BODIES
 def build_training_model() -> mujoco.MjModel:
     """The light-collision G1 plus the sensors the rewards need."""
     spec = build_spec("training")
-    body_obj, site_obj = mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_SITE
+    # Frame sensors use the body frame (XBODY), not mjOBJ_BODY: that is the
+    # body's principal-inertia frame, rotated ~90° in the feet.
+    body_obj, frame_obj, site_obj = mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_XBODY, mujoco.mjtObj.mjOBJ_SITE
     spec.add_sensor(name="com", type=mujoco.mjtSensor.mjSENS_SUBTREECOM, objtype=body_obj, objname="pelvis")
-    spec.add_sensor(name="torso_link_quat", type=mujoco.mjtSensor.mjSENS_FRAMEQUAT, objtype=body_obj, objname="torso_link")
     for foot in FEET:
         body = spec.body(foot)
         body.add_site(name=f"{foot}_touch", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0.035, 0, -0.03], size=[0.1, 0.045, 0.012], group=5)
-        spec.add_sensor(name=f"{foot}_pos", type=mujoco.mjtSensor.mjSENS_FRAMEPOS, objtype=body_obj, objname=foot)
-        spec.add_sensor(name=f"{foot}_quat", type=mujoco.mjtSensor.mjSENS_FRAMEQUAT, objtype=body_obj, objname=foot)
-        spec.add_sensor(name=f"{foot}_linvel", type=mujoco.mjtSensor.mjSENS_FRAMELINVEL, objtype=body_obj, objname=foot)
+        spec.add_sensor(name=f"{foot}_pos", type=mujoco.mjtSensor.mjSENS_FRAMEPOS, objtype=frame_obj, objname=foot)
+        spec.add_sensor(name=f"{foot}_quat", type=mujoco.mjtSensor.mjSENS_FRAMEQUAT, objtype=frame_obj, objname=foot)
+        spec.add_sensor(name=f"{foot}_linvel", type=mujoco.mjtSensor.mjSENS_FRAMELINVEL, objtype=frame_obj, objname=foot)
         spec.add_sensor(name=f"{foot}_touch", type=mujoco.mjtSensor.mjSENS_TOUCH, objtype=site_obj, objname=f"{foot}_touch")
     for name in G1_JOINTS.names:
         spec.add_sensor(name=f"{name}_torque", type=mujoco.mjtSensor.mjSENS_ACTUATORFRC, objtype=mujoco.mjtObj.mjOBJ_ACTUATOR, objname=name)

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.training.config import PROFILES, TaskCfg, ppo_cfg
+from ulc_teleop.controller.training.config import ppo_cfg, task_cfg
 from ulc_teleop.controller.training.env import UlcEnv
 from ulc_teleop.controller.ulc_policy import ACTION_SCALE, POLICY_DIR, metadata_for_export
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
@@ -48,7 +48,7 @@ class Trainer:
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.profile = profile
-        self.env = UlcEnv(TaskCfg(num_envs=num_envs or PROFILES[profile]), seed=seed, nthread=nthread)
+        self.env = UlcEnv(task_cfg(profile, num_envs), seed=seed, nthread=nthread)
         self.cfg = ppo_cfg(profile)
         self.runner = OnPolicyRunner(self.env, self.cfg, log_dir=str(self.run_dir / "tb"), device="cpu")
         self.state = RunState()
@@ -97,8 +97,15 @@ class Trainer:
         print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in record.items() if k != "time"), flush=True)
 
     # ---- DAgger warm start -------------------------------------------------------------------
-    def distill(self, iterations: int, total: int, steps_per_iteration: int = 24, epochs: int = 4, batch: int = 512) -> None:
-        """``iterations`` more DAgger iterations of a ``total``-iteration schedule (β decays over the first 60 %)."""
+    def distill(self, iterations: int, total: int, steps_per_iteration: int = 24, epochs: int = 4, batch: int = 512,
+                teacher_fraction: float = 0.4) -> None:
+        """``iterations`` more DAgger iterations of a ``total``-iteration schedule.
+
+        β (the share of envs the teacher drives) decays to 0 over the first
+        ``teacher_fraction`` of the schedule; the rest is pure DAgger: the
+        student drives and learns the teacher's answer in the states its own
+        mistakes lead to, which is what keeps it on its feet without the teacher.
+        """
         from ulc_teleop.controller.holosoma_loco import HolosomaLocomotionPolicy
 
         env = self.env
@@ -107,7 +114,8 @@ class Trainer:
         obs = env.get_observations()
         for _ in range(iterations):
             start = time.perf_counter()
-            beta = max(0.0, 1.0 - self.state.distill_iterations / max(total * 0.6, 1))
+            velocity_kernel, falls = 0.0, 0
+            beta = max(0.0, 1.0 - self.state.distill_iterations / max(total * teacher_fraction, 1))
             for _ in range(steps_per_iteration):
                 teacher_action = self._teacher_actions(teachers)
                 with torch.no_grad():
@@ -117,6 +125,8 @@ class Trainer:
                 buffer_obs.append(obs["policy"].clone())
                 buffer_act.append(torch.as_tensor(teacher_action, dtype=torch.float32))
                 obs, _, done, _ = env.step(torch.as_tensor(executed, dtype=torch.float32))
+                velocity_kernel += float(np.mean(env.last_kernels["velocity"])) / steps_per_iteration
+                falls += int(np.sum(done.numpy() & ~env.last_time_outs))
                 for i in np.flatnonzero(done.numpy()):
                     teachers[i].reset()
                 self.state.env_steps += env.num_envs
@@ -125,7 +135,8 @@ class Trainer:
             self.state.distill_iterations += 1
             self.state.wall_seconds += time.perf_counter() - start
             if self.state.distill_iterations % 10 == 0:
-                self.log(distill_loss=loss, beta=beta, mean_velocity_reward=float(np.mean(env.episode_sums.get("track_velocity", [0]))))
+                self.log(distill_loss=loss, beta=beta, kernel_velocity=round(velocity_kernel, 3),
+                         falls_per_1k_env_steps=round(1000 * falls / (steps_per_iteration * env.num_envs), 2))
 
     def _teacher_actions(self, teachers) -> np.ndarray:
         """Teacher actions expressed in the ULC action space (arms residual on the command)."""
@@ -160,6 +171,7 @@ class Trainer:
         dist = self.actor.distribution
         with torch.no_grad():
             dist.log_std_param.fill_(float(np.log(initial_std)))
+        self.env.curriculum.reset_tracking()  # the gates judge the PPO policy, not the teacher
         self.state.phase = "ppo"
 
     # ---- PPO ---------------------------------------------------------------------------------
@@ -225,7 +237,7 @@ def _git_commit() -> str:
 
 
 def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = False, num_envs: int | None = None,
-          distill_iterations: int = 60, checkpoint_minutes: float = 3.0, chunk: int = 5) -> Trainer:
+          distill_iterations: int = 200, checkpoint_minutes: float = 3.0, chunk: int = 5) -> Trainer:
     trainer = Trainer(run_dir, profile, num_envs)
     if resume and trainer.checkpoint_path.exists():
         trainer.load()
