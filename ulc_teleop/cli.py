@@ -45,11 +45,12 @@ def _cmd_eval(args) -> int:
     from ulc_teleop.sim_runner import make_controller
 
     try:
-        make_controller(args.controller)
+        make_controller(args.controller, args.policy, args.trained_ranges)
     except (ImportError, OSError, ValueError) as exc:
         print(f"ulc-teleop eval: cannot build the {args.controller!r} controller: {exc}", file=sys.stderr)
         return NOT_BUILT_EXIT
-    result = evaluate(functools.partial(make_controller, args.controller), args.scenario, args.profile,
+    factory = functools.partial(make_controller, args.controller, args.policy, args.trained_ranges)
+    result = evaluate(factory, args.scenario, args.profile,
                       reach=not args.no_reach, log=stderr_log, workers=args.workers,
                       envs=args.envs, steps=args.steps, seeds=args.seeds)
     print(write_json(result, args.json))
@@ -57,6 +58,16 @@ def _cmd_eval(args) -> int:
         print(write_markdown(result, args.markdown))
     if args.plot:
         print(write_plot(result, args.plot))
+    return 0
+
+
+def _cmd_model_policy(args) -> int:
+    from ulc_teleop.controller.training.trainer import Trainer
+
+    trainer = Trainer(Path(args.run_dir), num_envs=2, nthread=1)
+    trainer.load()
+    out = trainer.export(Path(args.out), args.name) if args.out else trainer.export(name=args.name)
+    print(out)
     return 0
 
 
@@ -145,6 +156,11 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("dir")
     export.add_argument("--collision", default="full", choices=("training", "full"))
     export.set_defaults(func=_cmd_model_export)
+    policy = model_sub.add_parser("policy", help="export a training run's current actor as ONNX + metadata")
+    policy.add_argument("--run-dir", default="training_runs/ulc_cpu_v2")
+    policy.add_argument("--out", help="directory (default: the package's shipped policies)")
+    policy.add_argument("--name", help="file stem (default: ulc_g1_<timestamp>)")
+    policy.set_defaults(func=_cmd_model_policy)
 
     ev = sub.add_parser("eval", help="evaluate a controller's tracking accuracy (the ULC paper's table)")
     ev.add_argument("--controller", default="baseline", choices=("baseline", "ulc"))
@@ -158,11 +174,14 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seeds", type=int, help="override the profile's number of seeds")
     ev.add_argument("--workers", type=int, default=1, help="run (scenario, seed) jobs in this many processes")
     ev.add_argument("--no-reach", action="store_true", help="skip the reachable-range sweep")
+    ev.add_argument("--policy", metavar="ONNX", help="ULC policy file (default: the newest shipped policy)")
+    ev.add_argument("--trained-ranges", action="store_true",
+                    help="ULC: sample commands only inside the ranges the policy was trained on (its metadata)")
     ev.set_defaults(func=_cmd_eval)
 
     train = sub.add_parser("train", help="train the ULC policy (DAgger warm start, then PPO); checkpoints and resumes")
     train.add_argument("--profile", default="cpu", choices=("cpu", "paper"))
-    train.add_argument("--run-dir", default="training_runs/ulc_cpu")
+    train.add_argument("--run-dir", default="training_runs/ulc_cpu_v2")
     train.add_argument("--minutes", type=float, default=60.0, help="wall-clock budget for this invocation")
     train.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.pt")
     train.add_argument("--num-envs", type=int, default=None)

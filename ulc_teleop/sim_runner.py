@@ -11,6 +11,7 @@ deterministic and never trips the watchdog spuriously.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -40,15 +41,17 @@ def scripted_command(t: float) -> np.ndarray:
     return command
 
 
-def make_controller(name: str):
+def make_controller(name: str, policy: str | None = None, trained_ranges: bool = False):
+    """A controller by name; ``policy`` picks a ULC ONNX file (default: the newest shipped one),
+    ``trained_ranges`` limits a ULC policy's operating range to the command ranges it was trained on."""
     if name == "baseline":
         from ulc_teleop.controller.baseline import BaselineController
 
         return BaselineController()
     if name == "ulc":
-        from ulc_teleop.controller.ulc_policy import UlcController
+        from ulc_teleop.controller.ulc_policy import UlcController, newest_policy
 
-        return UlcController.load_default()
+        return UlcController(Path(policy) if policy else newest_policy(), trained_ranges=trained_ranges)
     raise ValueError(f"unknown controller {name!r}")
 
 

@@ -97,3 +97,17 @@ def test_the_newest_shipped_policy_loads_by_default_and_is_small():
     for key in ("alpha2", "alpha3", "steps_trained", "wall_time_seconds", "git_commit", "command_ranges_reached"):
         assert key in meta
     assert meta["steps_trained"] > 0
+
+
+def test_trained_ranges_limit_the_operating_range_to_what_the_curriculum_reached(exported):
+    from ulc_teleop.evaluation.harness import operational_range
+
+    whole = UlcController(exported)
+    assert whole.command_range == {}
+    limited = UlcController(exported, trained_ranges=True)
+    low, high = operational_range(limited)
+    height = C.index("height")
+    # a fresh policy has α2 = α3 = 0: height, torso and arms pinned at the default, velocity open
+    assert low[height] == high[height] == C.DEFAULT[height]
+    assert low[C.index("vx")] == C.LOWER[C.index("vx")] and high[C.index("vx")] == C.UPPER[C.index("vx")]
+    np.testing.assert_allclose(low[C.ARMS], C.DEFAULT[C.ARMS])

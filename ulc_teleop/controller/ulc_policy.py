@@ -129,7 +129,7 @@ class UlcController(Controller):
     name = "ulc"
     capabilities = ("velocity", "yaw_rate", "height", "torso_yaw", "torso_pitch", "torso_roll", "arms")
 
-    def __init__(self, onnx_path: Path):
+    def __init__(self, onnx_path: Path, trained_ranges: bool = False):
         import onnxruntime as ort
 
         self.path = Path(onnx_path)
@@ -140,10 +140,10 @@ class UlcController(Controller):
         options.inter_op_num_threads = 1
         self.session = ort.InferenceSession(str(self.path), options, providers=["CPUExecutionProvider"])
         self.policy_version = f"{self.path.stem}@{self.metadata.get('steps_trained', 0)}"
-        # Evaluated over the whole command space (the paper's protocol); the
-        # ranges the curriculum reached are in the metadata for reporting.
-        self.command_range = {}
+        # Evaluated over the whole command space (the paper's protocol) unless
+        # asked to stay inside the ranges the curriculum reached (metadata).
         self.ranges_reached = self.metadata.get("command_ranges_reached", {})
+        self.command_range = dict(self.ranges_reached) if trained_ranges else {}
         self._history = np.zeros((HISTORY, FRAME_DIM), dtype=np.float32)
         self._last_action = np.zeros(NUM_ACTIONS)
         self._clock = GaitClock(1)

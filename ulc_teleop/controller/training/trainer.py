@@ -250,6 +250,8 @@ def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = Fa
                 remaining = distill_iterations - trainer.state.distill_iterations
                 trainer.distill(min(10, remaining), distill_iterations)
                 if trainer.state.distill_iterations >= distill_iterations:
+                    trainer.save()
+                    shutil.copy(trainer.checkpoint_path, trainer.run_dir / "checkpoint_distilled.pt")  # PPO can restart from here
                     trainer.start_ppo()
             else:
                 trainer.ppo(chunk)
