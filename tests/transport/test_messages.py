@@ -72,6 +72,7 @@ def sample_messages() -> dict[str, Message]:
             base_lin_vel=[0.3, 0, 0],
             joint_targets=np.zeros(29),
             command=default_command(),
+            object_poses=np.tile([0.5, 0.0, 0.8, 1.0, 0.0, 0.0, 0.0], 2),
         ),
         "camera/left": camera_frame(),
         "camera/right": camera_frame(jpeg_quality=90),
@@ -168,6 +169,13 @@ def test_bad_state_is_rejected():
         decode(RobotState, wire(robot_state(), tau_est=np.zeros(28)))
     with pytest.raises(MessageError, match="base_pos: non-finite"):
         decode(RobotState, wire(robot_state(), base_pos=np.array([0.0, np.inf, 0.0])))
+
+
+def test_object_poses_come_in_sevens():
+    assert robot_state(object_poses=np.zeros((3, 7))).object_poses.shape == (21,)
+    assert robot_state(object_poses=np.zeros(0)).object_poses.shape == (0,)
+    with pytest.raises(MessageError, match="object_poses: expected a multiple of 7"):
+        decode(RobotState, wire(robot_state(), object_poses=np.zeros(8)))
 
 
 def test_construction_validates_too():

@@ -102,7 +102,7 @@ class RobotNode:
             pelvis_quat=s.pelvis_imu.quaternion, pelvis_gyro=s.pelvis_imu.gyroscope, pelvis_accel=s.pelvis_imu.accelerometer,
             torso_quat=s.torso_imu.quaternion, torso_gyro=s.torso_imu.gyroscope, stamp=time.time(),
             base_pos=sim.base_position(), base_quat=sim.base_quaternion(), base_lin_vel=sim.base_linear_velocity(),
-            joint_targets=result.targets, command=result.command,
+            joint_targets=result.targets, command=result.command, object_poses=sim.object_poses(),
         ))
 
     def _publish_cameras(self, robot_time: float) -> None:

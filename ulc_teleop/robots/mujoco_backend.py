@@ -17,6 +17,7 @@ import numpy as np
 from ulc_teleop.robots.base import ImuState, LowCmd, LowState, NUM_MOTORS, RobotBackend
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 from ulc_teleop.robots.g1.mjcf import HEAD_CAMERAS, build_model
+from ulc_teleop.robots.scenes import object_qpos_addresses
 
 WRIST_BODIES = ("left_wrist_yaw_link", "right_wrist_yaw_link")
 FOOT_BODIES = ("left_ankle_roll_link", "right_ankle_roll_link")
@@ -65,12 +66,17 @@ class SimExtras:
         self._wrist_mass = model.body_mass[self._wrist_ids].copy()
         self._wrist_inertia = model.body_inertia[self._wrist_ids].copy()
         self._pelvis = model.body("pelvis").id
+        self._object_qpos = object_qpos_addresses(model)
 
     def base_position(self) -> np.ndarray:
         return self.data.qpos[0:3].copy()
 
     def base_quaternion(self) -> np.ndarray:
         return self.data.qpos[3:7].copy()
+
+    def object_poses(self) -> np.ndarray:
+        """Poses of the scene's movable objects, (objects, 7): position and w, x, y, z quaternion."""
+        return self.data.qpos[self._object_qpos].copy()
 
     def base_linear_velocity(self) -> np.ndarray:
         """World-frame linear velocity of the pelvis origin."""

@@ -8,6 +8,7 @@ boxes and boxes rest on the table and on each other.
 from __future__ import annotations
 
 import mujoco
+import numpy as np
 
 from ulc_teleop.robots.g1.mjcf import ROBOT_BIT, WORLD_BIT
 
@@ -53,3 +54,16 @@ def _add_tabletop(spec: mujoco.MjSpec) -> None:
         body.add_freejoint(name=f"{name}_free")
         body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=half, rgba=rgba, mass=mass,
                       contype=WORLD_BIT, conaffinity=WORLD_BIT | ROBOT_BIT, friction=[0.9, 0.005, 0.0001])
+
+
+def object_bodies(model: mujoco.MjModel) -> list[int]:
+    """Bodies of the scene's movable objects (free joints not on the robot), in model order."""
+    pelvis = model.body("pelvis").id
+    return [int(model.jnt_bodyid[j]) for j in range(model.njnt)
+            if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE and model.body_rootid[model.jnt_bodyid[j]] != pelvis]
+
+
+def object_qpos_addresses(model: mujoco.MjModel) -> np.ndarray:
+    """qpos index of each movable object's 7 pose values, shape (objects, 7)."""
+    starts = [model.jnt_qposadr[model.body_jntadr[b]] for b in object_bodies(model)]
+    return np.array([np.arange(a, a + 7) for a in starts], dtype=int).reshape(-1, 7)

@@ -61,6 +61,19 @@ class Vector:
         return array
 
 
+class Poses(Vector):
+    """Annotation marker: any number of rigid-body poses, flattened (x, y, z, qw, qx, qy, qz) each."""
+
+    def __init__(self):
+        super().__init__(7)
+
+    def __call__(self, name: str, value) -> np.ndarray:
+        flat = np.ravel(np.asarray(value, dtype=np.float64)) if np.size(value) else np.zeros(0)
+        if flat.size % self.size:
+            raise MessageError(f"{name}: expected a multiple of {self.size} values, got {flat.size}")
+        return Vector(flat.size)(name, flat)
+
+
 def _real(name: str, value) -> float:
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise MessageError(f"{name}: expected a float, got {type(value).__name__}")
@@ -179,6 +192,7 @@ class RobotState(Message):
     base_lin_vel: Annotated[np.ndarray, Vector(3)] | None = None
     joint_targets: Annotated[np.ndarray, Vector(NUM_JOINTS)] | None = None
     command: Annotated[np.ndarray, Vector(DIM)] | None = None  # the ULC command the controller used this tick
+    object_poses: Annotated[np.ndarray, Poses()] | None = None  # the scene's free bodies, in model order (simulator)
 
 
 class CameraFrame(Message, dict=True):

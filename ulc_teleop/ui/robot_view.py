@@ -9,8 +9,9 @@ with the shapes' fixed offsets (vectorised) and sends the three nodes' instance
 poses in one ``server.atomic()`` block: one message batch per update, applied
 by the browser in a single frame.
 
-Scene objects (table, shelf, boxes) are drawn once from the same scene model,
-at their initial poses: the bus carries the robot's state, not the objects'.
+Scene objects (table, shelf, boxes) are drawn from the same scene model; the
+movable ones (boxes) follow the ``object_poses`` the simulator puts in each
+state, and are sent only when they moved.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from ulc_teleop.robots.g1.description import DEFAULT_PELVIS_HEIGHT
 from ulc_teleop.robots.g1.geometry import SHAPES, Shape
 from ulc_teleop.robots.g1.mjcf import build_model
 from ulc_teleop.robots.mujoco_backend import FOOT_BODIES, ModelIndex
+from ulc_teleop.robots.scenes import object_bodies, object_qpos_addresses
 from ulc_teleop.transport.messages import RobotState
 
 # ----------------------------------------------------------------------------- unit meshes
@@ -167,19 +169,22 @@ class RobotView:
             )
 
     def _add_scene_objects(self) -> None:
-        """Static drawing of every non-robot geom except the floor (table, shelf, boxes at their start poses)."""
+        """Every non-robot box geom (table, shelf, boxes at their start poses); keeps handles to the movable ones."""
         model, data = self.model, self.data
         mujoco.mj_kinematics(model, data)  # qpos0: free boxes at their initial positions
-        robot_root = self._pelvis
+        movable = set(object_bodies(model))
+        self._object_qpos = object_qpos_addresses(model)
+        self._object_geoms: list[tuple[int, viser.BoxHandle]] = []
+        self._object_pose_sent = np.full(self._object_qpos.size, np.nan)
         for geom in range(model.ngeom):
-            if model.body_rootid[model.geom_bodyid[geom]] == robot_root or model.geom_type[geom] != mujoco.mjtGeom.mjGEOM_BOX:
+            if model.body_rootid[model.geom_bodyid[geom]] == self._pelvis or model.geom_type[geom] != mujoco.mjtGeom.mjGEOM_BOX:
                 continue
-            quat = np.zeros(4)
-            mujoco.mju_mat2Quat(quat, data.geom_xmat[geom])
-            self.server.scene.add_box(
+            handle = self.server.scene.add_box(
                 f"/scene/{model.geom(geom).name or geom}", color=tuple(int(c * 255) for c in model.geom_rgba[geom][:3]),
-                dimensions=tuple(2 * model.geom_size[geom]), wxyz=quat, position=data.geom_xpos[geom].copy(),
+                dimensions=tuple(2 * model.geom_size[geom]), wxyz=_geom_quat(data, geom), position=data.geom_xpos[geom].copy(),
             )
+            if model.geom_bodyid[geom] in movable:
+                self._object_geoms.append((geom, handle))
 
     # ---- posing ----------------------------------------------------------------------------------
 
@@ -189,6 +194,8 @@ class RobotView:
         qpos[0:3] = state.base_pos if state.base_pos is not None else (0.0, 0.0, DEFAULT_PELVIS_HEIGHT)
         qpos[3:7] = state.base_quat if state.base_quat is not None else state.pelvis_quat
         qpos[self._qpos] = state.q
+        if state.object_poses is not None and state.object_poses.size == self._object_qpos.size:
+            qpos[self._object_qpos.ravel()] = state.object_poses
         mujoco.mj_kinematics(self.model, self.data)
 
     def update(self, state: RobotState, extra=None) -> None:
@@ -215,6 +222,11 @@ class RobotView:
         for kind, inst in self.instances.items():
             handle = self.handles[kind]
             handle.batched_positions, handle.batched_wxyzs = self._poses(inst)
+        object_pose = self.data.qpos[self._object_qpos.ravel()]
+        if self._object_geoms and not np.allclose(object_pose, self._object_pose_sent, atol=1e-3):
+            for geom, handle in self._object_geoms:
+                handle.position, handle.wxyz = self.data.geom_xpos[geom].copy(), _geom_quat(self.data, geom)
+            self._object_pose_sent = object_pose.copy()
 
     # ---- frames for the operator -------------------------------------------------------------------
 
@@ -230,3 +242,9 @@ class RobotView:
         pos[2] = 0.0
         forward = sum(self.data.xmat[f].reshape(3, 3)[:, 0] for f in self._feet)
         return pos, float(np.arctan2(forward[1], forward[0]))
+
+
+def _geom_quat(data: mujoco.MjData, geom: int) -> np.ndarray:
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, data.geom_xmat[geom])
+    return quat
