@@ -99,15 +99,20 @@ def ppo_cfg(profile: str) -> dict:
     paper = profile == "paper"
     hidden = [1024, 512, 512, 256] if paper else [256, 256, 128]
     policy = {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu", "obs_normalization": True}
+    algorithm = {
+        "class_name": "PPO", "num_learning_epochs": 5, "num_mini_batches": 4, "clip_param": 0.2,
+        "gamma": 0.99, "lam": 0.95, "entropy_coef": 0.006, "learning_rate": 1e-3, "schedule": "adaptive",
+        "desired_kl": 0.01, "max_grad_norm": 1.0, "value_loss_coef": 1.0,
+    }
+    if not paper:
+        # Mirrored copies of every sample: twice the data per env step, and a left-right symmetric gait.
+        algorithm["symmetry_cfg"] = {"data_augmentation_func": "ulc_teleop.controller.training.symmetry:augment",
+                                     "use_data_augmentation": True, "use_mirror_loss": False}
     return {
         "num_steps_per_env": 24,
         "save_interval": 1000000,  # checkpoints are written by our trainer on a wall-clock schedule
         "obs_groups": {"actor": ["policy"], "critic": ["policy", "privileged"]},
-        "algorithm": {
-            "class_name": "PPO", "num_learning_epochs": 5, "num_mini_batches": 4, "clip_param": 0.2,
-            "gamma": 0.99, "lam": 0.95, "entropy_coef": 0.006, "learning_rate": 1e-3, "schedule": "adaptive",
-            "desired_kl": 0.01, "max_grad_norm": 1.0, "value_loss_coef": 1.0,
-        },
+        "algorithm": algorithm,
         "actor": {**policy, "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "log"}},
         "critic": dict(policy),
     }

@@ -30,6 +30,12 @@ _SOFT_LOWER = G1_JOINTS.lower + 0.05 * (G1_JOINTS.upper - G1_JOINTS.lower)
 _SOFT_UPPER = G1_JOINTS.upper - 0.05 * (G1_JOINTS.upper - G1_JOINTS.lower)
 
 
+# The critic's privileged observation: (term, size), in order.
+PRIVILEGED: tuple[tuple[str, int], ...] = (
+    ("base_velocity", 3), ("height", 1), ("torso", 3), ("feet_force", 2), ("payload", 2), ("intended_command", C.DIM),
+)
+
+
 class Curriculum:
     """Sequential skill acquisition: α2 (height) then α3 (torso + arms), gated on running rewards."""
 
@@ -177,10 +183,12 @@ class UlcEnv:
         )
 
     def _privileged(self, m: dict) -> np.ndarray:
-        return np.concatenate([
-            m["v_heading"], m["height"][:, None], m["torso"], m["feet_force_z"] / 400.0, self.payload,
-            self.commands.intended - C.DEFAULT,
-        ], axis=-1)
+        """The critic's extra terms, in ``PRIVILEGED`` order."""
+        terms = {
+            "base_velocity": m["v_heading"], "height": m["height"][:, None], "torso": m["torso"],
+            "feet_force": m["feet_force_z"] / 400.0, "payload": self.payload, "intended_command": self.commands.intended - C.DEFAULT,
+        }
+        return np.concatenate([terms[name] for name, _ in PRIVILEGED], axis=-1)
 
     def _observations(self, m: dict) -> TensorDict:
         policy = self.history.reshape(self.num_envs, -1)

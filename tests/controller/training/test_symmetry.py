@@ -1,0 +1,76 @@
+"""Mirror symmetry: a mirrored simulator state gives the mirrored observation, and mirroring twice is the identity."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.training import symmetry as S
+from ulc_teleop.controller.training.config import TaskCfg
+from ulc_teleop.controller.training.env import UlcEnv
+from ulc_teleop.controller.ulc_policy import FRAME_DIM, OBS_DIM
+from ulc_teleop.robots.g1.joints import G1_JOINTS
+
+
+def _mirror_np(x, source, sign):
+    return S.mirror(torch.as_tensor(x, dtype=torch.float64), source, sign).numpy()
+
+
+def test_joint_mirror_swaps_sides_and_keeps_the_default_pose():
+    names = G1_JOINTS.names
+    assert names[S.JOINT_SOURCE[names.index("left_knee_joint")]] == "right_knee_joint"
+    assert S.JOINT_SIGN[names.index("waist_yaw_joint")] == -1 and S.JOINT_SIGN[names.index("waist_pitch_joint")] == 1
+    np.testing.assert_allclose(_mirror_np(G1_JOINTS.default, S.ACTION_SOURCE, S.ACTION_SIGN), G1_JOINTS.default)
+    np.testing.assert_allclose(_mirror_np(C.DEFAULT, *S._concatenate([S._command_mirror()])), C.DEFAULT)
+
+
+def test_mirroring_twice_is_the_identity():
+    obs = TensorDict({"policy": torch.randn(5, OBS_DIM), "privileged": torch.randn(5, 32)}, batch_size=[5])
+    actions = torch.randn(5, 29)
+    once, once_actions = S.augment(obs=obs, actions=actions)
+    twice, twice_actions = S.augment(obs=once[5:], actions=once_actions[5:])
+    torch.testing.assert_close(twice[5:]["policy"], obs["policy"])
+    torch.testing.assert_close(twice[5:]["privileged"], obs["privileged"])
+    torch.testing.assert_close(twice_actions[5:], actions)
+
+
+def test_mirrored_state_gives_the_mirrored_observation():
+    env = UlcEnv(TaskCfg(num_envs=2), seed=0, nthread=1)
+    rng = np.random.default_rng(1)
+    p = env.physics
+    qpos = np.tile(env._default_qpos, (2, 1))
+    qvel = np.zeros((2, p.model.nv))
+    q = G1_JOINTS.default + rng.uniform(-0.2, 0.2, 29)
+    qpos[0, p.joint_qpos] = q
+    qpos[1, p.joint_qpos] = _mirror_np(q, S.ACTION_SOURCE, S.ACTION_SIGN)
+    quat = np.array([0.98, 0.1, -0.08, 0.15])
+    quat /= np.linalg.norm(quat)
+    qpos[0, 3:7], qpos[1, 3:7] = quat, quat * [1, -1, 1, -1]  # M R M with M = diag(1, −1, 1)
+    qpos[0, 1], qpos[1, 1] = 0.05, -0.05
+    dq = rng.uniform(-1, 1, 29)
+    base_v, base_w = np.array([0.3, 0.2, -0.1]), np.array([0.4, -0.3, 0.5])
+    qvel[0, 0:6] = np.r_[base_v, base_w]
+    qvel[1, 0:6] = np.r_[base_v * [1, -1, 1], base_w * [-1, 1, -1]]
+    qvel[0, p.joint_qvel], qvel[1, p.joint_qvel] = dq, _mirror_np(dq, S.ACTION_SOURCE, S.ACTION_SIGN)
+    p.set_state(np.arange(2), qpos, qvel)
+    command_source, command_sign = S._concatenate([S._command_mirror()])
+    command = C.DEFAULT + rng.uniform(-0.1, 0.1, C.DIM)
+    env.commands.reset(command, np.array([0]))
+    env.commands.reset(_mirror_np(command, command_source, command_sign), np.array([1]))
+    env.action[0] = rng.uniform(-1, 1, 29)
+    env.action[1] = _mirror_np(env.action[0], S.ACTION_SOURCE, S.ACTION_SIGN)
+    env.gait.phase[0] = (0.7, 0.7 + np.pi)
+    env.gait.phase[1] = (0.7 + np.pi, 0.7)
+    env.payload[:] = [[0.5, 1.5], [1.5, 0.5]]
+    m = env._measure()
+    frame = env._observation_frame(m, noisy=False)
+    np.testing.assert_allclose(frame[1], _mirror_np(frame[0], S.POLICY_SOURCE[:FRAME_DIM], S.POLICY_SIGN[:FRAME_DIM]), atol=1e-6)
+    privileged = env._privileged(m)
+    expected = _mirror_np(privileged[0], S.PRIVILEGED_SOURCE, S.PRIVILEGED_SIGN)
+    feet = slice(7, 9)  # contact forces: the (4-iteration) solver is not exactly mirror-symmetric
+    np.testing.assert_allclose(np.delete(privileged[1], feet), np.delete(expected, feet), atol=1e-6)
+    np.testing.assert_allclose(privileged[1, feet], expected[feet], rtol=0.1, atol=1e-3)
+    assert abs(privileged[0, 7] - privileged[0, 8]) > 0.5  # one foot loaded, the other not: the swap is tested
+    env.close()

@@ -1,0 +1,103 @@
+"""Left-right mirror symmetry of the G1 task, for PPO's symmetry augmentation.
+
+The G1 is mirror-symmetric about its sagittal (x-z) plane: mirroring swaps
+the left and right joints and negates every roll and yaw joint (both sides'
+roll/yaw axes point the same way, so a mirrored motion turns them the other
+way); vectors flip their y component, angular velocities their x and z.
+Everything here is derived from ``G1_JOINTS`` names and the observation
+layout, so a new term that is not mirrored fails loudly at import.
+
+``augment`` has the signature rsl-rl's ``Symmetry`` extension expects: it
+returns the originals followed by their mirror images.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.training.env import PRIVILEGED
+from ulc_teleop.controller.ulc_policy import HISTORY, OBSERVATION
+from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
+
+
+def _joint_mirror() -> tuple[np.ndarray, np.ndarray]:
+    """(source index, sign) per joint: mirrored[i] = sign[i] · original[source[i]]."""
+    names = G1_JOINTS.names
+    swap = {"left_": "right_", "right_": "left_"}
+    source, sign = [], []
+    for name in names:
+        side = next((s for s in swap if name.startswith(s)), None)
+        twin = swap[side] + name[len(side):] if side else name
+        source.append(names.index(twin))
+        sign.append(-1.0 if ("roll" in name or "yaw" in name) else 1.0)
+    return np.array(source), np.array(sign)
+
+
+JOINT_SOURCE, JOINT_SIGN = _joint_mirror()
+
+
+def _command_mirror() -> tuple[np.ndarray, np.ndarray]:
+    base = {"vx": 1, "vy": -1, "wz": -1, "height": 1, "torso_yaw": -1, "torso_roll": -1, "torso_pitch": 1}
+    arm_position = {joint: k for k, joint in enumerate(ARM_JOINTS)}
+    source = [C.index(f) for f in C.BASE_FIELDS] + [C.ARMS.start + arm_position[JOINT_SOURCE[j]] for j in ARM_JOINTS]
+    sign = [base[f] for f in C.BASE_FIELDS] + list(JOINT_SIGN[ARM_JOINTS])
+    return np.array(source), np.array(sign, dtype=float)
+
+
+_TERM_MIRRORS = {
+    "joint_pos": (JOINT_SOURCE, JOINT_SIGN),
+    "joint_vel": (JOINT_SOURCE, JOINT_SIGN),
+    "last_action": (JOINT_SOURCE, JOINT_SIGN),
+    "base_ang_vel": (np.array([0, 1, 2]), np.array([-1.0, 1.0, -1.0])),
+    "gravity": (np.array([0, 1, 2]), np.array([1.0, -1.0, 1.0])),
+    "command": _command_mirror(),
+    # sin(left), sin(right), cos(left), cos(right): the feet swap clocks
+    "gait_phase": (np.array([1, 0, 3, 2]), np.ones(4)),
+}
+
+
+def _concatenate(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[torch.Tensor, torch.Tensor]:
+    sources, signs, offset = [], [], 0
+    for source, sign in parts:
+        sources.append(source + offset)
+        signs.append(sign)
+        offset += len(source)
+    return torch.as_tensor(np.concatenate(sources)), torch.as_tensor(np.concatenate(signs), dtype=torch.float32)
+
+
+def _frame_mirror() -> list[tuple[np.ndarray, np.ndarray]]:
+    return [_TERM_MIRRORS[t.name] for t in OBSERVATION]
+
+
+# Scales are per term and mirroring stays inside a term, so scaled values mirror like raw ones.
+POLICY_SOURCE, POLICY_SIGN = _concatenate(_frame_mirror() * HISTORY)
+_PRIVILEGED_MIRRORS = {
+    "base_velocity": (np.array([0, 1, 2]), np.array([1.0, -1.0, 1.0])),
+    "height": (np.array([0]), np.ones(1)),
+    "torso": (np.array([0, 1, 2]), np.array([-1.0, -1.0, 1.0])),  # yaw, roll, pitch
+    "feet_force": (np.array([1, 0]), np.ones(2)),
+    "payload": (np.array([1, 0]), np.ones(2)),
+    "intended_command": _command_mirror(),
+}
+PRIVILEGED_SOURCE, PRIVILEGED_SIGN = _concatenate([_PRIVILEGED_MIRRORS[name] for name, _ in PRIVILEGED])
+ACTION_SOURCE, ACTION_SIGN = torch.as_tensor(JOINT_SOURCE), torch.as_tensor(JOINT_SIGN, dtype=torch.float32)
+
+
+def mirror(x: torch.Tensor, source: torch.Tensor, sign: torch.Tensor) -> torch.Tensor:
+    return x[..., source] * sign.to(x.dtype)
+
+
+def augment(env=None, obs=None, actions=None):
+    """rsl-rl data augmentation: (obs, actions) → (originals + mirrored, originals + mirrored)."""
+    out_obs = out_actions = None
+    if obs is not None:
+        mirrored = obs.clone()
+        mirrored["policy"] = mirror(obs["policy"], POLICY_SOURCE, POLICY_SIGN)
+        if "privileged" in obs.keys():
+            mirrored["privileged"] = mirror(obs["privileged"], PRIVILEGED_SOURCE, PRIVILEGED_SIGN)
+        out_obs = torch.cat([obs, mirrored], dim=0)
+    if actions is not None:
+        out_actions = torch.cat([actions, mirror(actions, ACTION_SOURCE, ACTION_SIGN)], dim=0)
+    return out_obs, out_actions
