@@ -91,6 +91,9 @@ def test_checkpoint_resume_gives_the_same_next_update(trainer):
     for a, b in zip(trainer.actor.state_dict().values(), resumed.actor.state_dict().values()):
         torch.testing.assert_close(a, b)
     assert resumed.state == trainer.state
+    assert resumed.runner.alg.kickstart_iterations == trainer.runner.alg.kickstart_iterations
+    for a, b in zip(trainer.runner.alg.teacher.state_dict().values(), resumed.runner.alg.teacher.state_dict().values()):
+        torch.testing.assert_close(a, b)
     assert resumed.env.rng.bit_generator.state == trainer.env.rng.bit_generator.state
     torch.set_rng_state(torch_state)
 
@@ -119,3 +122,35 @@ def test_standing_pose_measures_flat_feet_and_upright_torso():
     np.testing.assert_allclose(m["torso"], 0.0, atol=2e-3)
     assert np.all(m["feet_pos"][:, 0, 1] > 0.05) and np.all(m["feet_pos"][:, 1, 1] < -0.05)  # left foot on the left
     env.close()
+
+
+def test_kickstart_pulls_the_actor_towards_the_frozen_teacher_and_anneals(tmp_path):
+    from ulc_teleop.controller.training.kickstart import HEIGHT_INDEX
+    from ulc_teleop.controller.training.trainer import Trainer
+
+    trainer = Trainer(tmp_path, num_envs=8, nthread=1)
+    alg = trainer.runner.alg
+    alg.set_teacher(alg.actor)
+    with torch.no_grad():
+        for parameter in alg.actor.parameters():
+            parameter.add_(0.05 * torch.randn_like(parameter))
+    obs = trainer.env.get_observations()
+    squatting = obs.clone()
+    squatting["policy"][:, HEIGHT_INDEX] = -0.3  # commanded 30 cm below standing: not the teacher's business
+
+    def distance(o):
+        with torch.no_grad():
+            return float(torch.mean((alg.actor(o) - alg.teacher(o)) ** 2))
+
+    before = distance(obs)
+    for parameter in alg.actor.parameters():
+        parameter.requires_grad_(True)
+    alg.learning_rate = 1e-3
+    assert alg._imitate(squatting, 1.0) < 1e-6  # zero weight, nothing to imitate
+    for _ in range(20):
+        alg._imitate(obs, 1.0)
+    assert distance(obs) < 0.5 * before
+    alg.kickstart_iterations = alg.kickstart.decay_iterations // 2
+    assert alg.weight() == pytest.approx(0.5 * alg.kickstart.weight, rel=1e-3)
+    alg.kickstart_iterations = alg.kickstart.decay_iterations
+    assert alg.weight() == 0.0

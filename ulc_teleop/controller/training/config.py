@@ -83,6 +83,15 @@ class CurriculumCfg:
 
 
 @dataclass
+class KickstartCfg:
+    """Imitation of the frozen distilled actor during PPO (``kickstart.KickstartPPO``)."""
+
+    weight: float = 1.0  # at the first PPO update, annealed linearly to 0
+    decay_iterations: int = 1500
+    height_sigma: float = 0.05  # m: samples commanded away from standing height are imitated less
+
+
+@dataclass
 class TaskCfg:
     num_envs: int = 64
     decimation: int = 4
@@ -100,7 +109,7 @@ def ppo_cfg(profile: str) -> dict:
     hidden = [1024, 512, 512, 256] if paper else [256, 256, 128]
     policy = {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu", "obs_normalization": True}
     algorithm = {
-        "class_name": "PPO", "num_learning_epochs": 5, "num_mini_batches": 4, "clip_param": 0.2,
+        "class_name": "ulc_teleop.controller.training.kickstart:KickstartPPO", "num_learning_epochs": 5, "num_mini_batches": 4, "clip_param": 0.2,
         "gamma": 0.99, "lam": 0.95, "entropy_coef": 0.006, "learning_rate": 1e-3, "schedule": "adaptive",
         "desired_kl": 0.01, "max_grad_norm": 1.0, "value_loss_coef": 1.0,
     }

@@ -68,6 +68,7 @@ class Trainer:
             "ppo": self.runner.alg.save(),
             "student_optimizer": self._student_opt.state_dict(),
             "curriculum": self.env.curriculum.state_dict(),
+            "kickstart": self.runner.alg.kickstart_state(),
             "run": self.state.__dict__,
             "env_rng": self.env.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
@@ -84,6 +85,7 @@ class Trainer:
         self.runner.alg.load(payload["ppo"], None, strict=True)
         self._student_opt.load_state_dict(payload["student_optimizer"])
         self.env.curriculum.load_state_dict(payload["curriculum"])
+        self.runner.alg.load_kickstart_state(payload.get("kickstart"))
         self.state = RunState(**payload["run"])
         self.env.rng.bit_generator.state = payload["env_rng"]
         torch.set_rng_state(payload["torch_rng"])
@@ -172,6 +174,7 @@ class Trainer:
         with torch.no_grad():
             dist.log_std_param.fill_(float(np.log(initial_std)))
         self.env.curriculum.reset_tracking()  # the gates judge the PPO policy, not the teacher
+        self.runner.alg.set_teacher(self.actor)
         self.state.phase = "ppo"
 
     # ---- PPO ---------------------------------------------------------------------------------
@@ -192,6 +195,7 @@ class Trainer:
         self.state.wall_seconds += time.perf_counter() - start
         sums = {k: float(np.mean(v)) for k, v in self.env.episode_sums.items() if k.startswith("track")}
         self.log(steps_per_second=iterations * self.cfg["num_steps_per_env"] * self.env.num_envs / (time.perf_counter() - start),
+                 kickstart_weight=round(self.runner.alg.weight() if self.runner.alg.teacher is not None else 0.0, 3),
                  **{f"kernel_{k}": round(v, 3) for k, v in self.env.curriculum.averages().items()}, **sums)
 
     # ---- export ------------------------------------------------------------------------------

@@ -1,0 +1,85 @@
+"""PPO with a kickstarting term: stay close to the distilled walker while learning the rest.
+
+After DAgger the actor walks like the locomotion teacher; plain PPO on 2 CPU
+cores then drifts to the safer optimum of standing still (session 1: velocity
+reward 0.68 → 0.50 per second over 2,000 iterations).  Kickstarting (Schmitt
+et al. 2018) adds an imitation loss towards a frozen teacher whose weight
+anneals to zero.  The teacher here is the frozen distilled actor itself: same
+observation, batched, and free to evaluate.  It only knows standing height, so
+each sample's imitation weight falls off with the distance of its height
+command from the default (σ in ``KickstartCfg``): squatting is PPO's to learn.
+
+The term runs after each PPO update, on that rollout's observations, as its
+own small optimisation step; ``update`` otherwise is rsl-rl's PPO unchanged.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from rsl_rl.algorithms import PPO
+from tensordict import TensorDict
+
+from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.training.config import KickstartCfg
+from ulc_teleop.controller.ulc_policy import FRAME_DIM, HISTORY, OBSERVATION
+
+_COMMAND_OFFSET = sum(t.size for t in OBSERVATION[: [t.name for t in OBSERVATION].index("command")])
+# Height command (minus its default) in the newest frame of the policy observation.
+HEIGHT_INDEX = (HISTORY - 1) * FRAME_DIM + _COMMAND_OFFSET + C.HEIGHT
+
+
+class KickstartPPO(PPO):
+    teacher: torch.nn.Module | None = None
+    kickstart = KickstartCfg()
+    kickstart_iterations = 0  # PPO updates since the teacher was set
+
+    def set_teacher(self, actor: torch.nn.Module) -> None:
+        self.teacher = copy.deepcopy(actor).eval()
+        for parameter in self.teacher.parameters():
+            parameter.requires_grad_(False)
+        self.kickstart_iterations = 0
+
+    def weight(self) -> float:
+        return self.kickstart.weight * max(0.0, 1.0 - self.kickstart_iterations / self.kickstart.decay_iterations)
+
+    def update(self) -> dict[str, float]:
+        actor_frozen = not any(p.requires_grad for p in self.actor.parameters())  # critic warm-up
+        weight = self.weight() if self.teacher is not None and not actor_frozen else 0.0
+        obs = self.storage.observations.flatten(0, 1).clone() if weight > 0 else None
+        losses = super().update()
+        if obs is not None:
+            losses["kickstart"] = self._imitate(obs, weight)
+            losses["kickstart_weight"] = weight
+        self.kickstart_iterations += 1
+        return losses
+
+    def _imitate(self, obs: TensorDict, weight: float) -> float:
+        with torch.no_grad():
+            target = self.teacher(obs)
+            height_error = obs["policy"][:, HEIGHT_INDEX]
+            sample_weight = torch.exp(-(height_error / self.kickstart.height_sigma) ** 2)
+        total = 0.0
+        for idx in torch.randperm(len(target)).chunk(self.num_mini_batches):
+            prediction = self.actor(obs[idx])
+            loss = weight * torch.mean(sample_weight[idx, None] * (prediction - target[idx]) ** 2)
+            self.optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
+            self.optimizer.step()
+            total += loss.item() / self.num_mini_batches
+        return total
+
+    def kickstart_state(self) -> dict | None:
+        if self.teacher is None:
+            return None
+        return {"teacher": self.teacher.state_dict(), "iterations": self.kickstart_iterations}
+
+    def load_kickstart_state(self, state: dict | None) -> None:
+        if state is None:
+            self.teacher = None
+            return
+        self.set_teacher(self.actor)
+        self.teacher.load_state_dict(state["teacher"])
+        self.kickstart_iterations = state["iterations"]
