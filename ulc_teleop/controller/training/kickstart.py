@@ -51,7 +51,6 @@ class KickstartPPO(PPO):
         losses = super().update()
         if obs is not None:
             losses["kickstart"] = self._imitate(obs, weight)
-            losses["kickstart_weight"] = weight
         self.kickstart_iterations += 1
         return losses
 
