@@ -77,7 +77,8 @@ def _cmd_train(args) -> int:
     from ulc_teleop.controller.training.trainer import train
 
     torch.set_num_threads(args.torch_threads)
-    trainer = train(Path(args.run_dir), args.minutes, args.profile, args.resume, args.num_envs, args.distill_iterations)
+    trainer = train(Path(args.run_dir), args.minutes, args.profile, args.resume, args.num_envs, args.distill_iterations,
+                    symmetry=args.symmetry)
     if args.export:
         print(f"exported {trainer.export()}")
     return 0
@@ -187,6 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--num-envs", type=int, default=None)
     train.add_argument("--distill-iterations", type=int, default=200)
     train.add_argument("--torch-threads", type=int, default=1)
+    train.add_argument("--symmetry", action="store_true", help="mirror-symmetry augmentation of PPO mini-batches")
     train.add_argument("--export", action="store_true", help="export the policy into the package when done")
     train.set_defaults(func=_cmd_train)
 

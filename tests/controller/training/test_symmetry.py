@@ -74,3 +74,13 @@ def test_mirrored_state_gives_the_mirrored_observation():
     np.testing.assert_allclose(privileged[1, feet], expected[feet], rtol=0.1, atol=1e-3)
     assert abs(privileged[0, 7] - privileged[0, 8]) > 0.5  # one foot loaded, the other not: the swap is tested
     env.close()
+
+
+def test_ppo_update_with_mirrored_minibatches_runs(tmp_path):
+    from ulc_teleop.controller.training.trainer import Trainer
+
+    trainer = Trainer(tmp_path, num_envs=4, nthread=1, symmetry=True)
+    trainer.distill(1, total=2, steps_per_iteration=4)
+    trainer.start_ppo()
+    trainer.ppo(1, critic_warmup=0)
+    assert trainer.runner.alg.symmetry is not None and trainer.state.ppo_iterations == 1

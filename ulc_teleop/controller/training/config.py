@@ -103,8 +103,14 @@ class TaskCfg:
     curriculum: CurriculumCfg = field(default_factory=CurriculumCfg)
 
 
-def ppo_cfg(profile: str) -> dict:
-    """rsl-rl runner config: the paper's hyperparameters, or what 2 CPU cores afford."""
+def ppo_cfg(profile: str, symmetry: bool = False) -> dict:
+    """rsl-rl runner config: the paper's hyperparameters, or what 2 CPU cores afford.
+
+    ``symmetry`` adds mirrored copies of every sample to each PPO mini-batch
+    (``symmetry.augment``).  It doubles the update's cost, and on 2 cores the
+    update already takes 2/3 of an iteration (256 envs: collection 1.0 s,
+    update 2 s; with mirroring 4 s), so more real envs buy more there.
+    """
     paper = profile == "paper"
     hidden = [1024, 512, 512, 256] if paper else [256, 256, 128]
     policy = {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu", "obs_normalization": True}
@@ -113,8 +119,7 @@ def ppo_cfg(profile: str) -> dict:
         "gamma": 0.99, "lam": 0.95, "entropy_coef": 0.006, "learning_rate": 1e-3, "schedule": "adaptive",
         "desired_kl": 0.01, "max_grad_norm": 1.0, "value_loss_coef": 1.0,
     }
-    if not paper:
-        # Mirrored copies of every sample: twice the data per env step, and a left-right symmetric gait.
+    if symmetry:
         algorithm["symmetry_cfg"] = {"data_augmentation_func": "ulc_teleop.controller.training.symmetry:augment",
                                      "use_data_augmentation": True, "use_mirror_loss": False}
     return {

@@ -41,7 +41,8 @@ class RunState:
 
 
 class Trainer:
-    def __init__(self, run_dir: Path, profile: str = "cpu", num_envs: int | None = None, seed: int = 0, nthread: int = 2):
+    def __init__(self, run_dir: Path, profile: str = "cpu", num_envs: int | None = None, seed: int = 0, nthread: int = 2,
+                 symmetry: bool = False):
         from rsl_rl.runners import OnPolicyRunner
 
         torch.manual_seed(seed)
@@ -49,7 +50,7 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.profile = profile
         self.env = UlcEnv(task_cfg(profile, num_envs), seed=seed, nthread=nthread)
-        self.cfg = ppo_cfg(profile)
+        self.cfg = ppo_cfg(profile, symmetry)
         self.runner = OnPolicyRunner(self.env, self.cfg, log_dir=str(self.run_dir / "tb"), device="cpu")
         self.state = RunState()
         self._student_opt = torch.optim.Adam(self.actor.parameters(), lr=1e-3)
@@ -241,8 +242,8 @@ def _git_commit() -> str:
 
 
 def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = False, num_envs: int | None = None,
-          distill_iterations: int = 200, checkpoint_minutes: float = 3.0, chunk: int = 5) -> Trainer:
-    trainer = Trainer(run_dir, profile, num_envs)
+          distill_iterations: int = 200, checkpoint_minutes: float = 3.0, chunk: int = 5, symmetry: bool = False) -> Trainer:
+    trainer = Trainer(run_dir, profile, num_envs, symmetry=symmetry)
     if resume and trainer.checkpoint_path.exists():
         trainer.load()
         print(f"resumed {trainer.checkpoint_path}: {trainer.state}")
