@@ -111,3 +111,19 @@ def test_trained_ranges_limit_the_operating_range_to_what_the_curriculum_reached
     assert low[height] == high[height] == C.DEFAULT[height]
     assert low[C.index("vx")] == C.LOWER[C.index("vx")] and high[C.index("vx")] == C.UPPER[C.index("vx")]
     np.testing.assert_allclose(low[C.ARMS], C.DEFAULT[C.ARMS])
+
+
+def test_commands_are_clamped_into_the_trained_ranges(exported):
+    robot = MujocoG1()
+    robot.connect()
+    controller = UlcController(exported)
+    state = robot.read_state()
+    controller.reset(state)
+    squat = C.default_command()
+    squat[C.index("height")] = 0.35  # α2 = 0: the policy only knows standing height
+    deep = controller.compute(state, squat)
+    controller.reset(state)
+    standing = controller.compute(state, C.default_command())
+    np.testing.assert_allclose(deep, standing)  # the policy saw the standing command
+    assert controller.trained_low[C.index("height")] == controller.trained_high[C.index("height")] == C.DEFAULT[C.index("height")]
+    robot.disconnect()

@@ -144,6 +144,12 @@ class UlcController(Controller):
         # asked to stay inside the ranges the curriculum reached (metadata).
         self.ranges_reached = self.metadata.get("command_ranges_reached", {})
         self.command_range = dict(self.ranges_reached) if trained_ranges else {}
+        # Commands are clamped into the ranges the policy was trained on: beyond
+        # them it has never balanced, so the robot goes to the nearest pose it knows.
+        self.trained_low, self.trained_high = C.LOWER.copy(), C.UPPER.copy()
+        for name, (low, high) in self.ranges_reached.items():
+            i = C.index(name)
+            self.trained_low[i], self.trained_high[i] = max(low, C.LOWER[i]), min(high, C.UPPER[i])
         self._history = np.zeros((HISTORY, FRAME_DIM), dtype=np.float32)
         self._last_action = np.zeros(NUM_ACTIONS)
         self._clock = GaitClock(1)
@@ -171,6 +177,7 @@ class UlcController(Controller):
         return self._history.reshape(1, -1)
 
     def compute(self, state: LowState, command: np.ndarray) -> np.ndarray:
+        command = np.clip(command, self.trained_low, self.trained_high)
         obs = self.observation(state, command).astype(np.float32)
         action = self.session.run(None, {"obs": obs})[0][0].astype(np.float64)
         self._last_action = action
