@@ -46,6 +46,17 @@ def test_curriculum_advances_caps_and_resets_tracking():
     assert curriculum.alpha2 == pytest.approx(0.05) and curriculum.averages()["height"] == 0.0  # reset after advance
 
 
+def test_gates_judge_only_the_updates_since_the_last_check():
+    curriculum = Curriculum(CurriculumCfg(every_updates=2))
+    for _ in range(10):
+        curriculum.record(_kernels(0.1))  # a long poor start...
+    curriculum.update(), curriculum.update()
+    assert curriculum.alpha2 == 0.0 and curriculum.averages()["velocity"] == 0.0
+    curriculum.record(_kernels(0.95))  # ...does not dilute a good stretch afterwards
+    curriculum.update(), curriculum.update()
+    assert curriculum.alpha2 == pytest.approx(0.05)
+
+
 def test_alpha3_waits_for_alpha2_cap():
     curriculum = Curriculum(CurriculumCfg(every_updates=1))
     curriculum.record(_kernels(0.95))

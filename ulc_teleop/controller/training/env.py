@@ -37,7 +37,12 @@ PRIVILEGED: tuple[tuple[str, int], ...] = (
 
 
 class Curriculum:
-    """Sequential skill acquisition: α2 (height) then α3 (torso + arms), gated on running rewards."""
+    """Sequential skill acquisition: α2 (height) then α3 (torso + arms), gated on running rewards.
+
+    The gates read the mean tracking kernels over the env steps since the last
+    check (``every_updates`` PPO updates), so the averages restart after each
+    advance, as the paper asks, and after each failed check too.
+    """
 
     TRACKED = ("velocity", "height", "hip", "upper", "torso")
 
@@ -67,6 +72,9 @@ class Curriculum:
         if self.updates % self.cfg.every_updates:
             return False
         avg, cfg = self.averages(), self.cfg
+        # Each check judges the last ``every_updates`` updates only: an early
+        # stretch of poor tracking must not hold a skill back forever.
+        self.reset_tracking()
         c2 = avg["height"] >= cfg.height and avg["velocity"] >= cfg.velocity and avg["hip"] >= cfg.hip
         advanced = False
         if c2 and self.alpha2 < cfg.alpha2_cap:
@@ -77,7 +85,6 @@ class Curriculum:
             advanced = True
         if advanced:
             self.history.append((self.updates, self.alpha2, self.alpha3))
-            self.reset_tracking()
         return advanced
 
     def state_dict(self) -> dict:
