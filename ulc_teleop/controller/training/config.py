@@ -138,13 +138,16 @@ PROFILES = {"paper": 8192, "cpu": 64}
 def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     """The task for a profile: the paper's gates, or the cpu profile's.
 
-    The cpu profile opens the height stage once velocity tracking reaches the
-    level of its warm-start teacher (the holosoma policy scores R_vel ≈ 0.73
-    in this env): the paper's 0.8 is what a policy trained from scratch on
-    8192 envs reaches, which 2 cores cannot afford before T2 and T3 even start.
-    Every other threshold is the paper's.
+    The cpu profile opens the height stage once velocity tracking is at the
+    level of the warm start (R_vel ≈ 0.6: the distilled actor's, with E_v
+    within 10 % of the holosoma baseline's in the evaluation harness): the
+    paper's 0.8 is what a policy trained from scratch on 8192 envs reaches,
+    which 2 cores cannot afford before T2 and T3 even start.  It also checks
+    the gates every 20 updates instead of 50 (each check still sees 20 × 24
+    steps of every env).  Every other threshold is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
     if profile == "cpu":
-        cfg.curriculum.velocity = 0.7
+        cfg.curriculum.velocity = 0.6
+        cfg.curriculum.every_updates = 20
     return cfg
