@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
 import time
 from dataclasses import dataclass
@@ -243,6 +244,10 @@ def _git_commit() -> str:
 
 def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = False, num_envs: int | None = None,
           distill_iterations: int = 200, checkpoint_minutes: float = 3.0, chunk: int = 5, symmetry: bool = False) -> Trainer:
+    # SIGINT/SIGTERM end the run with a checkpoint, even when started in the background
+    # (where a shell may have set SIGINT to be ignored before Python started).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     trainer = Trainer(run_dir, profile, num_envs, symmetry=symmetry)
     if resume and trainer.checkpoint_path.exists():
         trainer.load()
