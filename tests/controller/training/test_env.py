@@ -165,3 +165,30 @@ def test_kickstart_pulls_the_actor_towards_the_frozen_teacher_and_anneals(tmp_pa
     assert alg.weight() == pytest.approx(0.5 * alg.kickstart.weight, rel=1e-3)
     alg.kickstart_iterations = alg.kickstart.decay_iterations
     assert alg.weight() == 0.0
+
+
+def test_train_command_saves_a_checkpoint_on_sigterm(tmp_path):
+    """A background run stopped by a signal leaves a checkpoint to resume from."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    run_dir = tmp_path / "run"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "ulc_teleop.cli", "train", "--run-dir", str(run_dir), "--num-envs", "4", "--minutes", "5",
+         "--distill-iterations", "1"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        start_new_session=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (run_dir / "train_log.jsonl").exists():
+        time.sleep(0.5)
+    assert (run_dir / "train_log.jsonl").exists(), "the run never logged"
+    process.send_signal(signal.SIGTERM)
+    output, _ = process.communicate(timeout=120)
+    assert process.returncode == 0, output
+    assert "interrupted: saving" in output
+    from ulc_teleop.controller.training.trainer import Trainer
+
+    resumed = Trainer(run_dir, num_envs=4, nthread=1)
+    resumed.load()
+    assert resumed.state.phase == "ppo" and resumed.state.ppo_iterations >= 5

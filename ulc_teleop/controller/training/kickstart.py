@@ -8,6 +8,8 @@ anneals to zero.  The teacher here is the frozen distilled actor itself: same
 observation, batched, and free to evaluate.  It only knows standing height, so
 each sample's imitation weight falls off with the distance of its height
 command from the default (σ in ``KickstartCfg``): squatting is PPO's to learn.
+Only legs and waist are imitated: the locomotion teacher swings its arms,
+while ULC's arms must hold (residually track) the commanded arm joints.
 
 The term runs after each PPO update, on that rollout's observations, as its
 own small optimisation step; ``update`` otherwise is rsl-rl's PPO unchanged.
@@ -24,10 +26,12 @@ from tensordict import TensorDict
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training.config import KickstartCfg
 from ulc_teleop.controller.ulc_policy import FRAME_DIM, HISTORY, OBSERVATION
+from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
 
 _COMMAND_OFFSET = sum(t.size for t in OBSERVATION[: [t.name for t in OBSERVATION].index("command")])
 # Height command (minus its default) in the newest frame of the policy observation.
 HEIGHT_INDEX = (HISTORY - 1) * FRAME_DIM + _COMMAND_OFFSET + C.HEIGHT
+IMITATED_JOINTS = torch.as_tensor([i for i in range(G1_JOINTS.count) if i not in set(ARM_JOINTS)])
 
 
 class KickstartPPO(PPO):
@@ -56,12 +60,12 @@ class KickstartPPO(PPO):
 
     def _imitate(self, obs: TensorDict, weight: float) -> float:
         with torch.no_grad():
-            target = self.teacher(obs)
+            target = self.teacher(obs)[:, IMITATED_JOINTS]
             height_error = obs["policy"][:, HEIGHT_INDEX]
             sample_weight = torch.exp(-(height_error / self.kickstart.height_sigma) ** 2)
         total = 0.0
         for idx in torch.randperm(len(target)).chunk(self.num_mini_batches):
-            prediction = self.actor(obs[idx])
+            prediction = self.actor(obs[idx])[:, IMITATED_JOINTS]
             loss = weight * torch.mean(sample_weight[idx, None] * (prediction - target[idx]) ** 2)
             self.optimizer.zero_grad()
             loss.backward()
