@@ -393,7 +393,7 @@ class SimConsole:
         from ulc_teleop.robots.mujoco_backend import MujocoG1
         from ulc_teleop.sim_runner import make_controller
 
-        control = make_controller(controller)
+        control = make_controller(controller, trained_ranges=True)  # a ULC policy's sliders span what it was trained on
         self.bus = Bus(connect=connect, listen=listen)  # loopback only unless endpoints are given (e.g. a recorder elsewhere)
         self.robot = MujocoG1(scene=scene)
         self.robot.connect()
