@@ -92,6 +92,12 @@ def trainer(tmp_path_factory):
     return trainer
 
 
+def test_tensorboard_writes_one_event_file_for_many_chunks(trainer):
+    trainer.ppo(1, critic_warmup=0)
+    trainer.ppo(1, critic_warmup=0)
+    assert len(list((trainer.run_dir / "tb").glob("events.out.tfevents.*"))) == 1
+
+
 def test_checkpoint_resume_gives_the_same_next_update(trainer):
     from ulc_teleop.controller.training.trainer import Trainer
 

@@ -124,6 +124,7 @@ def ppo_cfg(profile: str, symmetry: bool = False) -> dict:
                                      "use_data_augmentation": True, "use_mirror_loss": False}
     return {
         "num_steps_per_env": 24,
+        "logger": {"class_name": "ulc_teleop.controller.training.trainer:shared_summary_writer"},
         "save_interval": 1000000,  # checkpoints are written by our trainer on a wall-clock schedule
         "obs_groups": {"actor": ["policy"], "critic": ["policy", "privileged"]},
         "algorithm": algorithm,

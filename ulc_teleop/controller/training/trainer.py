@@ -215,6 +215,22 @@ class Trainer:
         return directory / f"{name}.onnx"
 
 
+_WRITERS: dict[str, object] = {}
+
+
+def shared_summary_writer(log_dir: str):
+    """One TensorBoard event file per run and process, however many ``learn()`` chunks write to it.
+
+    rsl-rl opens a new writer (a new event file) on every ``learn()`` call; a
+    run here calls it every few iterations.
+    """
+    from torch.utils.tensorboard import SummaryWriter
+
+    if log_dir not in _WRITERS:
+        _WRITERS[log_dir] = SummaryWriter(log_dir=log_dir, flush_secs=10)
+    return _WRITERS[log_dir]
+
+
 def export_actor_onnx(actor, path: Path) -> None:
     """The deterministic actor (normaliser + MLP + mean) as ONNX with a dynamic batch axis."""
     module = actor.as_onnx(verbose=False).to("cpu").eval()
