@@ -30,6 +30,57 @@ class NodeConfig:
     camera_size: tuple[int, int] = (320, 240)
     jpeg_quality: int | None = 85
     status_period: float = 1.0
+    # Render the head cameras in a thread of their own (from a snapshot of the pose), so
+    # rendering never stalls the 50 Hz loop; a frame is skipped while the last one renders.
+    render_thread: bool = False
+
+
+class CameraWorker:
+    """Renders and publishes stereo frames from pose snapshots, off the control thread."""
+
+    def __init__(self, node: "RobotNode"):
+        import mujoco
+
+        from ulc_teleop.robots.mujoco_backend import SimExtras
+
+        self._node = node
+        self._mujoco = mujoco
+        self._model = node.robot.model
+        self._data = mujoco.MjData(self._model)
+        self._extras = SimExtras(self._model, self._data)
+        self._pending: tuple[np.ndarray, float] | None = None
+        self._wake = threading.Condition()
+        self._stop = False
+        self.skipped = 0
+        self._thread = threading.Thread(target=self._run, name="camera-render", daemon=True)
+        self._thread.start()
+
+    def submit(self, qpos: np.ndarray, robot_time: float) -> None:
+        with self._wake:
+            if self._pending is not None:
+                self.skipped += 1
+            self._pending = (qpos.copy(), robot_time)
+            self._wake.notify()
+
+    def _run(self) -> None:
+        try:
+            while True:
+                with self._wake:
+                    self._wake.wait_for(lambda: self._pending is not None or self._stop)
+                    if self._stop:
+                        return
+                    (qpos, robot_time), self._pending = self._pending, None
+                self._data.qpos[:] = qpos
+                self._mujoco.mj_forward(self._model, self._data)
+                self._node.publish_frames(self._extras.render_stereo(*self._node.config.camera_size), robot_time)
+        finally:
+            self._extras.close()  # in this thread: it owns the renderers' GL context
+
+    def close(self) -> None:
+        with self._wake:
+            self._stop = True
+            self._wake.notify()
+        self._thread.join(timeout=5.0)
 
 
 class RobotNode:
@@ -46,6 +97,7 @@ class RobotNode:
         self._next_status = 0.0
         self.last_command_latency = float("nan")
         self._stop = threading.Event()
+        self._camera_worker = CameraWorker(self) if self.config.render_thread and self.config.camera_fps > 0 else None
 
     # ---- bus callbacks -------------------------------------------------------------------------
     def _on_safety(self, event: SafetyEvent) -> None:
@@ -106,8 +158,13 @@ class RobotNode:
         ))
 
     def _publish_cameras(self, robot_time: float) -> None:
-        width, height = self.config.camera_size
-        left, right = self.robot.sim.render_stereo(width, height)
+        if self._camera_worker is not None:
+            self._camera_worker.submit(self.robot.data.qpos, robot_time)
+        else:
+            self.publish_frames(self.robot.sim.render_stereo(*self.config.camera_size), robot_time)
+
+    def publish_frames(self, stereo: tuple[np.ndarray, np.ndarray], robot_time: float) -> None:
+        left, right = stereo
         stamp = time.time()
         for topic, image in (("camera/left", left), ("camera/right", right)):
             self.bus.publish(topic, M.CameraFrame.from_image(
@@ -132,6 +189,8 @@ class RobotNode:
         self._stop.set()
 
     def close(self) -> None:
+        if self._camera_worker is not None:
+            self._camera_worker.close()
         self._request_sub.undeclare()
         self._commands.undeclare()
 

@@ -389,7 +389,7 @@ class SimConsole:
 
     def __init__(self, *, port: int = 8080, host: str = "127.0.0.1", controller: str = "baseline", scene: str = "flat",
                  connect: list[str] | None = None, listen: list[str] | None = None):
-        from ulc_teleop.app.robot_node import RobotNode
+        from ulc_teleop.app.robot_node import NodeConfig, RobotNode
         from ulc_teleop.robots.mujoco_backend import MujocoG1
         from ulc_teleop.sim_runner import make_controller
 
@@ -397,7 +397,7 @@ class SimConsole:
         self.bus = Bus(connect=connect, listen=listen)  # loopback only unless endpoints are given (e.g. a recorder elsewhere)
         self.robot = MujocoG1(scene=scene)
         self.robot.connect()
-        self.node = RobotNode(self.bus, self.robot, control)
+        self.node = RobotNode(self.bus, self.robot, control, NodeConfig(render_thread=True))
         self.console = Console(self.bus, host=host, port=port, scene=scene, command_range=getattr(control, "command_range", None))
         self._node_thread = threading.Thread(target=self._run_node, name="robot-node", daemon=True)
 

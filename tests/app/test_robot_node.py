@@ -1,0 +1,38 @@
+"""The robot node's camera thread: frames come from pose snapshots without blocking the control loop."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from ulc_teleop.app.robot_node import NodeConfig, RobotNode
+from ulc_teleop.controller.baseline import BaselineController
+from ulc_teleop.robots.mujoco_backend import MujocoG1
+from ulc_teleop.transport.bus import Bus
+
+
+def test_camera_thread_publishes_stereo_frames_of_the_snapshotted_pose():
+    robot = MujocoG1()
+    robot.connect()
+    frames: dict[str, list] = {"camera/left": [], "camera/right": []}
+    arrived = threading.Event()
+    with Bus() as bus:
+        for topic in frames:
+            bus.subscribe(topic, lambda f, t=topic: (frames[t].append(f), len(frames["camera/right"]) >= 3 and arrived.set()))
+        node = RobotNode(bus, robot, BaselineController(), NodeConfig(camera_fps=25.0, render_thread=True))
+        try:
+            node.run(seconds=2.0, realtime=True)  # a frame due every other tick
+            assert arrived.wait(20.0), "no frames from the camera thread"
+        finally:
+            node.close()
+            robot.disconnect()
+    left, right = frames["camera/left"], frames["camera/right"]
+    assert len(left) + node._camera_worker.skipped >= 49  # every due frame rendered or skipped
+    pairs = {f.index: f for f in left}
+    for frame in right:
+        assert frame.index in pairs and pairs[frame.index].time == frame.time  # both eyes of one snapshot
+        assert abs(frame.time * 50 - round(frame.time * 50)) < 1e-6  # stamped with the tick it was taken at
+    image = left[-1].image
+    assert image.shape == (240, 320, 3) and float(image.std()) > 1.0  # a rendering, not a blank frame
+    assert np.all(np.diff([f.time for f in left]) > 0)
