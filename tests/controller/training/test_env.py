@@ -198,3 +198,14 @@ def test_train_command_saves_a_checkpoint_on_sigterm(tmp_path):
     resumed = Trainer(run_dir, num_envs=4, nthread=1)
     resumed.load()
     assert resumed.state.phase == "ppo" and resumed.state.ppo_iterations >= 5
+
+
+def test_ppo_starts_with_less_exploration_noise_on_the_residual_arms(tmp_path):
+    from ulc_teleop.controller.training.trainer import Trainer
+    from ulc_teleop.robots.g1.joints import ARM_JOINTS, LEG_JOINTS
+
+    trainer = Trainer(tmp_path, num_envs=2, nthread=1)
+    trainer.start_ppo(initial_std=0.25, arm_std=0.1)
+    std = torch.exp(trainer.actor.distribution.log_std_param.detach()).numpy()
+    np.testing.assert_allclose(std[ARM_JOINTS], 0.1, rtol=1e-6)
+    np.testing.assert_allclose(std[LEG_JOINTS], 0.25, rtol=1e-6)

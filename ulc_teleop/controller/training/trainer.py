@@ -28,7 +28,7 @@ import torch
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training.config import ppo_cfg, task_cfg
 from ulc_teleop.controller.training.env import UlcEnv
-from ulc_teleop.controller.ulc_policy import ACTION_SCALE, POLICY_DIR, metadata_for_export
+from ulc_teleop.controller.ulc_policy import ACTION_SCALE, NUM_ACTIONS, POLICY_DIR, metadata_for_export
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
 
 
@@ -170,14 +170,21 @@ class Trainer:
                 total = loss.item()
         return total
 
-    def start_ppo(self, initial_std: float = 0.25) -> None:
+    def start_ppo(self, initial_std: float = 0.25, arm_std: float = 0.1) -> None:
         """Hand the distilled actor to PPO with a small exploration noise."""
-        dist = self.actor.distribution
-        with torch.no_grad():
-            dist.log_std_param.fill_(float(np.log(initial_std)))
+        self.set_exploration(initial_std, arm_std)
         self.env.curriculum.reset_tracking()  # the gates judge the PPO policy, not the teacher
         self.runner.alg.set_teacher(self.actor)
         self.state.phase = "ppo"
+
+    def set_exploration(self, std: float, arm_std: float) -> None:
+        """Action noise per joint.  The arms get less: their actions are residuals on the
+        commanded joints, and at std 0.25 the noise alone keeps the arm-tracking kernel
+        near 0.72, below the 0.8 that opens stage T3 (deterministic arms track to 0.02 rad)."""
+        std_per_joint = np.full(NUM_ACTIONS, std)
+        std_per_joint[ARM_JOINTS] = arm_std
+        with torch.no_grad():
+            self.actor.distribution.log_std_param.copy_(torch.as_tensor(np.log(std_per_joint), dtype=torch.float32))
 
     # ---- PPO ---------------------------------------------------------------------------------
     def ppo(self, iterations: int, critic_warmup: int = 20) -> None:
