@@ -138,3 +138,46 @@ def write_plot(result: dict, path, width: int = 1100, height: int = 520) -> Path
     path.parent.mkdir(parents=True, exist_ok=True)
     image.save(path, format="PNG")
     return path
+
+
+CURVES = ("alpha2", "alpha3", "kernel_velocity", "kernel_height", "kernel_upper", "kernel_torso")
+
+
+def write_training_curves(log_path, path, width: int = 1100, height: int = 480) -> Path:
+    """Curriculum α and the gates' tracking kernels against env steps, from a run's train_log.jsonl (PNG)."""
+    from PIL import Image, ImageDraw
+
+    records = [json.loads(line) for line in Path(log_path).read_text().splitlines() if line.strip()]
+    records = [r for r in records if r.get("phase") == "ppo" and "kernel_velocity" in r and r["kernel_velocity"] > 0]
+    image = Image.new("RGB", (width, height), "white")
+    draw = ImageDraw.Draw(image)
+    font, small = _font(14), _font(11)
+    left, right, top, bottom = 60, 20, 50, 70
+    plot_w, plot_h = width - left - right, height - top - bottom
+    draw.text((left, 15), f"Training: {Path(log_path).parent.name} (PPO phase; kernels are the curriculum gates' averages)",
+              fill="black", font=font)
+    draw.line([(left, top), (left, top + plot_h), (left + plot_w, top + plot_h)], fill="black")
+    for k in range(6):
+        y = top + plot_h - plot_h * k / 5
+        draw.line([(left - 4, y), (left + plot_w, y)], fill=(225, 225, 225) if k else "black")
+        draw.text((20, y - 7), f"{k / 5:.1f}", fill="black", font=small)
+    if records:
+        steps = [r["env_steps"] for r in records]
+        lo, hi = min(steps), max(max(steps), min(steps) + 1)
+        for k in range(6):
+            x = left + plot_w * k / 5
+            draw.text((x - 20, top + plot_h + 8), f"{(lo + (hi - lo) * k / 5) / 1e6:.1f} M", fill="black", font=small)
+        for c, key in enumerate(CURVES):
+            points = [(left + plot_w * (r["env_steps"] - lo) / (hi - lo), top + plot_h * (1 - min(max(r.get(key, 0.0), 0.0), 1.0)))
+                      for r in records]
+            if len(points) > 1:
+                draw.line(points, fill=_COLOURS[c % len(_COLOURS)], width=2)
+    draw.text((left + plot_w / 2 - 30, top + plot_h + 24), "env steps", fill="black", font=small)
+    for c, key in enumerate(CURVES):
+        lx = left + c * 170
+        draw.rectangle([lx, height - 22, lx + 14, height - 8], fill=_COLOURS[c % len(_COLOURS)])
+        draw.text((lx + 20, height - 23), key, fill="black", font=font)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    image.save(path, format="PNG")
+    return path

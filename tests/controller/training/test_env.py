@@ -198,6 +198,10 @@ def test_train_command_saves_a_checkpoint_on_sigterm(tmp_path):
     resumed = Trainer(run_dir, num_envs=4, nthread=1)
     resumed.load()
     assert resumed.state.phase == "ppo" and resumed.state.ppo_iterations >= 5
+    from PIL import Image
+
+    curves = np.asarray(Image.open(run_dir / "curves.png"))
+    assert curves.shape[2] == 3 and curves.std() > 5  # drawn, not blank
 
 
 def test_ppo_starts_with_less_exploration_noise_on_the_residual_arms(tmp_path):

@@ -294,4 +294,7 @@ def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = Fa
     except KeyboardInterrupt:
         print("interrupted: saving the checkpoint of the last finished chunk", flush=True)
     trainer.save()
+    from ulc_teleop.evaluation.report import write_training_curves
+
+    write_training_curves(trainer.run_dir / "train_log.jsonl", trainer.run_dir / "curves.png")
     return trainer
