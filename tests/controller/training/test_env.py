@@ -52,6 +52,7 @@ def test_gates_judge_only_the_updates_since_the_last_check():
         curriculum.record(_kernels(0.1))  # a long poor start...
     curriculum.update(), curriculum.update()
     assert curriculum.alpha2 == 0.0 and curriculum.averages()["velocity"] == 0.0
+    assert curriculum.judged["velocity"] == pytest.approx(0.1)  # what the check saw, for the log
     curriculum.record(_kernels(0.95))  # ...does not dilute a good stretch afterwards
     curriculum.update(), curriculum.update()
     assert curriculum.alpha2 == pytest.approx(0.05)

@@ -52,6 +52,7 @@ class Curriculum:
         self.alpha3 = 0.0
         self.updates = 0
         self.history: list[tuple[int, float, float]] = []
+        self.judged: dict[str, float] = {}  # the averages the last check judged
         self.reset_tracking()
 
     def reset_tracking(self) -> None:
@@ -72,6 +73,7 @@ class Curriculum:
         if self.updates % self.cfg.every_updates:
             return False
         avg, cfg = self.averages(), self.cfg
+        self.judged = avg
         # Each check judges the last ``every_updates`` updates only: an early
         # stretch of poor tracking must not hold a skill back forever.
         self.reset_tracking()

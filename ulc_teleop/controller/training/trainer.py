@@ -205,7 +205,7 @@ class Trainer:
         sums = {k: float(np.mean(v)) for k, v in self.env.episode_sums.items() if k.startswith("track")}
         self.log(steps_per_second=iterations * self.cfg["num_steps_per_env"] * self.env.num_envs / (time.perf_counter() - start),
                  kickstart_weight=round(self.runner.alg.weight() if self.runner.alg.teacher is not None else 0.0, 3),
-                 **{f"kernel_{k}": round(v, 3) for k, v in self.env.curriculum.averages().items()}, **sums)
+                 **{f"kernel_{k}": round(v, 3) for k, v in self.env.curriculum.judged.items()}, **sums)
 
     # ---- export ------------------------------------------------------------------------------
     def export(self, directory: Path = POLICY_DIR, name: str | None = None) -> Path:
