@@ -115,8 +115,8 @@ def ppo_cfg(profile: str, symmetry: bool = False) -> dict:
     hidden = [1024, 512, 512, 256] if paper else [256, 256, 128]
     policy = {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu", "obs_normalization": True}
     algorithm = {
-        "class_name": "ulc_teleop.controller.training.kickstart:KickstartPPO", "num_learning_epochs": 5, "num_mini_batches": 4, "clip_param": 0.2,
-        "gamma": 0.99, "lam": 0.95, "entropy_coef": 0.006, "learning_rate": 1e-3, "schedule": "adaptive",
+        "class_name": "ulc_teleop.controller.training.kickstart:KickstartPPO",  # rsl-rl PPO + an annealed imitation term
+        "num_learning_epochs": 5, "num_mini_batches": 4, "clip_param": 0.2, "gamma": 0.99, "lam": 0.95, "entropy_coef": 0.006, "learning_rate": 1e-3, "schedule": "adaptive",
         "desired_kl": 0.01, "max_grad_norm": 1.0, "value_loss_coef": 1.0,
     }
     if symmetry:
@@ -133,7 +133,7 @@ def ppo_cfg(profile: str, symmetry: bool = False) -> dict:
     }
 
 
-PROFILES = {"paper": 8192, "cpu": 64}
+PROFILES = {"paper": 8192, "cpu": 256}  # envs: 256 is where 2 cores peak (5,600 env steps/s)
 
 
 def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
