@@ -187,7 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.pt")
     train.add_argument("--num-envs", type=int, default=None)
     train.add_argument("--distill-iterations", type=int, default=200)
-    train.add_argument("--torch-threads", type=int, default=1)
+    train.add_argument("--torch-threads", type=int, default=2)
     train.add_argument("--symmetry", action="store_true", help="mirror-symmetry augmentation of PPO mini-batches")
     train.add_argument("--export", action="store_true", help="export the policy into the package when done")
     train.set_defaults(func=_cmd_train)
