@@ -193,7 +193,7 @@ def test_train_command_saves_a_checkpoint_on_sigterm(tmp_path):
     process.send_signal(signal.SIGTERM)
     output, _ = process.communicate(timeout=120)
     assert process.returncode == 0, output
-    assert "interrupted: saving" in output
+    assert "stop requested" in output
     from ulc_teleop.controller.training.trainer import Trainer
 
     resumed = Trainer(run_dir, num_envs=4, nthread=1)

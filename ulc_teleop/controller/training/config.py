@@ -89,6 +89,7 @@ class KickstartCfg:
     weight: float = 1.0  # at the first PPO update, annealed linearly to 0
     decay_iterations: int = 1500
     height_sigma: float = 0.05  # m: samples commanded away from standing height are imitated less
+    torso_sigma: float = 0.1  # rad: and so are samples commanded to bend or twist
 
 
 @dataclass
@@ -145,10 +146,19 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     paper's 0.8 is what a policy trained from scratch on 8192 envs reaches,
     which 2 cores cannot afford before T2 and T3 even start.  It also checks
     the gates every 20 updates instead of 50 (each check still sees 20 × 24
-    steps of every env).  Every other threshold is the paper's.
+    steps of every env).
+
+    And it tracks height with σ = 0.15 m instead of 0.4 m.  With 0.4 a policy
+    that never bends its knees scores R_height ≈ 0.83 over the α2 = 0.65
+    range, so it passes the 0.85 gate while ignoring the command (measured:
+    the warm-started policy stood at 0.767 m for targets 0.7, 0.6 and 0.5 m),
+    and the reward for squatting is too flat for 2 cores' worth of samples to
+    find; with 0.15 the same policy scores about 0.4, and the gate means
+    |Δh| ≲ 6 cm.  Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
     if profile == "cpu":
         cfg.curriculum.velocity = 0.6
         cfg.curriculum.every_updates = 20
+        cfg.rewards.track_height = (1.0, 0.15)
     return cfg

@@ -7,18 +7,23 @@ et al. 2018) adds an imitation loss towards a frozen teacher whose weight
 anneals to zero.  The teacher here is the frozen distilled actor itself: same
 observation, batched, and free to evaluate.  It only knows standing height, so
 each sample's imitation weight falls off with the distance of its height
-command from the default (σ in ``KickstartCfg``): squatting is PPO's to learn.
+command from the default, and so does it with the torso command (σ in
+``KickstartCfg``): squatting and bending are PPO's to learn.
 Only legs and waist are imitated: the locomotion teacher swings its arms,
 while ULC's arms must hold (residually track) the commanded arm joints.
 
-The term runs after each PPO update, on that rollout's observations, as its
-own small optimisation step; ``update`` otherwise is rsl-rl's PPO unchanged.
+The term runs after each PPO update, on that rollout's observations, with an
+Adam of its own whose learning rate is PPO's (adaptive) rate times the
+annealed weight, so the anneal scales the steps (Adam alone would not) and
+PPO's moment estimates never see the imitation gradients; ``update``
+otherwise is rsl-rl's PPO unchanged.
 """
 
 from __future__ import annotations
 
 import copy
 
+import numpy as np
 import torch
 from rsl_rl.algorithms import PPO
 from tensordict import TensorDict
@@ -29,21 +34,24 @@ from ulc_teleop.controller.ulc_policy import FRAME_DIM, HISTORY, OBSERVATION
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
 
 _COMMAND_OFFSET = sum(t.size for t in OBSERVATION[: [t.name for t in OBSERVATION].index("command")])
-# Height command (minus its default) in the newest frame of the policy observation.
+# Height and torso commands (minus their defaults) in the newest frame of the policy observation.
 HEIGHT_INDEX = (HISTORY - 1) * FRAME_DIM + _COMMAND_OFFSET + C.HEIGHT
+TORSO_INDICES = (HISTORY - 1) * FRAME_DIM + _COMMAND_OFFSET + np.arange(C.TORSO.start, C.TORSO.stop)
 IMITATED_JOINTS = torch.as_tensor([i for i in range(G1_JOINTS.count) if i not in set(ARM_JOINTS)])
 
 
 class KickstartPPO(PPO):
     teacher: torch.nn.Module | None = None
     kickstart = KickstartCfg()
-    kickstart_iterations = 0  # PPO updates since the teacher was set
+    kickstart_iterations = 0  # PPO updates (with a trainable actor) since the teacher was set
+    _imitation_optimizer: torch.optim.Optimizer | None = None
 
     def set_teacher(self, actor: torch.nn.Module) -> None:
         self.teacher = copy.deepcopy(actor).eval()
         for parameter in self.teacher.parameters():
             parameter.requires_grad_(False)
         self.kickstart_iterations = 0
+        self._imitation_optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.learning_rate)
 
     def weight(self) -> float:
         return self.kickstart.weight * max(0.0, 1.0 - self.kickstart_iterations / self.kickstart.decay_iterations)
@@ -55,29 +63,36 @@ class KickstartPPO(PPO):
         losses = super().update()
         if obs is not None:
             losses["kickstart"] = self._imitate(obs, weight)
-        self.kickstart_iterations += 1
+        if not actor_frozen:
+            self.kickstart_iterations += 1
         return losses
 
     def _imitate(self, obs: TensorDict, weight: float) -> float:
         with torch.no_grad():
             target = self.teacher(obs)[:, IMITATED_JOINTS]
             height_error = obs["policy"][:, HEIGHT_INDEX]
-            sample_weight = torch.exp(-(height_error / self.kickstart.height_sigma) ** 2)
+            torso_error = obs["policy"][:, TORSO_INDICES]
+            sample_weight = torch.exp(-(height_error / self.kickstart.height_sigma) ** 2
+                                      - torch.sum(torso_error**2, dim=-1) / self.kickstart.torso_sigma**2)
+        optimizer = self._imitation_optimizer
+        for group in optimizer.param_groups:
+            group["lr"] = self.learning_rate * weight
         total = 0.0
         for idx in torch.randperm(len(target)).chunk(self.num_mini_batches):
             prediction = self.actor(obs[idx])[:, IMITATED_JOINTS]
-            loss = weight * torch.mean(sample_weight[idx, None] * (prediction - target[idx]) ** 2)
-            self.optimizer.zero_grad()
+            loss = torch.mean(sample_weight[idx, None] * (prediction - target[idx]) ** 2)
+            optimizer.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
-            self.optimizer.step()
+            optimizer.step()
             total += loss.item() / self.num_mini_batches
         return total
 
     def kickstart_state(self) -> dict | None:
         if self.teacher is None:
             return None
-        return {"teacher": self.teacher.state_dict(), "iterations": self.kickstart_iterations}
+        return {"teacher": self.teacher.state_dict(), "iterations": self.kickstart_iterations,
+                "optimizer": self._imitation_optimizer.state_dict()}
 
     def load_kickstart_state(self, state: dict | None) -> None:
         if state is None:
@@ -86,3 +101,5 @@ class KickstartPPO(PPO):
         self.set_teacher(self.actor)
         self.teacher.load_state_dict(state["teacher"])
         self.kickstart_iterations = state["iterations"]
+        if "optimizer" in state:
+            self._imitation_optimizer.load_state_dict(state["optimizer"])

@@ -267,10 +267,20 @@ def _git_commit() -> str:
 
 def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = False, num_envs: int | None = None,
           distill_iterations: int = 200, checkpoint_minutes: float = 3.0, chunk: int = 5, symmetry: bool = False) -> Trainer:
-    # SIGINT/SIGTERM end the run with a checkpoint, even when started in the background
-    # (where a shell may have set SIGINT to be ignored before Python started).
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    # SIGINT/SIGTERM finish the chunk in progress, then save and stop: a checkpoint
+    # always holds whole chunks (weights and counters agree).  A second signal
+    # stops at once and keeps the last periodic checkpoint.  Installed explicitly:
+    # a shell may start background jobs with SIGINT ignored.
+    stop_requested: list[int] = []
+
+    def request_stop(signum, frame) -> None:
+        if stop_requested:
+            raise KeyboardInterrupt
+        stop_requested.append(signum)
+        print("stop requested: saving after the chunk in progress (signal again to stop now)", flush=True)
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
     trainer = Trainer(run_dir, profile, num_envs, symmetry=symmetry)
     if resume and trainer.checkpoint_path.exists():
         trainer.load()
@@ -278,7 +288,7 @@ def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = Fa
     deadline = time.monotonic() + minutes * 60
     last_save = time.monotonic()
     try:
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and not stop_requested:
             if trainer.state.phase == "distill":
                 remaining = distill_iterations - trainer.state.distill_iterations
                 trainer.distill(min(10, remaining), distill_iterations)
@@ -292,9 +302,13 @@ def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = Fa
                 trainer.save()
                 last_save = time.monotonic()
     except KeyboardInterrupt:
-        print("interrupted: saving the checkpoint of the last finished chunk", flush=True)
+        print("stopped mid-chunk: the last periodic checkpoint stays", flush=True)
+        return trainer
     trainer.save()
     from ulc_teleop.evaluation.report import write_training_curves
 
-    write_training_curves(trainer.run_dir / "train_log.jsonl", trainer.run_dir / "curves.png")
+    try:
+        write_training_curves(trainer.run_dir / "train_log.jsonl", trainer.run_dir / "curves.png")
+    except (OSError, ValueError) as error:  # the checkpoint is saved; a plot must not fail the run
+        print(f"could not draw the training curves: {error}", flush=True)
     return trainer
