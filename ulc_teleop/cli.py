@@ -64,7 +64,11 @@ def _cmd_eval(args) -> int:
 def _cmd_model_policy(args) -> int:
     from ulc_teleop.controller.training.trainer import Trainer
 
-    trainer = Trainer(Path(args.run_dir), num_envs=2, nthread=1)
+    import torch
+
+    run_dir = Path(args.run_dir)
+    profile = torch.load(run_dir / "checkpoint.pt", weights_only=False, map_location="cpu")["profile"]
+    trainer = Trainer(run_dir, profile=profile, num_envs=2, nthread=1)
     trainer.load()
     out = trainer.export(Path(args.out), args.name) if args.out else trainer.export(name=args.name)
     print(out)

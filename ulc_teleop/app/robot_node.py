@@ -10,6 +10,7 @@ then damp.
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -52,6 +53,7 @@ class CameraWorker:
         self._wake = threading.Condition()
         self._stop = False
         self.skipped = 0
+        self.error: Exception | None = None
         self._thread = threading.Thread(target=self._run, name="camera-render", daemon=True)
         self._thread.start()
 
@@ -71,8 +73,12 @@ class CameraWorker:
                         return
                     (qpos, robot_time), self._pending = self._pending, None
                 self._data.qpos[:] = qpos
-                self._mujoco.mj_forward(self._model, self._data)
+                self._mujoco.mj_kinematics(self._model, self._data)  # poses only: no contacts or dynamics
+                self._mujoco.mj_camlight(self._model, self._data)
                 self._node.publish_frames(self._extras.render_stereo(*self._node.config.camera_size), robot_time)
+        except Exception as error:  # noqa: BLE001 -- say why the cameras stopped, the robot keeps running
+            self.error = error
+            print(f"robot node: head cameras stopped: {error!r}", file=sys.stderr, flush=True)
         finally:
             self._extras.close()  # in this thread: it owns the renderers' GL context
 

@@ -68,7 +68,10 @@ class Poses(Vector):
         super().__init__(7)
 
     def __call__(self, name: str, value) -> np.ndarray:
-        flat = np.ravel(np.asarray(value, dtype=np.float64)) if np.size(value) else np.zeros(0)
+        try:
+            flat = np.ravel(np.asarray(value, dtype=np.float64))
+        except (TypeError, ValueError) as error:
+            raise MessageError(f"{name}: not a float array ({error})") from None
         if flat.size % self.size:
             raise MessageError(f"{name}: expected a multiple of {self.size} values, got {flat.size}")
         return Vector(flat.size)(name, flat)
@@ -191,7 +194,9 @@ class RobotState(Message):
     base_quat: Annotated[np.ndarray, Vector(4)] | None = None
     base_lin_vel: Annotated[np.ndarray, Vector(3)] | None = None
     joint_targets: Annotated[np.ndarray, Vector(NUM_JOINTS)] | None = None
-    command: Annotated[np.ndarray, Vector(DIM)] | None = None  # the ULC command the controller used this tick
+    # The validated ULC command the controller was given this tick (the recorded action); a
+    # ULC policy clamps it further into the ranges it was trained on.
+    command: Annotated[np.ndarray, Vector(DIM)] | None = None
     object_poses: Annotated[np.ndarray, Poses()] | None = None  # the scene's free bodies, in model order (simulator)
 
 

@@ -67,8 +67,15 @@ def _concatenate(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[torch.Tens
     return torch.as_tensor(np.concatenate(sources)), torch.as_tensor(np.concatenate(signs), dtype=torch.float32)
 
 
+def _checked(mirror: tuple[np.ndarray, np.ndarray], name: str, size: int) -> tuple[np.ndarray, np.ndarray]:
+    source, sign = mirror
+    if len(source) != size or len(sign) != size or set(source) != set(range(size)):
+        raise ValueError(f"mirror of {name!r} is not a signed permutation of its {size} values")
+    return mirror
+
+
 def _frame_mirror() -> list[tuple[np.ndarray, np.ndarray]]:
-    return [_TERM_MIRRORS[t.name] for t in OBSERVATION]
+    return [_checked(_TERM_MIRRORS[t.name], t.name, t.size) for t in OBSERVATION]
 
 
 # Scales are per term and mirroring stays inside a term, so scaled values mirror like raw ones.
@@ -81,7 +88,7 @@ _PRIVILEGED_MIRRORS = {
     "payload": (np.array([1, 0]), np.ones(2)),
     "intended_command": _command_mirror(),
 }
-PRIVILEGED_SOURCE, PRIVILEGED_SIGN = _concatenate([_PRIVILEGED_MIRRORS[name] for name, _ in PRIVILEGED])
+PRIVILEGED_SOURCE, PRIVILEGED_SIGN = _concatenate([_checked(_PRIVILEGED_MIRRORS[n], n, size) for n, size in PRIVILEGED])
 ACTION_SOURCE, ACTION_SIGN = torch.as_tensor(JOINT_SOURCE), torch.as_tensor(JOINT_SIGN, dtype=torch.float32)
 
 

@@ -77,6 +77,9 @@ class Trainer:
             "profile": self.profile,
             "num_envs": self.env.num_envs,
         }
+        writer = _WRITERS.get(str(self.run_dir / "tb"))
+        if writer is not None:
+            writer.flush()  # the curves on disk match the checkpoint
         tmp = self.checkpoint_path.with_suffix(".tmp")
         torch.save(payload, tmp)
         os.replace(tmp, self.checkpoint_path)
