@@ -10,6 +10,7 @@ from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training.config import CurriculumCfg, TaskCfg
 from ulc_teleop.controller.training.env import Curriculum, UlcEnv, sample_goals
 from ulc_teleop.controller.ulc_policy import OBS_DIM
+from ulc_teleop.robots.g1.joints import G1_JOINTS
 
 
 def test_goals_stay_in_alpha_scaled_ranges():
@@ -143,7 +144,7 @@ def test_standing_pose_measures_flat_feet_and_upright_torso():
 
 
 def test_kickstart_pulls_the_actor_towards_the_frozen_teacher_and_anneals(tmp_path):
-    from ulc_teleop.controller.training.kickstart import HEIGHT_INDEX
+    from ulc_teleop.controller.training.kickstart import HEIGHT_INDEX, TORSO_INDICES, squat_shift
     from ulc_teleop.controller.training.trainer import Trainer
 
     trainer = Trainer(tmp_path, num_envs=8, nthread=1)
@@ -153,8 +154,8 @@ def test_kickstart_pulls_the_actor_towards_the_frozen_teacher_and_anneals(tmp_pa
         for parameter in alg.actor.parameters():
             parameter.add_(0.05 * torch.randn_like(parameter))
     obs = trainer.env.get_observations()
-    squatting = obs.clone()
-    squatting["policy"][:, HEIGHT_INDEX] = -0.3  # commanded 30 cm below standing: not the teacher's business
+    bending = obs.clone()
+    bending["policy"][:, TORSO_INDICES[2]] = 0.8  # a torso pitch command: not the walker's business
 
     def distance(o):
         with torch.no_grad():
@@ -164,10 +165,23 @@ def test_kickstart_pulls_the_actor_towards_the_frozen_teacher_and_anneals(tmp_pa
     for parameter in alg.actor.parameters():
         parameter.requires_grad_(True)
     alg.learning_rate = 1e-3
-    assert alg._imitate(squatting, 1.0) < 1e-6  # zero weight, nothing to imitate
+    assert alg._imitate(bending, 1.0) < 1e-6  # zero weight, nothing to imitate
     for _ in range(20):
         alg._imitate(obs, 1.0)
     assert distance(obs) < 0.5 * before
+    # a squat command: the target folds the knees by the balanced posture's shift
+    squatting = obs.clone()
+    squatting["policy"][:, HEIGHT_INDEX] = -0.25
+    knee = G1_JOINTS.index["left_knee_joint"]
+    shift = squat_shift(squatting["policy"][:, HEIGHT_INDEX])
+    assert float(shift[0, knee]) > 2.0  # > 0.5 rad more knee flexion at 0.5 m
+    with torch.no_grad():
+        knee_before = float(alg.actor(squatting)[:, knee].mean())
+    for _ in range(30):
+        alg._imitate(squatting, 1.0)
+    with torch.no_grad():
+        knee_after = float(alg.actor(squatting)[:, knee].mean())
+    assert knee_after - knee_before > 0.5 * float(shift[0, knee])
     alg.kickstart_iterations = alg.kickstart.decay_iterations // 2
     assert alg.weight() == pytest.approx(0.5 * alg.kickstart.weight, rel=1e-3)
     alg.kickstart_iterations = alg.kickstart.decay_iterations

@@ -88,8 +88,7 @@ class KickstartCfg:
 
     weight: float = 1.0  # at the first PPO update, annealed linearly to 0
     decay_iterations: int = 1500
-    height_sigma: float = 0.05  # m: samples commanded away from standing height are imitated less
-    torso_sigma: float = 0.1  # rad: and so are samples commanded to bend or twist
+    torso_sigma: float = 0.1  # rad: samples commanded to bend or twist the torso are imitated less
 
 
 @dataclass

@@ -5,10 +5,11 @@ cores then drifts to the safer optimum of standing still (session 1: velocity
 reward 0.68 → 0.50 per second over 2,000 iterations).  Kickstarting (Schmitt
 et al. 2018) adds an imitation loss towards a frozen teacher whose weight
 anneals to zero.  The teacher here is the frozen distilled actor itself: same
-observation, batched, and free to evaluate.  It only knows standing height, so
-each sample's imitation weight falls off with the distance of its height
-command from the default, and so does it with the torso command (σ in
-``KickstartCfg``): squatting and bending are PPO's to learn.
+observation, batched, and free to evaluate.  It only knows standing height,
+so for a commanded height h its leg targets are shifted by the statically
+balanced squat posture, ``posture(h) − posture(h_default)`` (``posture.py``):
+the policy is shown how to fold its legs, PPO finds the balance.  Samples
+commanded to bend or twist the torso are imitated less (σ in ``KickstartCfg``).
 Only legs and waist are imitated: the locomotion teacher swings its arms,
 while ULC's arms must hold (residually track) the commanded arm joints.
 
@@ -30,7 +31,8 @@ from tensordict import TensorDict
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training.config import KickstartCfg
-from ulc_teleop.controller.ulc_policy import FRAME_DIM, HISTORY, OBSERVATION
+from ulc_teleop.controller.training.posture import posture
+from ulc_teleop.controller.ulc_policy import ACTION_SCALE, FRAME_DIM, HISTORY, OBSERVATION
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
 
 _COMMAND_OFFSET = sum(t.size for t in OBSERVATION[: [t.name for t in OBSERVATION].index("command")])
@@ -38,6 +40,14 @@ _COMMAND_OFFSET = sum(t.size for t in OBSERVATION[: [t.name for t in OBSERVATION
 HEIGHT_INDEX = (HISTORY - 1) * FRAME_DIM + _COMMAND_OFFSET + C.HEIGHT
 TORSO_INDICES = (HISTORY - 1) * FRAME_DIM + _COMMAND_OFFSET + np.arange(C.TORSO.start, C.TORSO.stop)
 IMITATED_JOINTS = torch.as_tensor([i for i in range(G1_JOINTS.count) if i not in set(ARM_JOINTS)])
+
+
+def squat_shift(height_command_offset: torch.Tensor) -> torch.Tensor:
+    """Action offsets (N, 29) that fold the legs from the default posture into the balanced squat
+    for commanded heights ``C.DEFAULT[height] + offset``."""
+    height = C.DEFAULT[C.HEIGHT] + height_command_offset.double().numpy()
+    shift = (posture(height) - posture(np.array(C.DEFAULT[C.HEIGHT]))) / ACTION_SCALE
+    return torch.as_tensor(shift, dtype=torch.float32)
 
 
 class KickstartPPO(PPO):
@@ -69,11 +79,9 @@ class KickstartPPO(PPO):
 
     def _imitate(self, obs: TensorDict, weight: float) -> float:
         with torch.no_grad():
-            target = self.teacher(obs)[:, IMITATED_JOINTS]
-            height_error = obs["policy"][:, HEIGHT_INDEX]
-            torso_error = obs["policy"][:, TORSO_INDICES]
-            sample_weight = torch.exp(-(height_error / self.kickstart.height_sigma) ** 2
-                                      - torch.sum(torso_error**2, dim=-1) / self.kickstart.torso_sigma**2)
+            target = (self.teacher(obs) + squat_shift(obs["policy"][:, HEIGHT_INDEX]))[:, IMITATED_JOINTS]
+            torso_command = obs["policy"][:, TORSO_INDICES]
+            sample_weight = torch.exp(-torch.sum(torso_command**2, dim=-1) / self.kickstart.torso_sigma**2)
         optimizer = self._imitation_optimizer
         for group in optimizer.param_groups:
             group["lr"] = self.learning_rate * weight
