@@ -86,7 +86,7 @@ class CurriculumCfg:
 class KickstartCfg:
     """Imitation of the frozen distilled actor during PPO (``kickstart.KickstartPPO``)."""
 
-    weight: float = 1.0  # at the first PPO update, annealed linearly to 0
+    weight: float = 0.3  # at the first PPO update, annealed linearly to 0 (1.0 overrode balance: see the run log)
     decay_iterations: int = 1500
     torso_sigma: float = 0.1  # rad: samples commanded to bend or twist the torso are imitated less
 
