@@ -107,9 +107,10 @@ def ppo_cfg(profile: str, symmetry: bool = False) -> dict:
     """rsl-rl runner config: the paper's hyperparameters, or what 2 CPU cores afford.
 
     ``symmetry`` adds mirrored copies of every sample to each PPO mini-batch
-    (``symmetry.augment``).  It doubles the update's cost, and on 2 cores the
-    update already takes 2/3 of an iteration (256 envs: collection 1.0 s,
-    update 2 s; with mirroring 4 s), so more real envs buy more there.
+    (``symmetry.augment``).  On 2 cores it is off by default: the update
+    already takes about half of an iteration (256 envs, medians: collection
+    0.86 s, update 0.95 s) and mirroring made it 4 s, while more real envs
+    cost collection time only.
     """
     paper = profile == "paper"
     hidden = [1024, 512, 512, 256] if paper else [256, 256, 128]
