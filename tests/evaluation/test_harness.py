@@ -171,7 +171,7 @@ def test_cli_eval_without_a_trained_policy_exits_2(tmp_path, monkeypatch, capsys
     import ulc_teleop.sim_runner as sim_runner
     from ulc_teleop.cli import main
 
-    def missing(name):
+    def missing(name, policy=None, trained_ranges=False):
         raise FileNotFoundError("no trained ULC policy shipped")
 
     monkeypatch.setattr(sim_runner, "make_controller", missing)

@@ -15,7 +15,7 @@ from ulc_teleop.robots.g1.joints import G1_JOINTS
 
 
 def _mirror_np(x, source, sign):
-    return S.mirror(torch.as_tensor(x, dtype=torch.float64), source, sign).numpy()
+    return S.mirror(torch.as_tensor(np.array(x), dtype=torch.float64), source, sign).numpy()
 
 
 def test_joint_mirror_swaps_sides_and_keeps_the_default_pose():
