@@ -129,11 +129,18 @@ def write_plot(result: dict, path, width: int = 1100, height: int = 520) -> Path
                 y_hi, y_lo = top + plot_h - plot_h * (value + std) / ymax, top + plot_h - plot_h * max(0.0, value - std) / ymax
                 draw.line([(cx, y_hi), (cx, y_lo)], fill="black")
                 draw.line([(cx - 3, y_hi), (cx + 3, y_hi)], fill="black")
-    # Legend.
-    for s, name in enumerate(names):
-        lx = left + s * 130
-        draw.rectangle([lx, height - 28, lx + 14, height - 14], fill=_COLOURS[s % len(_COLOURS)])
-        draw.text((lx + 20, height - 29), name, fill="black", font=font)
+    _legend(draw, names, left, height - 28, 130, font)
+    return _save(image, path)
+
+
+def _legend(draw, names, x: float, y: float, spacing: float, font) -> None:
+    for i, name in enumerate(names):
+        lx = x + i * spacing
+        draw.rectangle([lx, y, lx + 14, y + 14], fill=_COLOURS[i % len(_COLOURS)])
+        draw.text((lx + 20, y - 1), name, fill="black", font=font)
+
+
+def _save(image, path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     image.save(path, format="PNG")
@@ -173,11 +180,5 @@ def write_training_curves(log_path, path, width: int = 1100, height: int = 480) 
             if len(points) > 1:
                 draw.line(points, fill=_COLOURS[c % len(_COLOURS)], width=2)
     draw.text((left + plot_w / 2 - 30, top + plot_h + 24), "env steps", fill="black", font=small)
-    for c, key in enumerate(CURVES):
-        lx = left + c * 170
-        draw.rectangle([lx, height - 22, lx + 14, height - 8], fill=_COLOURS[c % len(_COLOURS)])
-        draw.text((lx + 20, height - 23), key, fill="black", font=font)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    image.save(path, format="PNG")
-    return path
+    _legend(draw, CURVES, left, height - 22, 170, font)
+    return _save(image, path)
