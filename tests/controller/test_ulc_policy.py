@@ -58,9 +58,15 @@ def exported(tmp_path_factory):
     return trainer.export(directory, "fresh")
 
 
-def test_history_is_oldest_first_and_starts_full(exported):
+@pytest.fixture
+def robot():
     robot = MujocoG1()
     robot.connect()
+    yield robot
+    robot.disconnect()
+
+
+def test_history_is_oldest_first_and_starts_full(exported, robot):
     controller = UlcController(exported)
     state = robot.read_state()
     controller.reset(state)
@@ -70,19 +76,15 @@ def test_history_is_oldest_first_and_starts_full(exported):
     second = controller.observation(state, C.default_command()).reshape(HISTORY, FRAME_DIM)
     np.testing.assert_allclose(second[:-1], first[1:])
     assert not np.allclose(second[-1], first[-1])
-    robot.disconnect()
 
 
-def test_controller_runs_exported_policy_with_its_metadata(exported):
+def test_controller_runs_exported_policy_with_its_metadata(exported, robot):
     meta = json.loads(exported.with_suffix(".json").read_text())
     assert meta["history"] == HISTORY and meta["joint_names"] == list(G1_JOINTS.names)
-    robot = MujocoG1()
-    robot.connect()
     controller = UlcController(exported)
     controller.reset(robot.read_state())
     targets = controller.compute(robot.read_state(), C.default_command())
     assert targets.shape == (29,) and np.all(np.isfinite(targets))
-    robot.disconnect()
 
 
 def test_the_newest_shipped_policy_loads_by_default_and_is_small():
@@ -113,9 +115,7 @@ def test_trained_ranges_limit_the_operating_range_to_what_the_curriculum_reached
     np.testing.assert_allclose(low[C.ARMS], C.DEFAULT[C.ARMS])
 
 
-def test_commands_are_clamped_into_the_trained_ranges(exported):
-    robot = MujocoG1()
-    robot.connect()
+def test_commands_are_clamped_into_the_trained_ranges(exported, robot):
     controller = UlcController(exported)
     state = robot.read_state()
     controller.reset(state)
@@ -126,4 +126,3 @@ def test_commands_are_clamped_into_the_trained_ranges(exported):
     standing = controller.compute(state, C.default_command())
     np.testing.assert_allclose(deep, standing)  # the policy saw the standing command
     assert controller.trained_low[C.index("height")] == controller.trained_high[C.index("height")] == C.DEFAULT[C.index("height")]
-    robot.disconnect()
