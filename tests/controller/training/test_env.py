@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import numpy as np
 import pytest
 import torch
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.training.config import CurriculumCfg, TaskCfg
+from ulc_teleop.controller.training.config import CurriculumCfg, TaskCfg, task_cfg
 from ulc_teleop.controller.training.env import Curriculum, UlcEnv, sample_goals
+from ulc_teleop.controller.training.posture import pelvis_pitch
 from ulc_teleop.controller.ulc_policy import OBS_DIM
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 
@@ -64,6 +66,44 @@ def test_alpha3_waits_for_alpha2_cap():
     curriculum.record(_kernels(0.95))
     curriculum.update()
     assert curriculum.alpha3 == 0.0 and curriculum.alpha2 > 0.0
+
+
+def test_cpu_profile_opens_t3_beside_t2_on_its_own_gate():
+    cfg = task_cfg("cpu").curriculum
+    curriculum = Curriculum(CurriculumCfg(**{**cfg.__dict__, "every_updates": 1}))
+    curriculum.alpha2 = 0.6
+    kernels = {**_kernels(0.95), "height": np.full(4, 0.5), "upper": np.full(4, 0.72)}  # T2 failing, T3 passing
+    curriculum.record(kernels)
+    curriculum.update()
+    assert curriculum.alpha2 == pytest.approx(0.6) and curriculum.alpha3 == pytest.approx(0.05)
+    curriculum.alpha2 = 0.55  # below the opening: T3 waits
+    curriculum.record(kernels)
+    curriculum.update()
+    assert curriculum.alpha3 == pytest.approx(0.05)
+    curriculum.alpha2 = cfg.alpha2_cap  # T2 done: C3 needs C2 again, as in the paper
+    curriculum.record(kernels)
+    curriculum.update()
+    assert curriculum.alpha3 == pytest.approx(0.05)
+    curriculum.record(_kernels(0.95))
+    curriculum.update()
+    assert curriculum.alpha3 == pytest.approx(0.10)
+
+
+def test_balanced_squat_pitch_is_not_charged_as_base_orientation():
+    env = UlcEnv(TaskCfg(num_envs=2), seed=0, nthread=1)
+    m = env._measure()
+    squat_height = 0.45
+    command = np.tile(C.DEFAULT, (2, 1))
+    command[1, C.HEIGHT] = squat_height
+    pitch = float(pelvis_pitch(squat_height))
+    assert pitch > 0.3
+    # both envs measure the squat's forward pelvis pitch; only env 1 was asked to squat
+    m["gravity"] = np.tile([np.sin(pitch), 0.0, -np.cos(pitch)], (2, 1))
+    env._rewards(m, command)
+    charged = env.episode_sums["base_orientation"] / 0.02 / env.cfg.rewards.base_orientation
+    env.close()
+    standing_reference = float(pelvis_pitch(C.DEFAULT[C.HEIGHT]))  # ≈ 0.001 rad
+    assert charged[0] == pytest.approx((pitch - standing_reference) ** 2) and charged[1] == pytest.approx(0.0, abs=1e-12)
 
 
 def _rollout(seed: int, steps: int = 20) -> np.ndarray:
@@ -217,6 +257,15 @@ def test_train_command_saves_a_checkpoint_on_sigterm(tmp_path):
 
     curves = np.asarray(Image.open(run_dir / "curves.png"))
     assert curves.shape[2] == 3 and curves.std() > 5  # drawn, not blank
+    resumed.runner.alg.kickstart_iterations = 700  # as if far into the anneal
+    resumed.save()
+    subprocess.run([sys.executable, "-m", "ulc_teleop.cli", "train", "--run-dir", str(run_dir), "--num-envs", "4", "--minutes", "0",
+                    "--resume", "--restart-kickstart", "--note", "anneal restarted"], check=True, capture_output=True)
+    restarted = Trainer(run_dir, num_envs=4, nthread=1)
+    restarted.load()
+    assert restarted.runner.alg.kickstart_iterations == 0
+    last = json.loads((run_dir / "train_log.jsonl").read_text().splitlines()[-1])
+    assert last["intervention"] == "anneal restarted" and last["ppo_iterations"] == resumed.state.ppo_iterations
 
 
 def test_ppo_starts_with_less_exploration_noise_on_the_residual_arms(tmp_path):

@@ -80,6 +80,7 @@ class CurriculumCfg:
     hip: float = 0.2
     upper: float = 0.8
     torso: float = 0.8
+    t3_after_alpha2: float = 0.98  # T3 opens once α2 reaches this; the paper's: the α2 cap (strictly after T2)
 
 
 @dataclass
@@ -154,11 +155,23 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     the warm-started policy stood at 0.767 m for targets 0.7, 0.6 and 0.5 m),
     and the reward for squatting is too flat for 2 cores' worth of samples to
     find; with 0.15 the same policy scores about 0.4, and the gate means
-    |Δh| ≲ 6 cm.  Every other threshold and weight is the paper's.
+    |Δh| ≲ 6 cm.
+
+    T3 (torso and arms) opens at α2 = 0.6 instead of after T2 (α2 = 0.98),
+    with T2's gate still advancing α2 on its own: on 2 cores T2 reached only
+    α2 = 0.65 in 25 M steps (2.4 h), advancing about once per 400 updates
+    since α2 = 0.3, so strictly sequential stages would leave torso and arms
+    untrained for another ~2,800 updates after the 4,000 already spent.  And T3's arm gate is R_upper ≥
+    0.7, not 0.8: with the arms at their default the policy held R_upper at
+    0.70–0.74 for 2,500 updates (the arms' 10 Hz PD gains let 0–2 kg wrist
+    loads sag them; E_a 0.048 rad in the evaluation), so 0.8 would never open.
+    Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
     if profile == "cpu":
         cfg.curriculum.velocity = 0.6
         cfg.curriculum.every_updates = 20
         cfg.rewards.track_height = (1.0, 0.15)
+        cfg.curriculum.t3_after_alpha2 = 0.6
+        cfg.curriculum.upper = 0.7
     return cfg

@@ -20,6 +20,7 @@ from ulc_teleop.controller.processing import CommandProcessor
 from ulc_teleop.controller.training import rewards as R
 from ulc_teleop.controller.training.config import TaskCfg
 from ulc_teleop.controller.training.physics import FEET, BatchedPhysics
+from ulc_teleop.controller.training.posture import pelvis_pitch as squat_pelvis_pitch
 from ulc_teleop.controller.ulc_policy import FRAME_DIM, HISTORY, NUM_ACTIONS, joint_targets, observation_frame
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 
@@ -77,12 +78,19 @@ class Curriculum:
         # Each check judges the last ``every_updates`` updates only: an early
         # stretch of poor tracking must not hold a skill back forever.
         self.reset_tracking()
-        c2 = avg["height"] >= cfg.height and avg["velocity"] >= cfg.velocity and avg["hip"] >= cfg.hip
+        moving = avg["velocity"] >= cfg.velocity and avg["hip"] >= cfg.hip
+        c2 = moving and avg["height"] >= cfg.height
+        t2_done = self.alpha2 >= cfg.alpha2_cap
+        # C3: upper body tracked and still walking; once T2 is done, C2 must hold too
+        # (the paper's order, where T3 waits for the α2 cap).  A profile that opens T3
+        # earlier (``t3_after_alpha2``) lets T2's own gate decide α2 meanwhile.
+        c3 = (moving and avg["upper"] >= cfg.upper and avg["torso"] >= cfg.torso
+              and self.alpha2 >= cfg.t3_after_alpha2 and (c2 or not t2_done))
         advanced = False
-        if c2 and self.alpha2 < cfg.alpha2_cap:
+        if c2 and not t2_done:
             self.alpha2 = min(self.alpha2 + cfg.step, cfg.alpha2_cap)
             advanced = True
-        elif c2 and self.alpha2 >= cfg.alpha2_cap and avg["upper"] >= cfg.upper and avg["torso"] >= cfg.torso and self.alpha3 < cfg.alpha3_cap:
+        if c3 and self.alpha3 < cfg.alpha3_cap:
             self.alpha3 = min(self.alpha3 + cfg.step, cfg.alpha3_cap)
             advanced = True
         if advanced:
@@ -307,7 +315,11 @@ class UlcEnv:
         self.air_time[m["in_contact"]] = 0.0
         self.previous_contact = m["in_contact"]
         pelvis_rpy_roll = np.arctan2(m["gravity"][:, 1], -m["gravity"][:, 2])
-        pelvis_pitch = np.arctan2(-m["gravity"][:, 0], -m["gravity"][:, 2])
+        # Pitch is charged relative to the balanced squat's forward pelvis pitch for
+        # the commanded height (0 at and above 0.6 m, ~0.6 rad at 0.45 m): charged
+        # from upright, a deep squat cost ≈ −1.5 per second and the policy would not
+        # go below ~0.6 m.  Above 0.6 m this is the paper's term unchanged.
+        pelvis_pitch = np.arctan2(m["gravity"][:, 0], -m["gravity"][:, 2]) - squat_pelvis_pitch(cmd[:, C.HEIGHT])
         feet_gravity = projected_gravity(m["feet_quat"])[..., :2]
         terms = {
             "track_velocity": w.track_velocity[0] * kernels["velocity"],
