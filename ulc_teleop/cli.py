@@ -82,7 +82,7 @@ def _cmd_train(args) -> int:
 
     torch.set_num_threads(args.torch_threads)
     trainer = train(Path(args.run_dir), args.minutes, args.profile, args.resume, args.num_envs, args.distill_iterations,
-                    symmetry=args.symmetry, restart_kickstart=args.restart_kickstart, note=args.note)
+                    symmetry=args.symmetry, kickstart_at=args.kickstart_at, note=args.note)
     if args.export:
         print(f"exported {trainer.export()}")
     return 0
@@ -194,8 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--torch-threads", type=int, default=2)
     train.add_argument("--symmetry", action="store_true", help="mirror-symmetry augmentation of PPO mini-batches")
     train.add_argument("--export", action="store_true", help="export the policy into the package when done")
-    train.add_argument("--restart-kickstart", action="store_true",
-                       help="on resume, restart the imitation weight's anneal (KickstartCfg) from its initial value")
+    train.add_argument("--kickstart-at", type=int, default=None, metavar="N",
+                       help="on resume, move the imitation weight's anneal to PPO update N (0: full weight again; "
+                            "KickstartCfg.decay_iterations or more: off)")
     train.add_argument("--note", default=None, help="why this invocation changes the run: logged as an `intervention` line")
     train.set_defaults(func=_cmd_train)
 

@@ -89,21 +89,21 @@ def test_cpu_profile_opens_t3_beside_t2_on_its_own_gate():
     assert curriculum.alpha3 == pytest.approx(0.10)
 
 
-def test_balanced_squat_pitch_is_not_charged_as_base_orientation():
-    env = UlcEnv(TaskCfg(num_envs=2), seed=0, nthread=1)
+def test_squat_pelvis_pitch_is_masked_off_base_orientation():
+    env = UlcEnv(TaskCfg(num_envs=3), seed=0, nthread=1)
     m = env._measure()
     squat_height = 0.45
-    command = np.tile(C.DEFAULT, (2, 1))
-    command[1, C.HEIGHT] = squat_height
+    command = np.tile(C.DEFAULT, (3, 1))
+    command[1:, C.HEIGHT] = squat_height
     pitch = float(pelvis_pitch(squat_height))
     assert pitch > 0.3
-    # both envs measure the squat's forward pelvis pitch; only env 1 was asked to squat
-    m["gravity"] = np.tile([np.sin(pitch), 0.0, -np.cos(pitch)], (2, 1))
+    # envs 0 and 1 pitch forward as the squat needs, env 2 stays upright; 1 and 2 were asked to squat
+    m["gravity"] = np.array([[np.sin(pitch), 0.0, -np.cos(pitch)]] * 2 + [[0.0, 0.0, -1.0]])
     env._rewards(m, command)
     charged = env.episode_sums["base_orientation"] / 0.02 / env.cfg.rewards.base_orientation
     env.close()
-    standing_reference = float(pelvis_pitch(C.DEFAULT[C.HEIGHT]))  # ≈ 0.001 rad
-    assert charged[0] == pytest.approx((pitch - standing_reference) ** 2) and charged[1] == pytest.approx(0.0, abs=1e-12)
+    standing_allowance = float(pelvis_pitch(C.DEFAULT[C.HEIGHT]))  # ≈ 0.001 rad
+    np.testing.assert_allclose(charged, [(pitch - standing_allowance) ** 2, 0.0, 0.0], atol=1e-12)
 
 
 def _rollout(seed: int, steps: int = 20) -> np.ndarray:
@@ -260,7 +260,7 @@ def test_train_command_saves_a_checkpoint_on_sigterm(tmp_path):
     resumed.runner.alg.kickstart_iterations = 700  # as if far into the anneal
     resumed.save()
     subprocess.run([sys.executable, "-m", "ulc_teleop.cli", "train", "--run-dir", str(run_dir), "--num-envs", "4", "--minutes", "0",
-                    "--resume", "--restart-kickstart", "--note", "anneal restarted"], check=True, capture_output=True)
+                    "--resume", "--kickstart-at", "0", "--note", "anneal restarted"], check=True, capture_output=True)
     restarted = Trainer(run_dir, num_envs=4, nthread=1)
     restarted.load()
     assert restarted.runner.alg.kickstart_iterations == 0

@@ -315,11 +315,13 @@ class UlcEnv:
         self.air_time[m["in_contact"]] = 0.0
         self.previous_contact = m["in_contact"]
         pelvis_rpy_roll = np.arctan2(m["gravity"][:, 1], -m["gravity"][:, 2])
-        # Pitch is charged relative to the balanced squat's forward pelvis pitch for
-        # the commanded height (0 at and above 0.6 m, ~0.6 rad at 0.45 m): charged
-        # from upright, a deep squat cost ≈ −1.5 per second and the policy would not
-        # go below ~0.6 m.  Above 0.6 m this is the paper's term unchanged.
-        pelvis_pitch = np.arctan2(m["gravity"][:, 0], -m["gravity"][:, 2]) - squat_pelvis_pitch(cmd[:, C.HEIGHT])
+        # Forward pelvis pitch up to the balanced squat's for the commanded height is
+        # masked off, as the paper masks commanded torso rotation (0 at and above
+        # 0.6 m, ~0.6 rad at 0.45 m): charged from upright, a deep squat cost ≈ −1.5
+        # per second and the policy would not go below ~0.6 m.  Allowed, not asked
+        # for: an upright pelvis is not charged either.
+        forward_pitch = np.arctan2(m["gravity"][:, 0], -m["gravity"][:, 2])
+        pelvis_pitch = forward_pitch - np.clip(forward_pitch, 0.0, squat_pelvis_pitch(cmd[:, C.HEIGHT]))
         feet_gravity = projected_gravity(m["feet_quat"])[..., :2]
         terms = {
             "track_velocity": w.track_velocity[0] * kernels["velocity"],

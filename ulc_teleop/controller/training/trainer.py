@@ -270,7 +270,7 @@ def _git_commit() -> str:
 
 def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = False, num_envs: int | None = None,
           distill_iterations: int = 200, checkpoint_minutes: float = 3.0, chunk: int = 5, symmetry: bool = False,
-          restart_kickstart: bool = False, note: str | None = None) -> Trainer:
+          kickstart_at: int | None = None, note: str | None = None) -> Trainer:
     # SIGINT/SIGTERM finish the chunk in progress, then save and stop: a checkpoint
     # always holds whole chunks (weights and counters agree).  A second signal
     # stops at once and keeps the last periodic checkpoint.  Installed explicitly:
@@ -289,10 +289,10 @@ def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = Fa
     if resume and trainer.checkpoint_path.exists():
         trainer.load()
         print(f"resumed {trainer.checkpoint_path}: {trainer.state}")
-    if restart_kickstart:
+    if kickstart_at is not None:
         if trainer.runner.alg.teacher is None:
-            raise ValueError("--restart-kickstart: this run has no kickstart teacher yet (it is set when PPO starts)")
-        trainer.runner.alg.kickstart_iterations = 0
+            raise ValueError("--kickstart-at: this run has no kickstart teacher yet (it is set when PPO starts)")
+        trainer.runner.alg.kickstart_iterations = kickstart_at
     if note:
         trainer.log(intervention=note)  # every change to a running run is on its record
     deadline = time.monotonic() + minutes * 60
