@@ -150,11 +150,26 @@ def _save(image, path) -> Path:
 CURVES = ("alpha2", "alpha3", "kernel_velocity", "kernel_height", "kernel_upper", "kernel_torso")
 
 
+def current_history(records: list[dict]) -> list[dict]:
+    """The log lines the run's current checkpoint descends from.
+
+    A run resumed from an older checkpoint (a rollback, logged as an
+    ``intervention``) logs its env steps again from there; the chunks logged
+    after that checkpoint the first time are superseded (they stay in the file).
+    """
+    kept: list[dict] = []
+    for record in records:
+        while kept and kept[-1]["env_steps"] > record["env_steps"]:
+            kept.pop()
+        kept.append(record)
+    return kept
+
+
 def write_training_curves(log_path, path, width: int = 1100, height: int = 480) -> Path:
     """Curriculum α and the gates' tracking kernels against env steps, from a run's train_log.jsonl (PNG)."""
     from PIL import Image, ImageDraw
 
-    records = [json.loads(line) for line in Path(log_path).read_text().splitlines() if line.strip()]
+    records = current_history([json.loads(line) for line in Path(log_path).read_text().splitlines() if line.strip()])
     records = [r for r in records if r.get("phase") == "ppo" and "kernel_velocity" in r and r["kernel_velocity"] > 0]
     image = Image.new("RGB", (width, height), "white")
     draw = ImageDraw.Draw(image)
