@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.training import normalization
 from ulc_teleop.controller.training.config import ppo_cfg, task_cfg
 from ulc_teleop.controller.training.env import UlcEnv
 from ulc_teleop.controller.ulc_policy import ACTION_SCALE, NUM_ACTIONS, POLICY_DIR, metadata_for_export
@@ -53,12 +54,17 @@ class Trainer:
         self.env = UlcEnv(task_cfg(profile, num_envs), seed=seed, nthread=nthread)
         self.cfg = ppo_cfg(profile, symmetry)
         self.runner = OnPolicyRunner(self.env, self.cfg, log_dir=str(self.run_dir / "tb"), device="cpu")
+        self._pin_command_normalization()
         self.state = RunState()
         self._student_opt = torch.optim.Adam(self.actor.parameters(), lr=1e-3)
 
     @property
     def actor(self):
         return self.runner.alg.actor
+
+    def _pin_command_normalization(self) -> None:
+        for model in (self.runner.alg.actor, self.runner.alg.critic):
+            normalization.install(model)
 
     # ---- checkpoints -------------------------------------------------------------------------
     @property
@@ -88,6 +94,7 @@ class Trainer:
     def load(self) -> None:
         payload = torch.load(self.checkpoint_path, weights_only=False)
         self.runner.alg.load(payload["ppo"], None, strict=True)
+        self._pin_command_normalization()  # a checkpoint from before pinning is converted here
         self._student_opt.load_state_dict(payload["student_optimizer"])
         self.env.curriculum.load_state_dict(payload["curriculum"])
         self.runner.alg.load_kickstart_state(payload.get("kickstart"))
