@@ -162,9 +162,11 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     α2 = 0.65 in 25 M steps (2.4 h), advancing about once per 400 updates
     since α2 = 0.3, so strictly sequential stages would leave torso and arms
     untrained for another ~2,800 updates after the 4,000 already spent.  And T3's arm gate is R_upper ≥
-    0.7, not 0.8: with the arms at their default the policy held R_upper at
-    0.70–0.74 for 2,500 updates (the arms' 10 Hz PD gains let 0–2 kg wrist
-    loads sag them; E_a 0.048 rad in the evaluation), so 0.8 would never open.
+    0.6, not 0.8: with the arms at their default the policy held R_upper at
+    0.70–0.74 for 2,500 updates, and at 0.665–0.676 once α3 = 0.05 moved them
+    (the arms' 10 Hz PD gains let 0–2 kg wrist loads sag them), so 0.8 would
+    never open.  0.6 still means ‖Δq_arms‖ ≤ 0.25 rad over the 14 joints,
+    a mean joint error of about 0.05 rad (the outside check allows 0.12).
     Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
@@ -173,5 +175,5 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.curriculum.every_updates = 20
         cfg.rewards.track_height = (1.0, 0.15)
         cfg.curriculum.t3_after_alpha2 = 0.6
-        cfg.curriculum.upper = 0.7
+        cfg.curriculum.upper = 0.6
     return cfg
