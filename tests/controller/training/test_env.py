@@ -277,3 +277,46 @@ def test_ppo_starts_with_less_exploration_noise_on_the_residual_arms(tmp_path):
     std = torch.exp(trainer.actor.distribution.log_std_param.detach()).numpy()
     np.testing.assert_allclose(std[ARM_JOINTS], 0.1, rtol=1e-6)
     np.testing.assert_allclose(std[LEG_JOINTS], 0.25, rtol=1e-6)
+
+
+def test_torso_guidance_turns_the_waist_towards_the_torso_command_and_anneals(tmp_path):
+    from ulc_teleop.controller.training.kickstart import HEIGHT_INDEX, TORSO_INDICES, waist_posture
+    from ulc_teleop.controller.training.trainer import Trainer
+    from ulc_teleop.robots.g1.joints import WAIST_JOINTS
+
+    trainer = Trainer(tmp_path, num_envs=8, nthread=1)
+    alg = trainer.runner.alg
+    alg.set_teacher(alg.actor)
+    assert alg.guidance_weight() == 0.0  # off until T3 opens
+    alg.start_torso_guidance()
+    assert alg.guidance_weight() == pytest.approx(alg.torso_guidance.weight)
+    obs = trainer.env.get_observations()
+    obs["policy"][:, TORSO_INDICES[0]] = 0.4  # twist 0.4 rad
+    obs["policy"][:, TORSO_INDICES[2]] = 0.9  # bend beyond the waist's 0.52 rad
+    target = waist_posture(obs["policy"])
+    yaw, roll, pitch = (int(np.flatnonzero(WAIST_JOINTS == G1_JOINTS.index[f"waist_{a}_joint"])[0]) for a in ("yaw", "roll", "pitch"))
+    assert float(target[0, yaw]) == pytest.approx(0.4 / 0.25) and float(target[0, roll]) == pytest.approx(0.0)
+    assert float(target[0, pitch]) == pytest.approx(G1_JOINTS.upper[G1_JOINTS.index["waist_pitch_joint"]] / 0.25, rel=1e-5)
+    squat = obs["policy"].clone()
+    squat[:, HEIGHT_INDEX] = -0.3  # 0.45 m: the pelvis pitches forward, the waist back
+    squat[:, TORSO_INDICES[2]] = 0.0
+    assert float(waist_posture(squat)[0, pitch]) < -1.0
+    for parameter in alg.actor.parameters():
+        parameter.requires_grad_(True)
+    alg.learning_rate = 1e-3
+
+    def error():
+        with torch.no_grad():
+            return float(torch.mean((alg.actor(obs)[:, torch.as_tensor(WAIST_JOINTS)] - target) ** 2))
+
+    before = error()
+    for _ in range(30):
+        alg._guide_waist(obs, 1.0)
+    assert error() < 0.2 * before
+    alg.torso_guidance_iterations = alg.torso_guidance.decay_iterations
+    assert alg.guidance_weight() == 0.0
+    state = alg.kickstart_state()
+    alg.torso_guidance_iterations = None
+    alg.load_kickstart_state(state)
+    assert alg.torso_guidance_iterations == alg.torso_guidance.decay_iterations
+    trainer.env.close()
