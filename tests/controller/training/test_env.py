@@ -280,7 +280,7 @@ def test_ppo_starts_with_less_exploration_noise_on_the_residual_arms(tmp_path):
 
 
 def test_torso_guidance_turns_the_waist_towards_the_torso_command_and_anneals(tmp_path):
-    from ulc_teleop.controller.training.kickstart import GRAVITY_INDICES, TORSO_INDICES, waist_posture
+    from ulc_teleop.controller.training.kickstart import HEIGHT_INDEX, TORSO_INDICES, waist_posture
     from ulc_teleop.controller.training.trainer import Trainer
     from ulc_teleop.robots.g1.joints import WAIST_JOINTS
 
@@ -295,12 +295,12 @@ def test_torso_guidance_turns_the_waist_towards_the_torso_command_and_anneals(tm
     obs["policy"][:, TORSO_INDICES[2]] = 0.9  # bend beyond the waist's 0.52 rad
     target = waist_posture(obs["policy"])
     yaw, roll, pitch = (int(np.flatnonzero(WAIST_JOINTS == G1_JOINTS.index[f"waist_{a}_joint"])[0]) for a in ("yaw", "roll", "pitch"))
-    assert float(target[0, yaw]) == pytest.approx(0.4 / 0.25) and abs(float(target[0, roll])) < 0.1 / 0.25
+    assert float(target[0, yaw]) == pytest.approx(0.4 / 0.25) and float(target[0, roll]) == pytest.approx(0.0)
     assert float(target[0, pitch]) == pytest.approx(G1_JOINTS.upper[G1_JOINTS.index["waist_pitch_joint"]] / 0.25, rel=1e-5)
-    squat = obs["policy"].clone()  # a squat with the pelvis pitched 0.3 rad forward: the waist pitches back
-    squat[:, GRAVITY_INDICES] = torch.tensor([np.sin(0.3), 0.0, -np.cos(0.3)], dtype=torch.float32)
+    squat = obs["policy"].clone()
+    squat[:, HEIGHT_INDEX] = -0.3  # 0.45 m: the pelvis pitches forward, the waist back
     squat[:, TORSO_INDICES[2]] = 0.0
-    assert float(waist_posture(squat)[0, pitch]) == pytest.approx(-0.3 / 0.25, rel=1e-4)
+    assert float(waist_posture(squat)[0, pitch]) < -1.0
     for parameter in alg.actor.parameters():
         parameter.requires_grad_(True)
     alg.learning_rate = 1e-3

@@ -37,19 +37,14 @@ from tensordict import TensorDict
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training.config import KickstartCfg, TorsoGuidanceCfg
-from ulc_teleop.controller.training.posture import posture
+from ulc_teleop.controller.training.posture import pelvis_pitch, posture
 from ulc_teleop.controller.ulc_policy import ACTION_SCALE, FRAME_DIM, HISTORY, OBSERVATION
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 
-def _newest(term: str) -> int:
-    """Index of an observation term's first value in the newest frame of the policy observation."""
-    return (HISTORY - 1) * FRAME_DIM + sum(t.size for t in OBSERVATION[: [t.name for t in OBSERVATION].index(term)])
-
-
-# Height and torso commands (minus their defaults), and the projected gravity, in the newest frame.
-HEIGHT_INDEX = _newest("command") + C.HEIGHT
-TORSO_INDICES = _newest("command") + np.arange(C.TORSO.start, C.TORSO.stop)
-GRAVITY_INDICES = _newest("gravity") + np.arange(3)
+_COMMAND_OFFSET = sum(t.size for t in OBSERVATION[: [t.name for t in OBSERVATION].index("command")])
+# Height and torso commands (minus their defaults) in the newest frame of the policy observation.
+HEIGHT_INDEX = (HISTORY - 1) * FRAME_DIM + _COMMAND_OFFSET + C.HEIGHT
+TORSO_INDICES = (HISTORY - 1) * FRAME_DIM + _COMMAND_OFFSET + np.arange(C.TORSO.start, C.TORSO.stop)
 IMITATED_JOINTS = torch.as_tensor([i for i in range(G1_JOINTS.count) if i not in set(ARM_JOINTS)])
 
 
@@ -69,18 +64,16 @@ _WAIST_HIGH = torch.as_tensor(G1_JOINTS.upper[WAIST_JOINTS], dtype=torch.float32
 def waist_posture(policy_obs: torch.Tensor) -> torch.Tensor:
     """Waist actions (N, 3: yaw, roll, pitch) that put the torso where the newest frame's command asks.
 
-    The torso command is relative to the pelvis heading frame (level, yawed
-    with the pelvis), so the waist takes the commanded roll and pitch minus the
-    pelvis's own, read from the observed gravity: a pelvis pitched forward in a
-    squat is met by the waist pitching back.  Beyond the waist's range the
-    target stays at the limit: the rest of a deep bend is the hips', which PPO
-    finds.
+    The torso command is relative to the pelvis heading frame, so with a level
+    pelvis the waist joints take it directly; in a squat the pelvis pitches
+    forward (``posture.pelvis_pitch``) and the waist pitches back by as much.
+    Beyond the waist's range the target stays at the limit: the rest of a deep
+    bend is the hips', which PPO finds.
     """
     torso = policy_obs[:, TORSO_INDICES]  # command − default; the default torso command is 0
-    gravity = policy_obs[:, GRAVITY_INDICES]
-    pelvis_roll = torch.atan2(-gravity[:, 1], -gravity[:, 2])
-    pelvis_pitch = torch.atan2(gravity[:, 0], -gravity[:, 2])
-    waist = torch.stack([torso[:, 0], torso[:, 1] - pelvis_roll, torso[:, 2] - pelvis_pitch], dim=-1)
+    height = C.DEFAULT[C.HEIGHT] + policy_obs[:, HEIGHT_INDEX].double().numpy()
+    pitch_back = torch.as_tensor(pelvis_pitch(height), dtype=torso.dtype)
+    waist = torch.stack([torso[:, 0], torso[:, 1], torso[:, 2] - pitch_back], dim=-1)
     waist = torch.clamp(waist, _WAIST_LOW, _WAIST_HIGH)
     return (waist - torch.as_tensor(G1_JOINTS.default[WAIST_JOINTS], dtype=waist.dtype)) / ACTION_SCALE
 
