@@ -93,14 +93,6 @@ class KickstartCfg:
 
 
 @dataclass
-class TorsoGuidanceCfg:
-    """Imitation of the waist posture a torso command implies, once T3 opens (``kickstart.KickstartPPO``)."""
-
-    weight: float = 0.3  # annealed linearly to 0 over decay_iterations PPO updates
-    decay_iterations: int = 1000
-
-
-@dataclass
 class TaskCfg:
     num_envs: int = 64
     decimation: int = 4

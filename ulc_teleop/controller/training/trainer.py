@@ -209,15 +209,12 @@ class Trainer:
         self.state.env_steps += iterations * self.cfg["num_steps_per_env"] * self.env.num_envs
         for _ in range(iterations):
             self.env.curriculum.update()
-        if self.env.curriculum.alpha3 > 0:
-            self.runner.alg.start_torso_guidance()  # T3 is open: guide the waist while the torso reward is learned
         for stale in (self.run_dir / "tb").glob("model_*.pt"):
             stale.unlink()
         self.state.wall_seconds += time.perf_counter() - start
         sums = {k: float(np.mean(v)) for k, v in self.env.episode_sums.items() if k.startswith("track")}
         self.log(steps_per_second=iterations * self.cfg["num_steps_per_env"] * self.env.num_envs / (time.perf_counter() - start),
                  kickstart_weight=round(self.runner.alg.weight() if self.runner.alg.teacher is not None else 0.0, 3),
-                 torso_guidance_weight=round(self.runner.alg.guidance_weight(), 3),
                  **{f"kernel_{k}": round(v, 3) for k, v in self.env.curriculum.judged.items()}, **sums)
 
     # ---- export ------------------------------------------------------------------------------
