@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.training.config import CurriculumCfg, TaskCfg, task_cfg
+from ulc_teleop.controller.training.config import CurriculumCfg, TaskCfg
 from ulc_teleop.controller.training.env import Curriculum, UlcEnv, sample_goals
 from ulc_teleop.controller.training.posture import pelvis_pitch
 from ulc_teleop.controller.ulc_policy import OBS_DIM
@@ -68,9 +68,30 @@ def test_alpha3_waits_for_alpha2_cap():
     assert curriculum.alpha3 == 0.0 and curriculum.alpha2 > 0.0
 
 
-def test_cpu_profile_opens_t3_beside_t2_on_its_own_gate():
-    cfg = task_cfg("cpu").curriculum
-    curriculum = Curriculum(CurriculumCfg(**{**cfg.__dict__, "every_updates": 1}))
+def test_a_resumed_curriculum_judges_only_a_full_window_after_the_envs_settle():
+    cfg = CurriculumCfg(every_updates=4)
+    curriculum = Curriculum(cfg)
+    for _ in range(6):  # mid-window when the checkpoint is written
+        curriculum.record(_kernels(0.5))
+        curriculum.update()
+    resumed = Curriculum(cfg)
+    resumed.load_state_dict(curriculum.state_dict())
+    for _ in range(4):  # every env starts afresh: good-looking, not representative (not recorded)
+        resumed.record(_kernels(0.95))
+        resumed.update()
+    for _ in range(2):  # the check at update 12 sees a 2-update window: not judged
+        resumed.record(_kernels(0.5))
+        resumed.update()
+    assert resumed.updates == 12 and resumed.judged == {} and resumed.alpha2 == 0.0
+    for _ in range(4):
+        resumed.record(_kernels(0.5))
+        resumed.update()
+    assert resumed.judged["height"] == pytest.approx(0.5) and resumed.alpha2 == 0.0  # the settled window only
+
+
+def test_t3_can_open_beside_t2_on_its_own_gate():
+    cfg = CurriculumCfg(every_updates=1, upper=0.6, t3_after_alpha2=0.6)
+    curriculum = Curriculum(cfg)
     curriculum.alpha2 = 0.6
     kernels = {**_kernels(0.95), "height": np.full(4, 0.5), "upper": np.full(4, 0.72)}  # T2 failing, T3 passing
     curriculum.record(kernels)

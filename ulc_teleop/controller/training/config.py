@@ -157,16 +157,17 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     find; with 0.15 the same policy scores about 0.4, and the gate means
     |Δh| ≲ 6 cm.
 
-    T3 (torso and arms) opens at α2 = 0.6 instead of after T2 (α2 = 0.98),
-    with T2's gate still advancing α2 on its own: on 2 cores T2 reached only
-    α2 = 0.65 in 25 M steps (2.4 h), advancing about once per 400 updates
-    since α2 = 0.3, so strictly sequential stages would leave torso and arms
-    untrained for another ~2,800 updates after the 4,000 already spent.  And T3's arm gate is R_upper ≥
-    0.6, not 0.8: with the arms at their default the policy held R_upper at
-    0.70–0.74 for 2,500 updates, and at 0.665–0.676 once α3 = 0.05 moved them
-    (the arms' 10 Hz PD gains let 0–2 kg wrist loads sag them), so 0.8 would
-    never open.  0.6 still means ‖Δq_arms‖ ≤ 0.25 rad over the 14 joints,
-    a mean joint error of about 0.05 rad (the outside check allows 0.12).
+    T3 (torso and arms) still waits for the α2 cap, as in the paper.
+    Opening it at α2 = 0.6 beside T2 (``CurriculumCfg.t3_after_alpha2``) was
+    tried on these 2 cores and undone: within 500 updates of α3 reaching
+    0.1 the velocity kernel fell from 0.63 to 0.55 and the episodes from 850
+    to 680 steps, and the policy fell in 25 % of evaluation episodes inside
+    its trained ranges (0 % before).  T3's arm gate is R_upper ≥ 0.6, not
+    0.8: with the arms at their default the policy held R_upper at 0.70–0.74
+    for 2,500 updates, and at 0.665–0.676 once α3 = 0.05 moved them (the
+    arms' 10 Hz PD gains let 0–2 kg wrist loads sag them), so 0.8 would never
+    open.  0.6 still means ‖Δq_arms‖ ≤ 0.25 rad over the 14 joints, a mean
+    joint error of about 0.05 rad (the outside check allows 0.12).
     Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
@@ -174,6 +175,5 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.curriculum.velocity = 0.6
         cfg.curriculum.every_updates = 20
         cfg.rewards.track_height = (1.0, 0.15)
-        cfg.curriculum.t3_after_alpha2 = 0.6
         cfg.curriculum.upper = 0.6
     return cfg

@@ -42,7 +42,8 @@ class Curriculum:
 
     The gates read the mean tracking kernels over the env steps since the last
     check (``every_updates`` PPO updates), so the averages restart after each
-    advance, as the paper asks, and after each failed check too.
+    advance, as the paper asks, and after each failed check too.  A check
+    needs a full window: a window cut short by a resume is not judged.
     """
 
     TRACKED = ("velocity", "height", "hip", "upper", "torso")
@@ -54,13 +55,17 @@ class Curriculum:
         self.updates = 0
         self.history: list[tuple[int, float, float]] = []
         self.judged: dict[str, float] = {}  # the averages the last check judged
+        self._settle_until = 0
         self.reset_tracking()
 
     def reset_tracking(self) -> None:
         self._sums = dict.fromkeys(self.TRACKED, 0.0)
         self._count = 0
+        self._window_updates = 0
 
     def record(self, kernels: dict[str, np.ndarray]) -> None:
+        if self.updates < self._settle_until:
+            return
         for name in self.TRACKED:
             self._sums[name] += float(np.mean(kernels[name]))
         self._count += 1
@@ -71,7 +76,9 @@ class Curriculum:
     def update(self) -> bool:
         """Called once per PPO update; returns True when an α advanced."""
         self.updates += 1
-        if self.updates % self.cfg.every_updates:
+        if self._count:
+            self._window_updates += 1
+        if self.updates % self.cfg.every_updates or self._window_updates < self.cfg.every_updates:
             return False
         avg, cfg = self.averages(), self.cfg
         self.judged = avg
@@ -104,7 +111,14 @@ class Curriculum:
     def load_state_dict(self, state: dict) -> None:
         self.alpha2, self.alpha3, self.updates = state["alpha2"], state["alpha3"], state["updates"]
         self.history = [tuple(h) for h in state["history"]]
-        self._sums, self._count = dict(state["sums"]), state["count"]
+        # A resumed run restarts every env at once, standing and with no fall
+        # pending: that stretch looks better than the policy is (after one resume
+        # the first check judged velocity 0.615, arms 0.631, torso 0.852 against a
+        # steady 0.55, 0.50, 0.59, and opened α3 a step).  The saved partial window
+        # is dropped, one window's worth of updates is not recorded, and the
+        # first check after that judges a full window.
+        self.reset_tracking()
+        self._settle_until = self.updates + self.cfg.every_updates
 
 
 def sample_goals(rng: np.random.Generator, n: int, alpha2: float, alpha3: float, standing_fraction: float) -> np.ndarray:
