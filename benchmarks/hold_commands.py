@@ -1,0 +1,77 @@
+"""Hold constant commands and print what the robot reaches: the shape behind the mean errors.
+
+    python benchmarks/hold_commands.py --controller ulc [--policy PATH]
+    python benchmarks/hold_commands.py --controller baseline
+
+Every probe starts from the standing pose and holds one command for 5 s in
+the evaluation's MuJoCo G1 (full collision model), one env per probe.
+Printed: the mean pelvis velocity and yaw rate over the last 3 s (walking
+probes), the pelvis height after 1, 2, 3 and 5 s, and the torso yaw, roll
+and pitch at 5 s.  A ULC policy sees its commands clamped into the ranges
+it was trained on, as at run time.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from ulc_teleop.controller import commands as C
+from ulc_teleop.evaluation.harness import CONTROL_DT, VectorEnv
+from ulc_teleop.sim_runner import make_controller
+
+PROBES: dict[str, dict[str, float]] = {
+    "stand": {},
+    "vx +0.5": {"vx": 0.5}, "vx +0.3": {"vx": 0.3}, "vx -0.4": {"vx": -0.4},
+    "vy +0.4": {"vy": 0.4}, "wz +1.0": {"wz": 1.0},
+    "height 0.70": {"height": 0.70}, "height 0.62": {"height": 0.62},
+    "height 0.55": {"height": 0.55}, "height 0.45": {"height": 0.45},
+    "torso yaw +0.3": {"torso_yaw": 0.3}, "torso pitch +0.3": {"torso_pitch": 0.3},
+}
+SECONDS = 5.0
+HEIGHT_SAMPLES = (1.0, 2.0, 3.0, 5.0)
+
+
+def run(controller: str, policy: str | None) -> None:
+    names = list(PROBES)
+    commands = np.tile(C.DEFAULT, (len(names), 1))
+    for row, name in enumerate(names):
+        for field, value in PROBES[name].items():
+            commands[row, C.index(field)] = value
+    env = VectorEnv(lambda: make_controller(controller, policy), len(names))
+    steps = int(round(SECONDS / CONTROL_DT))
+    averaged_from = steps - int(round(3.0 / CONTROL_DT))
+    velocity, heights = [], {}
+    try:
+        env.reset()
+        for step in range(1, steps + 1):
+            measurement = env.step(commands)
+            if step > averaged_from:
+                velocity.append(np.column_stack([measurement.velocity_xy, measurement.yaw_rate]))
+            for t in HEIGHT_SAMPLES:
+                if step == int(round(t / CONTROL_DT)):
+                    heights[t] = measurement.height.copy()
+        torso = measurement.torso
+    finally:
+        env.close()
+    mean_velocity = np.mean(velocity, axis=0)
+    print(f"controller {controller}{f' ({policy})' if policy else ''}: {SECONDS:.0f} s per probe from standing")
+    print(f"{'probe':18s} {'vx':>6s} {'vy':>6s} {'wz':>6s}   height at " + "/".join(f"{t:g}" for t in HEIGHT_SAMPLES)
+          + " s      torso yaw/roll/pitch at 5 s")
+    for row, name in enumerate(names):
+        vx, vy, wz = mean_velocity[row]
+        print(f"{name:18s} {vx:+6.2f} {vy:+6.2f} {wz:+6.2f}   " + " ".join(f"{heights[t][row]:.3f}" for t in HEIGHT_SAMPLES)
+              + "   " + " ".join(f"{a:+.2f}" for a in torso[row]))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--controller", default="ulc", choices=("ulc", "baseline"))
+    parser.add_argument("--policy", default=None, help="ULC: an exported ONNX (default: the newest shipped policy)")
+    args = parser.parse_args()
+    run(args.controller, args.policy)
+
+
+if __name__ == "__main__":
+    main()
