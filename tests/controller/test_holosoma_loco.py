@@ -177,3 +177,22 @@ def test_missing_package_error(monkeypatch):
     monkeypatch.setattr(hl.importlib.resources, "files", missing)
     with pytest.raises(hl.HolosomaNotInstalledError, match="pip install --no-deps holosoma-inference==0.1.3"):
         hl.model_path()
+
+
+def test_batched_policy_equals_one_policy_per_env():
+    n, rng = 5, np.random.default_rng(3)
+    batched = hl.BatchedHolosomaPolicy(n)
+    singles = [HolosomaLocomotionPolicy() for _ in range(n)]
+    commands = rng.uniform(-1.2, 1.2, (n, 3))
+    commands[0] = 0.0  # one env standing
+    for step in range(12):
+        q = G1_JOINTS.default + rng.normal(0.0, 0.05, (n, 29))
+        dq, gyro = rng.normal(0.0, 0.5, (n, 29)), rng.normal(0.0, 0.2, (n, 3))
+        gravity = np.tile(UPRIGHT, (n, 1)) + rng.normal(0.0, 0.02, (n, 3))
+        if step == 6:  # env 2 starts a new episode
+            batched.reset(np.arange(n) == 2)
+            singles[2].reset()
+        targets = batched.act(q, dq, gyro, gravity, commands)
+        expected = np.stack([p.act(q[i], dq[i], gyro[i], gravity[i], commands[i]) for i, p in enumerate(singles)])
+        np.testing.assert_allclose(targets, expected, atol=1e-5)
+    assert targets.shape == (n, 29)

@@ -304,20 +304,25 @@ class HolosomaLocomotionPolicy:
         gyro = _vector("base_ang_vel", base_ang_vel, 3)
         gravity = _vector("projected_gravity", projected_gravity, 3)
         command = self._command(velocity_command)
+        return self.actor_observation(self._last_action[None], q[None], dq[None], gyro[None], gravity[None],
+                                      command[None], self._clock.phase[:1])
+
+    def actor_observation(self, last_action, q, dq, gyro, gravity, command, phase) -> np.ndarray:
+        """``actor_obs`` (N, 100) float32 from batched terms: joints in DDS order, raw last action in policy order."""
         raw = {
-            "actions": self._last_action,
+            "actions": last_action,
             "base_ang_vel": gyro,
-            "command_ang_vel": command[2:3],
-            "command_lin_vel": command[0:2],
-            "cos_phase": np.cos(self._clock.phase[0]),
+            "command_ang_vel": command[:, 2:3],
+            "command_lin_vel": command[:, 0:2],
+            "cos_phase": np.cos(phase),
             "dof_pos": self.to_policy(q) - self._default_policy,
             "dof_vel": self.to_policy(dq),
             "projected_gravity": gravity,
-            "sin_phase": np.sin(self._clock.phase[0]),
+            "sin_phase": np.sin(phase),
         }
-        obs = np.empty((1, OBS_DIM), dtype=np.float32)
+        obs = np.empty((len(q), OBS_DIM), dtype=np.float32)
         for term in OBS_TERMS:
-            obs[0, OBS_SLICES[term.name]] = raw[term.name] * term.scale
+            obs[:, OBS_SLICES[term.name]] = raw[term.name] * term.scale
         return obs
 
     # ------------------------------------------------------------------- act
@@ -343,3 +348,49 @@ class HolosomaLocomotionPolicy:
     def last_observation(self) -> np.ndarray:
         """The observation fed to the network on the last :meth:`act` call."""
         return self._obs.copy()
+
+
+class BatchedHolosomaPolicy:
+    """The same policy for N envs at once, one ONNX call per tick: the training env's DAgger teacher.
+
+    The network is a plain MLP (Gemm/ELU) exported with batch size 1; its
+    graph is loaded with the batch dimension made symbolic, which changes no
+    arithmetic (the outputs equal N single-env calls) and costs 2.6 ms per
+    tick for 256 envs instead of 256 × 170 µs = 43 ms.  Observation, gait
+    clock, command clipping and action are :class:`HolosomaLocomotionPolicy`'s.
+    """
+
+    def __init__(self, num_envs: int, path: str | Path | None = None):
+        import onnx
+        import onnxruntime
+
+        self.policy = HolosomaLocomotionPolicy(path)  # metadata, joint order, command range, observation
+        model = onnx.load(str(self.policy.model_path))
+        for value in (*model.graph.input, *model.graph.output):
+            value.type.tensor_type.shape.dim[0].dim_param = "batch"
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = 1
+        options.inter_op_num_threads = 1
+        self._session = onnxruntime.InferenceSession(model.SerializeToString(), sess_options=options,
+                                                     providers=["CPUExecutionProvider"])
+        self._input_name = self._session.get_inputs()[0].name
+        self.num_envs = num_envs
+        self._last_action = np.zeros((num_envs, NUM_DOFS))  # policy order, raw
+        self._clock = GaitClock(num_envs)
+
+    def reset(self, env_mask=None) -> None:
+        """Restart the given envs (all by default): zero last action, gait phase at its start."""
+        mask = slice(None) if env_mask is None else env_mask
+        self._last_action[mask] = 0.0
+        self._clock.reset(env_mask)
+
+    def act(self, q, dq, base_ang_vel, projected_gravity, velocity_command) -> np.ndarray:
+        """One 50 Hz tick for all envs: joint position targets (N, 29), DDS order (inputs batched likewise)."""
+        policy = self.policy
+        command = np.clip(np.asarray(velocity_command, dtype=np.float64), policy.command_low, policy.command_high)
+        phase = self._clock.step(command)
+        obs = policy.actor_observation(self._last_action, np.asarray(q), np.asarray(dq), np.asarray(base_ang_vel),
+                                       np.asarray(projected_gravity), command, phase)
+        (action,) = self._session.run(None, {self._input_name: obs})
+        self._last_action = np.clip(np.asarray(action, dtype=np.float64), -ACTION_CLIP, ACTION_CLIP)
+        return policy.to_dds(policy._default_policy + policy.action_scale * self._last_action)

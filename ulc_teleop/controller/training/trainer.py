@@ -120,10 +120,10 @@ class Trainer:
         student drives and learns the teacher's answer in the states its own
         mistakes lead to, which is what keeps it on its feet without the teacher.
         """
-        from ulc_teleop.controller.holosoma_loco import HolosomaLocomotionPolicy
+        from ulc_teleop.controller.holosoma_loco import BatchedHolosomaPolicy
 
         env = self.env
-        teachers = [HolosomaLocomotionPolicy() for _ in range(env.num_envs)]
+        teacher = BatchedHolosomaPolicy(env.num_envs)
         buffer_obs, buffer_act = [], []
         obs = env.get_observations()
         for _ in range(iterations):
@@ -131,7 +131,7 @@ class Trainer:
             velocity_kernel, falls = 0.0, 0
             beta = max(0.0, 1.0 - self.state.distill_iterations / max(total * teacher_fraction, 1))
             for _ in range(steps_per_iteration):
-                teacher_action = self._teacher_actions(teachers)
+                teacher_action = self._teacher_actions(teacher)
                 with torch.no_grad():
                     student_action = self.actor(obs).numpy()
                 use_teacher = env.rng.random(env.num_envs) < beta
@@ -141,8 +141,7 @@ class Trainer:
                 obs, _, done, _ = env.step(torch.as_tensor(executed, dtype=torch.float32))
                 velocity_kernel += float(np.mean(env.last_kernels["velocity"])) / steps_per_iteration
                 falls += int(np.sum(done.numpy() & ~env.last_time_outs))
-                for i in np.flatnonzero(done.numpy()):
-                    teachers[i].reset()
+                teacher.reset(done.numpy())
                 self.state.env_steps += env.num_envs
             buffer_obs, buffer_act = buffer_obs[-400:], buffer_act[-400:]
             loss = self._fit_student(torch.cat(buffer_obs), torch.cat(buffer_act), epochs, batch)
@@ -152,12 +151,11 @@ class Trainer:
                 self.log(distill_loss=loss, beta=beta, kernel_velocity=round(velocity_kernel, 3),
                          falls_per_1k_env_steps=round(1000 * falls / (steps_per_iteration * env.num_envs), 2))
 
-    def _teacher_actions(self, teachers) -> np.ndarray:
+    def _teacher_actions(self, teacher) -> np.ndarray:
         """Teacher actions expressed in the ULC action space (arms residual on the command)."""
         env = self.env
         m = env._measure()
-        velocity = env.commands.effective[:, C.VELOCITY]
-        targets = np.stack([t.act(m["q"][i], m["dq"][i], m["gyro"][i], m["gravity"][i], velocity[i]) for i, t in enumerate(teachers)])
+        targets = teacher.act(m["q"], m["dq"], m["gyro"], m["gravity"], env.commands.effective[:, C.VELOCITY])
         base = np.tile(G1_JOINTS.default, (env.num_envs, 1))
         base[:, ARM_JOINTS] = env.commands.effective[:, C.ARMS]
         return (targets - base) / ACTION_SCALE
