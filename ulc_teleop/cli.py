@@ -82,7 +82,7 @@ def _cmd_train(args) -> int:
 
     torch.set_num_threads(args.torch_threads)
     trainer = train(Path(args.run_dir), args.minutes, args.profile, args.resume, args.num_envs, args.distill_iterations,
-                    symmetry=args.symmetry, kickstart_at=args.kickstart_at, note=args.note)
+                    symmetry=args.symmetry, kickstart_at=args.kickstart_at, kickstart_teacher=args.kickstart_teacher, note=args.note)
     if args.export:
         print(f"exported {trainer.export()}")
     return 0
@@ -197,6 +197,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--kickstart-at", type=int, default=None, metavar="N",
                        help="on resume, move the imitation weight's anneal to PPO update N (0: full weight again; "
                             "KickstartCfg.decay_iterations or more: off)")
+    train.add_argument("--kickstart-teacher", default="distilled", choices=("distilled", "holosoma"),
+                       help="whose leg and waist actions the kickstart term imitates: the frozen distilled actor's, "
+                            "or the published holosoma policy's in the states PPO visits")
     train.add_argument("--note", default=None, help="why this invocation changes the run: logged as an `intervention` line")
     train.set_defaults(func=_cmd_train)
 

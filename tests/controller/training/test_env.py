@@ -12,7 +12,7 @@ from ulc_teleop.controller.training.config import CurriculumCfg, TaskCfg
 from ulc_teleop.controller.training.env import Curriculum, UlcEnv, sample_goals
 from ulc_teleop.controller.training.posture import pelvis_pitch
 from ulc_teleop.controller.ulc_policy import OBS_DIM
-from ulc_teleop.robots.g1.joints import G1_JOINTS
+from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
 
 
 def test_goals_stay_in_alpha_scaled_ranges():
@@ -298,3 +298,35 @@ def test_ppo_starts_with_less_exploration_noise_on_the_residual_arms(tmp_path):
     std = torch.exp(trainer.actor.distribution.log_std_param.detach()).numpy()
     np.testing.assert_allclose(std[ARM_JOINTS], 0.1, rtol=1e-6)
     np.testing.assert_allclose(std[LEG_JOINTS], 0.25, rtol=1e-6)
+
+
+def test_holosoma_targets_step_with_the_env_and_feed_the_kickstart(tmp_path):
+    from ulc_teleop.controller.training.kickstart import IMITATED_JOINTS
+    from ulc_teleop.controller.training.trainer import Trainer
+
+    trainer = Trainer(tmp_path, num_envs=8, nthread=1, kickstart_teacher="holosoma")
+    env, alg = trainer.env, trainer.runner.alg
+    targets = env.extra_observations["teacher"]
+    obs = env.get_observations()
+    phase = targets.policy._clock.phase.copy()
+    np.testing.assert_array_equal(env.get_observations()["teacher"], obs["teacher"])  # asked again: cached
+    np.testing.assert_array_equal(targets.policy._clock.phase, phase)  # and the teacher did not step twice
+    arms = torch.as_tensor(ARM_JOINTS)
+    assert torch.all(obs["teacher"][:, arms].abs() < 5.0)  # arms residual on the commanded joints
+    trainer.start_ppo()
+    trainer.ppo(2, critic_warmup=0)  # the group travels with the rollout
+    assert "teacher" in alg.storage.observations.keys()
+    obs = env.get_observations()
+    for parameter in alg.actor.parameters():
+        parameter.requires_grad_(True)
+
+    def distance():
+        with torch.no_grad():
+            return float(torch.mean((alg.actor(obs) - obs["teacher"])[:, IMITATED_JOINTS] ** 2))
+
+    before = distance()
+    alg.learning_rate = 1e-3
+    for _ in range(60):
+        alg._imitate(obs, 1.0)
+    assert distance() < 0.7 * before  # towards holosoma's actions (the fresh actor starts far from them)
+    env.close()

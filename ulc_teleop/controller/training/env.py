@@ -167,6 +167,11 @@ class UlcEnv:
         self.episode_sums: dict[str, np.ndarray] = {}
         self.last_kernels: dict[str, np.ndarray] = {}
         self.last_time_outs = np.zeros(self.num_envs, dtype=bool)
+        self.last_resets = np.zeros(self.num_envs, dtype=bool)  # envs the last step restarted
+        self.steps_taken = 0
+        # Extra observation groups (name -> provider of an (N, k) array for the current
+        # state), stored with the rollout but read by no network: kickstart targets.
+        self.extra_observations: dict[str, object] = {}
         self._reset_envs(np.arange(self.num_envs))
 
     # ---- state views -------------------------------------------------------------------------
@@ -223,10 +228,13 @@ class UlcEnv:
 
     def _observations(self, m: dict) -> TensorDict:
         policy = self.history.reshape(self.num_envs, -1)
-        return TensorDict({
+        groups = {
             "policy": torch.as_tensor(policy, dtype=torch.float32),
             "privileged": torch.as_tensor(self._privileged(m), dtype=torch.float32),
-        }, batch_size=[self.num_envs])
+        }
+        for name, provider in self.extra_observations.items():
+            groups[name] = torch.as_tensor(provider(), dtype=torch.float32)
+        return TensorDict(groups, batch_size=[self.num_envs])
 
     def get_observations(self) -> TensorDict:
         return self._observations(self._measure())
@@ -296,6 +304,7 @@ class UlcEnv:
         self.history[:, :-1] = self.history[:, 1:]
         self.history[:, -1] = self._observation_frame(m)
         done = terminated | time_out
+        self.last_resets, self.steps_taken = done, self.steps_taken + 1
         extras = {"time_outs": torch.as_tensor(time_out), "log": self._log(done)}
         after_reset = self._reset_envs(np.flatnonzero(done))
         obs = self._observations(m if after_reset is None else after_reset)

@@ -32,7 +32,7 @@ from tensordict import TensorDict
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training.config import KickstartCfg
 from ulc_teleop.controller.training.posture import posture
-from ulc_teleop.controller.ulc_policy import ACTION_SCALE, FRAME_DIM, HISTORY, OBSERVATION
+from ulc_teleop.controller.ulc_policy import ACTION_SCALE, FRAME_DIM, HISTORY, OBSERVATION, joint_targets
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
 
 _COMMAND_OFFSET = sum(t.size for t in OBSERVATION[: [t.name for t in OBSERVATION].index("command")])
@@ -48,6 +48,39 @@ def squat_shift(height_command_offset: torch.Tensor) -> torch.Tensor:
     height = C.DEFAULT[C.HEIGHT] + height_command_offset.double().numpy()
     shift = (posture(height) - posture(np.array(C.DEFAULT[C.HEIGHT]))) / ACTION_SCALE
     return torch.as_tensor(shift, dtype=torch.float32)
+
+
+class HolosomaTargets:
+    """The published locomotion policy's actions for the env's current state, in the ULC action space.
+
+    The DAgger labels, and the kickstart targets with ``--kickstart-teacher
+    holosoma`` (an extra observation group stored with each rollout).  The
+    policy is stepped once per env step (its gait clock and last action are
+    its own) and restarted with the envs the last step reset; asked again for
+    the same state (rsl-rl asks at the start of every ``learn`` call) it
+    answers from a cache.  Arms are residual on the commanded arm joints, as
+    in the ULC action.
+    """
+
+    def __init__(self, env):
+        from ulc_teleop.controller.holosoma_loco import BatchedHolosomaPolicy
+
+        self.env = env
+        self.policy = BatchedHolosomaPolicy(env.num_envs)
+        self._step: int | None = None
+        self._actions: np.ndarray | None = None
+
+    def __call__(self) -> np.ndarray:
+        env = self.env
+        if self._step != env.steps_taken:
+            if self._step is not None:
+                self.policy.reset(env.last_resets)
+            m = env._measure()
+            command = env.commands.effective
+            targets = self.policy.act(m["q"], m["dq"], m["gyro"], m["gravity"], command[:, C.VELOCITY])
+            self._actions = (targets - joint_targets(np.zeros_like(targets), command)) / ACTION_SCALE
+            self._step = env.steps_taken
+        return self._actions
 
 
 class KickstartPPO(PPO):
@@ -79,7 +112,8 @@ class KickstartPPO(PPO):
 
     def _imitate(self, obs: TensorDict, weight: float) -> float:
         with torch.no_grad():
-            target = (self.teacher(obs) + squat_shift(obs["policy"][:, HEIGHT_INDEX]))[:, IMITATED_JOINTS]
+            teacher = obs["teacher"] if "teacher" in obs.keys() else self.teacher(obs)  # holosoma's, or the distilled actor's
+            target = (teacher + squat_shift(obs["policy"][:, HEIGHT_INDEX]))[:, IMITATED_JOINTS]
             torso_command = obs["policy"][:, TORSO_INDICES]
             sample_weight = torch.exp(-torch.sum(torso_command**2, dim=-1) / self.kickstart.torso_sigma**2)
         optimizer = self._imitation_optimizer

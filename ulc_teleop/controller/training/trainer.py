@@ -28,6 +28,7 @@ import torch
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training import normalization
 from ulc_teleop.controller.training.config import ppo_cfg, task_cfg
+from ulc_teleop.controller.training.kickstart import HolosomaTargets
 from ulc_teleop.controller.training.env import UlcEnv
 from ulc_teleop.controller.ulc_policy import ACTION_SCALE, NUM_ACTIONS, POLICY_DIR, metadata_for_export
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
@@ -44,7 +45,7 @@ class RunState:
 
 class Trainer:
     def __init__(self, run_dir: Path, profile: str = "cpu", num_envs: int | None = None, seed: int = 0, nthread: int = 2,
-                 symmetry: bool = False):
+                 symmetry: bool = False, kickstart_teacher: str = "distilled"):
         from rsl_rl.runners import OnPolicyRunner
 
         torch.manual_seed(seed)
@@ -53,6 +54,10 @@ class Trainer:
         self.profile = profile
         self.env = UlcEnv(task_cfg(profile, num_envs), seed=seed, nthread=nthread)
         self.cfg = ppo_cfg(profile, symmetry)
+        if kickstart_teacher == "holosoma":  # before the runner: the rollout storage takes its groups from the first observation
+            self.env.extra_observations["teacher"] = HolosomaTargets(self.env)
+        elif kickstart_teacher != "distilled":
+            raise ValueError(f"kickstart teacher must be 'distilled' or 'holosoma', not {kickstart_teacher!r}")
         self.runner = OnPolicyRunner(self.env, self.cfg, log_dir=str(self.run_dir / "tb"), device="cpu")
         self._pin_command_normalization()
         self.state = RunState()
@@ -120,10 +125,8 @@ class Trainer:
         student drives and learns the teacher's answer in the states its own
         mistakes lead to, which is what keeps it on its feet without the teacher.
         """
-        from ulc_teleop.controller.holosoma_loco import BatchedHolosomaPolicy
-
         env = self.env
-        teacher = BatchedHolosomaPolicy(env.num_envs)
+        teacher = env.extra_observations.get("teacher") or HolosomaTargets(env)
         buffer_obs, buffer_act = [], []
         obs = env.get_observations()
         for _ in range(iterations):
@@ -131,7 +134,7 @@ class Trainer:
             velocity_kernel, falls = 0.0, 0
             beta = max(0.0, 1.0 - self.state.distill_iterations / max(total * teacher_fraction, 1))
             for _ in range(steps_per_iteration):
-                teacher_action = self._teacher_actions(teacher)
+                teacher_action = teacher()
                 with torch.no_grad():
                     student_action = self.actor(obs).numpy()
                 use_teacher = env.rng.random(env.num_envs) < beta
@@ -141,7 +144,6 @@ class Trainer:
                 obs, _, done, _ = env.step(torch.as_tensor(executed, dtype=torch.float32))
                 velocity_kernel += float(np.mean(env.last_kernels["velocity"])) / steps_per_iteration
                 falls += int(np.sum(done.numpy() & ~env.last_time_outs))
-                teacher.reset(done.numpy())
                 self.state.env_steps += env.num_envs
             buffer_obs, buffer_act = buffer_obs[-400:], buffer_act[-400:]
             loss = self._fit_student(torch.cat(buffer_obs), torch.cat(buffer_act), epochs, batch)
@@ -150,15 +152,6 @@ class Trainer:
             if self.state.distill_iterations % 10 == 0:
                 self.log(distill_loss=loss, beta=beta, kernel_velocity=round(velocity_kernel, 3),
                          falls_per_1k_env_steps=round(1000 * falls / (steps_per_iteration * env.num_envs), 2))
-
-    def _teacher_actions(self, teacher) -> np.ndarray:
-        """Teacher actions expressed in the ULC action space (arms residual on the command)."""
-        env = self.env
-        m = env._measure()
-        targets = teacher.act(m["q"], m["dq"], m["gyro"], m["gravity"], env.commands.effective[:, C.VELOCITY])
-        base = np.tile(G1_JOINTS.default, (env.num_envs, 1))
-        base[:, ARM_JOINTS] = env.commands.effective[:, C.ARMS]
-        return (targets - base) / ACTION_SCALE
 
     def _fit_student(self, obs: torch.Tensor, actions: torch.Tensor, epochs: int, batch: int) -> float:
         from tensordict import TensorDict
@@ -275,7 +268,7 @@ def _git_commit() -> str:
 
 def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = False, num_envs: int | None = None,
           distill_iterations: int = 200, checkpoint_minutes: float = 3.0, chunk: int = 5, symmetry: bool = False,
-          kickstart_at: int | None = None, note: str | None = None) -> Trainer:
+          kickstart_at: int | None = None, kickstart_teacher: str = "distilled", note: str | None = None) -> Trainer:
     # SIGINT/SIGTERM finish the chunk in progress, then save and stop: a checkpoint
     # always holds whole chunks (weights and counters agree).  A second signal
     # stops at once and keeps the last periodic checkpoint.  Installed explicitly:
@@ -290,7 +283,7 @@ def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = Fa
 
     signal.signal(signal.SIGINT, request_stop)
     signal.signal(signal.SIGTERM, request_stop)
-    trainer = Trainer(run_dir, profile, num_envs, symmetry=symmetry)
+    trainer = Trainer(run_dir, profile, num_envs, symmetry=symmetry, kickstart_teacher=kickstart_teacher)
     if resume and trainer.checkpoint_path.exists():
         trainer.load()
         print(f"resumed {trainer.checkpoint_path}: {trainer.state}")
