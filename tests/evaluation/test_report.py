@@ -10,3 +10,9 @@ def test_a_rollback_supersedes_the_chunks_logged_after_its_checkpoint():
     assert [r["env_steps"] for r in current_history(log)] == [10, 20, 20, 25]
     assert current_history(log)[2]["intervention"] == "rolled back"
     assert current_history([{"env_steps": 5}, {"env_steps": 5}]) == [{"env_steps": 5}, {"env_steps": 5}]
+
+
+def test_a_note_without_counters_stays_where_it_was_written():
+    log = [{"env_steps": 10}, {"note": "by hand"}, {"env_steps": 20}, {"env_steps": 5}]
+    assert current_history(log) == [{"env_steps": 5}]
+    assert current_history(log[:3]) == log[:3]

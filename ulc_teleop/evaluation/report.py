@@ -157,12 +157,14 @@ def current_history(records: list[dict]) -> list[dict]:
     ``intervention``) logs its env steps again from there; the chunks logged
     after that checkpoint the first time are superseded (they stay in the file).
     """
-    kept: list[dict] = []
+    kept: list[tuple[int, dict]] = []
+    steps = 0
     for record in records:
-        while kept and kept[-1]["env_steps"] > record["env_steps"]:
+        steps = record.get("env_steps", steps)  # a hand-written note without counters sits where it was written
+        while kept and kept[-1][0] > steps:
             kept.pop()
-        kept.append(record)
-    return kept
+        kept.append((steps, record))
+    return [record for _, record in kept]
 
 
 def write_training_curves(log_path, path, width: int = 1100, height: int = 480) -> Path:
