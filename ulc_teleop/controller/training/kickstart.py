@@ -4,8 +4,11 @@ After DAgger the actor walks like the locomotion teacher; plain PPO on 2 CPU
 cores then drifts to the safer optimum of standing still (session 1: velocity
 reward 0.68 → 0.50 per second over 2,000 iterations).  Kickstarting (Schmitt
 et al. 2018) adds an imitation loss towards a frozen teacher whose weight
-anneals to zero.  The teacher here is the frozen distilled actor itself: same
-observation, batched, and free to evaluate.  It only knows standing height,
+anneals to zero.  The teacher is the frozen distilled actor itself (same
+observation, free to evaluate) or, with ``train --kickstart-teacher holosoma``,
+the published locomotion policy's own actions in the states PPO visits
+(``HolosomaTargets``; restarted on a policy that had left it, that cost
+balance: docs/results.md).  Either only knows standing height,
 so for a commanded height h its leg targets are shifted by the statically
 balanced squat posture, ``posture(h) − posture(h_default)`` (``posture.py``):
 the policy is shown how to fold its legs, PPO finds the balance.  Samples
