@@ -170,7 +170,7 @@ class UlcEnv:
         self.last_resets = np.zeros(self.num_envs, dtype=bool)  # envs the last step restarted
         self.steps_taken = 0
         # Extra observation groups (name -> provider of an (N, k) array for the current
-        # state), stored with the rollout but read by no network: kickstart targets.
+        # state, given its measurement), stored with the rollout but read by no network: kickstart targets.
         self.extra_observations: dict[str, object] = {}
         self._reset_envs(np.arange(self.num_envs))
 
@@ -233,7 +233,7 @@ class UlcEnv:
             "privileged": torch.as_tensor(self._privileged(m), dtype=torch.float32),
         }
         for name, provider in self.extra_observations.items():
-            groups[name] = torch.as_tensor(provider(), dtype=torch.float32)
+            groups[name] = torch.as_tensor(provider(m), dtype=torch.float32)
         return TensorDict(groups, batch_size=[self.num_envs])
 
     def get_observations(self) -> TensorDict:

@@ -73,12 +73,13 @@ class HolosomaTargets:
         self._step: int | None = None
         self._actions: np.ndarray | None = None
 
-    def __call__(self) -> np.ndarray:
+    def __call__(self, measurement: dict | None = None) -> np.ndarray:
+        """Targets for the current state; ``measurement``: the env's own of that state, if it has one."""
         env = self.env
         if self._step != env.steps_taken:
             if self._step is not None:
                 self.policy.reset(env.last_resets)
-            m = env._measure()
+            m = measurement if measurement is not None else env._measure()
             command = env.commands.effective
             targets = self.policy.act(m["q"], m["dq"], m["gyro"], m["gravity"], command[:, C.VELOCITY])
             self._actions = (targets - joint_targets(np.zeros_like(targets), command)) / ACTION_SCALE
