@@ -10,9 +10,9 @@ import pytest
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.ulc_policy import (
     ACTION_SCALE, FRAME_DIM, HISTORY, OBS_DIM, OBSERVATION, IncompatiblePolicy, UlcController, check_metadata,
-    joint_targets, metadata_for_export, observation_frame,
+    joint_targets, metadata_for_export, observation_frame, residual_joints_of,
 )
-from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, LEG_JOINTS
+from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, LEG_JOINTS, WAIST_JOINTS
 from ulc_teleop.robots.mujoco_backend import MujocoG1
 
 
@@ -39,6 +39,28 @@ def test_arms_are_residual_on_the_commanded_arm_joints():
     targets = joint_targets(action, command)
     np.testing.assert_allclose(targets[ARM_JOINTS], 0.3 + ACTION_SCALE)
     np.testing.assert_allclose(targets[LEG_JOINTS], G1_JOINTS.default[LEG_JOINTS] + ACTION_SCALE)
+
+
+def test_waist_is_residual_on_the_torso_command_clipped_to_its_limits():
+    command = C.default_command()
+    command[C.TORSO] = [0.4, -0.2, 1.2]  # yaw, roll, pitch; the pitch is beyond the waist's 0.52 rad
+    targets = joint_targets(np.zeros(29), command)
+    np.testing.assert_allclose(targets[WAIST_JOINTS], [0.4, -0.2, G1_JOINTS.upper[WAIST_JOINTS][2]])
+    np.testing.assert_allclose(targets[LEG_JOINTS], G1_JOINTS.default[LEG_JOINTS])
+
+
+def test_a_policy_trained_with_residual_arms_only_runs_as_trained():
+    command = C.default_command()
+    command[C.TORSO] = 0.3
+    arms_only = joint_targets(np.zeros(29), command, residual_joints=ARM_JOINTS)
+    np.testing.assert_allclose(arms_only[WAIST_JOINTS], G1_JOINTS.default[WAIST_JOINTS])
+    meta = metadata_for_export()
+    meta["residual_joints"] = [G1_JOINTS.names[i] for i in ARM_JOINTS]
+    check_metadata(meta)
+    assert residual_joints_of(meta) == tuple(ARM_JOINTS)
+    meta["residual_joints"] = ["left_knee_joint", *meta["residual_joints"]]
+    with pytest.raises(IncompatiblePolicy, match="residual_joints"):
+        check_metadata(meta)
 
 
 def test_metadata_mismatch_is_refused():

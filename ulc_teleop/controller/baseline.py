@@ -17,11 +17,7 @@ from ulc_teleop.controller.base import Controller
 from ulc_teleop.controller.frames import projected_gravity
 from ulc_teleop.controller.holosoma_loco import MODEL_RESOURCE, PACKAGE_PIN, HolosomaLocomotionPolicy
 from ulc_teleop.robots.base import LowState
-from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, LEG_JOINTS, WAIST_JOINTS
-
-# Waist joint order is yaw, roll, pitch: the same order as the command's torso fields.
-_WAIST_LOW, _WAIST_HIGH = G1_JOINTS.lower[WAIST_JOINTS], G1_JOINTS.upper[WAIST_JOINTS]
-
+from ulc_teleop.robots.g1.joints import G1_JOINTS, LEG_JOINTS
 
 ARM_SWING = 0.3
 
@@ -54,6 +50,5 @@ class BaselineController(Controller):
         )
         targets = np.empty(G1_JOINTS.count)
         targets[LEG_JOINTS] = policy_targets[LEG_JOINTS]
-        targets[WAIST_JOINTS] = np.clip(command[C.TORSO], _WAIST_LOW, _WAIST_HIGH)
-        targets[ARM_JOINTS] = command[C.ARMS]
+        targets[list(C.COMMANDED_JOINTS)] = C.commanded_joint_angles(command)
         return targets

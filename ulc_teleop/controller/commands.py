@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ulc_teleop.robots.g1.description import DEFAULT_PELVIS_HEIGHT
-from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
+from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 
 BASE_FIELDS: tuple[str, ...] = ("vx", "vy", "wz", "height", "torso_yaw", "torso_roll", "torso_pitch")
 ARM_FIELDS: tuple[str, ...] = tuple(G1_JOINTS.names[i] for i in ARM_JOINTS)
@@ -69,6 +69,23 @@ MAX_RATE = _frozen([1.0, 1.0, 2.0, 0.5, 1.5, 1.0, 1.5] + [3.0] * len(ARM_FIELDS)
 
 def index(name: str) -> int:
     return FIELDS.index(name)
+
+
+# The joints a command sets directly, and the field that sets each: the 14 arm
+# joints from the arm fields (same names), and the waist from the torso fields.
+# The waist's joint order (yaw, roll, pitch) is the torso fields' ZXY order, so
+# with the pelvis upright the waist angles are the torso orientation; beyond the
+# waist's ±0.52 rad pitch the rest of a bow has to come from the hips.
+COMMANDED_JOINTS = tuple(sorted([*ARM_JOINTS, *WAIST_JOINTS]))
+_SOURCE_FIELD = np.zeros(G1_JOINTS.count, dtype=int)
+_SOURCE_FIELD[ARM_JOINTS] = np.arange(ARMS.start, ARMS.stop)
+_SOURCE_FIELD[WAIST_JOINTS] = np.arange(TORSO.start, TORSO.stop)
+
+
+def commanded_joint_angles(command: np.ndarray, joints=COMMANDED_JOINTS) -> np.ndarray:
+    """Joint angles (…, len(joints)) a command (…, 21) asks of ``joints``, clipped to their limits."""
+    joints = np.asarray(joints)
+    return np.clip(np.asarray(command)[..., _SOURCE_FIELD[joints]], G1_JOINTS.lower[joints], G1_JOINTS.upper[joints])
 
 
 def default_command() -> np.ndarray:

@@ -16,11 +16,18 @@ operator does not send, and it makes the DAgger warm start from the
 clock-driven locomotion teacher well posed.
 
 The policy input is the last ``HISTORY`` (6) frames concatenated oldest
-first.  Action: q* = 0.25·a + q_default for legs and waist; the 14 arm joints
-are residual, q* = 0.25·a + q_desired with q_desired the (interpolated) arm
-command.  :data:`OBSERVATION` is the single definition used by the training
-env and this runtime, and it is written into every exported policy's metadata
-so a policy always carries the layout it was trained with.
+first.  Action: q* = 0.25·a + q_default for the legs; the 14 arm joints are
+residual, q* = 0.25·a + q_desired with q_desired the (interpolated) arm
+command, as in the paper.  The waist is residual too (:data:`RESIDUAL_JOINTS`),
+on the angles the torso command asks of it (``commands.commanded_joint_angles``):
+the paper learns the waist from the torso rewards alone, whose weights
+(0.25–0.5) were too faint for 2 cores' batches to find (docs/results.md), so
+here the policy learns only the balance and the hip share of a bow.  A policy
+lists its residual joints in its metadata; the runtime honours that list (a
+policy trained with residual arms only runs as it was trained).
+:data:`OBSERVATION` is the single definition used by the training env and this
+runtime, and it is written into every exported policy's metadata so a policy
+always carries the layout it was trained with.
 """
 
 from __future__ import annotations
@@ -73,11 +80,27 @@ def observation_frame(q, dq, gyro, gravity, last_action, command, gait_phase) ->
     return raw * _SCALES
 
 
-def joint_targets(action: np.ndarray, command: np.ndarray) -> np.ndarray:
+class IncompatiblePolicy(ValueError):
+    """A policy whose metadata does not match this runtime's layout."""
+
+
+RESIDUAL_JOINTS: tuple[int, ...] = C.COMMANDED_JOINTS  # what this version trains; see the module docstring
+
+
+def joint_targets(action: np.ndarray, command: np.ndarray, residual_joints=RESIDUAL_JOINTS) -> np.ndarray:
     """Policy action (…, 29) and ULC command (…, 21) → joint position targets (…, 29)."""
     base = np.broadcast_to(G1_JOINTS.default, np.shape(action)).copy()
-    base[..., ARM_JOINTS] = np.asarray(command)[..., C.ARMS]
+    base[..., list(residual_joints)] = C.commanded_joint_angles(command, residual_joints)
     return ACTION_SCALE * np.asarray(action) + base
+
+
+def residual_joints_of(meta: dict) -> tuple[int, ...]:
+    """The residual joints a policy's metadata lists, as indices; arms must be among them."""
+    names = meta.get("residual_joints", [])
+    unknown = set(names) - {G1_JOINTS.names[i] for i in C.COMMANDED_JOINTS}
+    if unknown or not {G1_JOINTS.names[i] for i in ARM_JOINTS} <= set(names):
+        raise IncompatiblePolicy(f"policy metadata 'residual_joints' not supported by this runtime: {names!r}")
+    return tuple(sorted(G1_JOINTS.index[n] for n in names))
 
 
 def metadata_for_export(**training_info) -> dict:
@@ -89,7 +112,7 @@ def metadata_for_export(**training_info) -> dict:
         "kp": G1_JOINTS.kp.tolist(),
         "kd": G1_JOINTS.kd.tolist(),
         "action_scale": ACTION_SCALE,
-        "residual_joints": [G1_JOINTS.names[i] for i in ARM_JOINTS],
+        "residual_joints": [G1_JOINTS.names[i] for i in RESIDUAL_JOINTS],
         "observation": [asdict(t) for t in OBSERVATION],
         "history": HISTORY,
         "command_fields": list(C.FIELDS),
@@ -103,15 +126,12 @@ def metadata_for_export(**training_info) -> dict:
     }
 
 
-class IncompatiblePolicy(ValueError):
-    """A policy whose metadata does not match this runtime's layout."""
-
-
 def check_metadata(meta: dict) -> None:
     expected = metadata_for_export()
-    for key in ("joint_names", "observation", "history", "command_fields", "residual_joints", "action_scale"):
+    for key in ("joint_names", "observation", "history", "command_fields", "action_scale"):
         if meta.get(key) != expected[key]:
             raise IncompatiblePolicy(f"policy metadata {key!r} does not match this runtime: {meta.get(key)!r}")
+    residual_joints_of(meta)
     if not np.allclose(meta["default_pose"], expected["default_pose"]) or not np.allclose(meta["command_default"], expected["command_default"]):
         raise IncompatiblePolicy("policy was trained around a different default pose or default command")
 
@@ -135,6 +155,7 @@ class UlcController(Controller):
         self.path = Path(onnx_path)
         self.metadata = json.loads(self.path.with_suffix(".json").read_text())
         check_metadata(self.metadata)
+        self.residual_joints = residual_joints_of(self.metadata)
         options = ort.SessionOptions()
         options.intra_op_num_threads = 1
         options.inter_op_num_threads = 1
@@ -181,4 +202,4 @@ class UlcController(Controller):
         obs = self.observation(state, command).astype(np.float32)
         action = self.session.run(None, {"obs": obs})[0][0].astype(np.float64)
         self._last_action = action
-        return joint_targets(action, command)
+        return joint_targets(action, command, self.residual_joints)

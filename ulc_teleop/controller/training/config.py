@@ -157,12 +157,15 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     find; with 0.15 the same policy scores about 0.4, and the gate means
     |Δh| ≲ 6 cm.
 
-    T3 (torso and arms) still waits for the α2 cap, as in the paper.
-    Opening it at α2 = 0.6 beside T2 (``CurriculumCfg.t3_after_alpha2``) was
-    tried on these 2 cores and undone: within 500 updates of α3 reaching
-    0.1 the velocity kernel fell from 0.63 to 0.55 and the episodes from 850
-    to 680 steps, and the policy fell in 25 % of evaluation episodes inside
-    its trained ranges (0 % before).  T3's arm gate is R_upper ≥ 0.6, not
+    T3 (torso and arms) opens at α2 = 0.7 beside T2
+    (``CurriculumCfg.t3_after_alpha2``) instead of at the α2 cap: on 2 cores
+    α2 took 9 M steps for its step from 0.7 to 0.75, so the paper's order
+    would leave T3 out of reach of this compute.  A first opening at α2 = 0.6,
+    with the waist learnt from the torso rewards alone, was undone: the torso
+    kernel stayed at what an ignored command scores (0.77), within 500
+    updates of α3 reaching 0.1 the velocity kernel fell from 0.63 to 0.55 and
+    the episodes from 850 to 680 steps.  The waist is now residual on the
+    torso command (``ulc_policy.RESIDUAL_JOINTS``).  T3's arm gate is R_upper ≥ 0.6, not
     0.8: with the arms at their default the policy held R_upper at 0.70–0.74
     for 2,500 updates, and at 0.665–0.676 once α3 = 0.05 moved them (the
     arms' 10 Hz PD gains let 0–2 kg wrist loads sag them), so 0.8 would never
@@ -176,4 +179,5 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.curriculum.every_updates = 20
         cfg.rewards.track_height = (1.0, 0.15)
         cfg.curriculum.upper = 0.6
+        cfg.curriculum.t3_after_alpha2 = 0.7
     return cfg
