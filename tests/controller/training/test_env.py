@@ -27,6 +27,24 @@ def test_goals_stay_in_alpha_scaled_ranges():
     assert half[:, C.HEIGHT].min() < C.DEFAULT[C.HEIGHT] - 0.1
 
 
+def test_a_share_of_goals_sits_on_the_faces_and_corners_of_the_alpha_box():
+    rng = np.random.default_rng(1)
+    alpha = 0.2
+    low = C.DEFAULT + alpha * (C.LOWER - C.DEFAULT)
+    high = C.DEFAULT + alpha * (C.UPPER - C.DEFAULT)
+    staged = slice(C.HEIGHT, C.DIM)
+    uniform = sample_goals(rng, 4000, alpha, alpha, 0.0)
+    extreme = sample_goals(rng, 4000, alpha, alpha, 0.0, extreme_fraction=0.4)
+    for goals in (uniform, extreme):
+        assert np.all(goals[:, staged] >= low[staged] - 1e-12) and np.all(goals[:, staged] <= high[staged] + 1e-12)
+    on_end = np.isclose(extreme[:, staged], low[staged]) | np.isclose(extreme[:, staged], high[staged])
+    on_end[:, 0] &= ~np.isclose(low[C.HEIGHT], high[C.HEIGHT])
+    rows = on_end.any(axis=1)
+    assert 0.35 < rows.mean() < 0.45  # the extreme share, each of its fields at an end with p = 1/2
+    assert 0.45 < on_end[rows][:, 1:].mean() < 0.55
+    assert not (np.isclose(uniform[:, staged], low[staged]) | np.isclose(uniform[:, staged], high[staged]))[:, 1:].any()
+
+
 def _kernels(value: float) -> dict:
     return {name: np.full(4, value) for name in Curriculum.TRACKED}
 

@@ -14,6 +14,12 @@ class CommandsCfg:
     interval: float = 1.0  # quintic interpolation time T_interval
     delay_p: float = 0.5  # stochastic delayed release Bernoulli p
     standing_fraction: float = 0.1  # share of velocity goals that are exactly zero (our choice)
+    # Share of goals whose height/torso/arm fields are each, with probability 1/2, at an end
+    # of the α-scaled range (our choice).  The runtime clamps a command beyond the trained
+    # ranges onto the faces and corners of that box, and the console's sliders end there,
+    # but uniform sampling almost never visits them: at α3 = 0.1 a policy that tracked its
+    # box (no falls) fell in 27 of 30 whole-space evaluation episodes (docs/results.md).
+    extreme_fraction: float = 0.25
 
 
 @dataclass
@@ -165,12 +171,13 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     kernel stayed at what an ignored command scores (0.77), within 500
     updates of α3 reaching 0.1 the velocity kernel fell from 0.63 to 0.55 and
     the episodes from 850 to 680 steps.  The waist is now residual on the
-    torso command (``ulc_policy.RESIDUAL_JOINTS``).  T3's arm gate is R_upper ≥ 0.6, not
+    torso command (``ulc_policy.RESIDUAL_JOINTS``).  T3's arm gate is R_upper ≥ 0.5, not
     0.8: with the arms at their default the policy held R_upper at 0.70–0.74
-    for 2,500 updates, and at 0.665–0.676 once α3 = 0.05 moved them (the
-    arms' 10 Hz PD gains let 0–2 kg wrist loads sag them), so 0.8 would never
-    open.  0.6 still means ‖Δq_arms‖ ≤ 0.25 rad over the 14 joints, a mean
-    joint error of about 0.05 rad (the outside check allows 0.12).
+    for 2,500 updates, at 0.665–0.676 once α3 = 0.05 moved them, and at
+    0.51–0.53 for 550 updates at α3 = 0.1 while the velocity and torso kernels
+    recovered (the arms' 10 Hz PD gains let 0–2 kg wrist loads sag them), so
+    0.8 would never open.  0.5 still means ‖Δq_arms‖ ≤ 0.29 rad over the 14
+    joints, a mean joint error of about 0.06 rad (the outside check allows 0.12).
     Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
@@ -178,6 +185,6 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.curriculum.velocity = 0.6
         cfg.curriculum.every_updates = 20
         cfg.rewards.track_height = (1.0, 0.15)
-        cfg.curriculum.upper = 0.6
+        cfg.curriculum.upper = 0.5
         cfg.curriculum.t3_after_alpha2 = 0.7
     return cfg

@@ -121,11 +121,20 @@ class Curriculum:
         self._settle_until = self.updates + self.cfg.every_updates
 
 
-def sample_goals(rng: np.random.Generator, n: int, alpha2: float, alpha3: float, standing_fraction: float) -> np.ndarray:
-    """Command goals: velocity over the full range (T1), height and torso/arms scaled from the default by α."""
+def sample_goals(rng: np.random.Generator, n: int, alpha2: float, alpha3: float, standing_fraction: float,
+                 extreme_fraction: float = 0.0) -> np.ndarray:
+    """Command goals: velocity over the full range (T1), height and torso/arms scaled from the default by α.
+
+    In ``extreme_fraction`` of the goals each height, torso and arm field is, with
+    probability 1/2, at one end (either) of its range: the faces and corners of the box.
+    """
     lower, upper, default = C.LOWER, C.UPPER, C.DEFAULT
     goals = rng.uniform(lower, upper, size=(n, C.DIM))
     goals[rng.random(n) < standing_fraction, C.VELOCITY] = 0.0
+    staged = slice(C.HEIGHT, C.DIM)  # height, torso, arms: the fields the curriculum scales
+    at_end = (rng.random(n) < extreme_fraction)[:, None] & (rng.random((n, C.DIM - C.HEIGHT)) < 0.5)
+    ends = np.where(rng.random((n, C.DIM - C.HEIGHT)) < 0.5, lower[staged], upper[staged])
+    goals[:, staged] = np.where(at_end, ends, goals[:, staged])
     scale = np.zeros(C.DIM)
     scale[C.HEIGHT] = alpha2
     scale[C.TORSO] = alpha3
@@ -244,7 +253,7 @@ class UlcEnv:
         if len(env_ids) == 0:
             return
         goals = sample_goals(self.rng, len(env_ids), self.curriculum.alpha2, self.curriculum.alpha3,
-                             self.cfg.commands.standing_fraction)
+                             self.cfg.commands.standing_fraction, self.cfg.commands.extreme_fraction)
         self.commands.set_goal(goals, env_ids)
         self._steps_to_resample[env_ids] = int(round(self.cfg.commands.resample_seconds / DT))
 
