@@ -10,7 +10,8 @@ import pytest
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.ulc_policy import (
     ACTION_SCALE, FRAME_DIM, HISTORY, OBS_DIM, OBSERVATION, IncompatiblePolicy, UlcController, check_metadata,
-    joint_targets, metadata_for_export, observation_frame, residual_joints_of,
+    ARM_EXCURSION_LIMIT, ARM_SIDES, joint_targets, limit_arm_excursion, metadata_for_export, observation_frame,
+    residual_joints_of,
 )
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, LEG_JOINTS, WAIST_JOINTS
 from ulc_teleop.robots.mujoco_backend import MujocoG1
@@ -61,6 +62,20 @@ def test_a_policy_trained_with_residual_arms_only_runs_as_trained():
     meta["residual_joints"] = ["left_knee_joint", *meta["residual_joints"]]
     with pytest.raises(IncompatiblePolicy, match="residual_joints"):
         check_metadata(meta)
+
+
+def test_each_arm_is_limited_to_the_size_of_a_typical_training_goal():
+    low, high = C.DEFAULT - 0.2, C.DEFAULT + 0.4
+    corner = C.default_command()
+    left, right = ARM_SIDES
+    corner[left] = high[left]  # every left-arm joint at the top of its range: size sqrt(7)
+    corner[right.start] = high[right.start]  # one right-arm joint at its end: size 1, within the limit
+    limited = limit_arm_excursion(corner, low, high)
+    np.testing.assert_allclose(limited[left] - C.DEFAULT[left], 0.4 * ARM_EXCURSION_LIMIT / np.sqrt(7))
+    np.testing.assert_allclose(limited[right], corner[right])
+    np.testing.assert_allclose(limited[: C.ARMS.start], corner[: C.ARMS.start])
+    pinned = limit_arm_excursion(C.default_command(), C.DEFAULT, C.DEFAULT)  # alpha3 = 0: zero-width ranges
+    np.testing.assert_allclose(pinned, C.DEFAULT)
 
 
 def test_metadata_mismatch_is_refused():

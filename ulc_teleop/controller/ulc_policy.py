@@ -94,6 +94,30 @@ def joint_targets(action: np.ndarray, command: np.ndarray, residual_joints=RESID
     return ACTION_SCALE * np.asarray(action) + base
 
 
+# Arm commands are limited jointly as well as per joint: with every joint of an arm at
+# an end of its trained range at once (what the per-field clamp makes of a far
+# reach) the policy fell in 8 of 10 walking probes, with the same deviation scaled
+# to the size of a typical training goal in none (docs/results.md).  The size is
+# the norm of the arm's deviation from the default with each joint's deviation in
+# units of its trained range on that side; uniform training goals have an RMS size
+# of sqrt(7/3) per arm.
+ARM_SIDES = (slice(C.ARMS.start, C.ARMS.start + 7), slice(C.ARMS.start + 7, C.ARMS.stop))
+ARM_EXCURSION_LIMIT = float(np.sqrt(7 / 3))
+
+
+def limit_arm_excursion(command: np.ndarray, low: np.ndarray, high: np.ndarray, limit: float = ARM_EXCURSION_LIMIT) -> np.ndarray:
+    """Scale each arm's deviation from the default towards it so its size (see above) is at most ``limit``."""
+    command = np.array(command, dtype=np.float64)
+    deviation = command - C.DEFAULT
+    reach = np.where(deviation > 0, high - C.DEFAULT, C.DEFAULT - low)
+    size = np.divide(deviation, reach, out=np.zeros_like(deviation), where=reach > 0)
+    for arm in ARM_SIDES:
+        norm = np.linalg.norm(size[..., arm], axis=-1, keepdims=True)
+        factor = np.minimum(1.0, limit / np.maximum(norm, 1e-12))
+        command[..., arm] = C.DEFAULT[arm] + factor * deviation[..., arm]
+    return command
+
+
 def residual_joints_of(meta: dict) -> tuple[int, ...]:
     """The residual joints a policy's metadata lists, as indices; arms must be among them."""
     names = meta.get("residual_joints", [])
@@ -166,7 +190,8 @@ class UlcController(Controller):
         self.ranges_reached = self.metadata.get("command_ranges_reached", {})
         self.command_range = dict(self.ranges_reached) if trained_ranges else {}
         # Commands are clamped into the ranges the policy was trained on: beyond
-        # them it has never balanced, so the robot goes to the nearest pose it knows.
+        # them it has never balanced, so the robot goes to the nearest pose it knows
+        # (and each arm's joint deviations together: ``limit_arm_excursion``).
         self.trained_low, self.trained_high = C.LOWER.copy(), C.UPPER.copy()
         for name, (low, high) in self.ranges_reached.items():
             i = C.index(name)
@@ -198,7 +223,7 @@ class UlcController(Controller):
         return self._history.reshape(1, -1)
 
     def compute(self, state: LowState, command: np.ndarray) -> np.ndarray:
-        command = np.clip(command, self.trained_low, self.trained_high)
+        command = limit_arm_excursion(np.clip(command, self.trained_low, self.trained_high), self.trained_low, self.trained_high)
         obs = self.observation(state, command).astype(np.float32)
         action = self.session.run(None, {"obs": obs})[0][0].astype(np.float64)
         self._last_action = action
