@@ -196,6 +196,7 @@ class UlcController(Controller):
         for name, (low, high) in self.ranges_reached.items():
             i = C.index(name)
             self.trained_low[i], self.trained_high[i] = max(low, C.LOWER[i]), min(high, C.UPPER[i])
+        self.arm_excursion_limit = ARM_EXCURSION_LIMIT
         self._history = np.zeros((HISTORY, FRAME_DIM), dtype=np.float32)
         self._last_action = np.zeros(NUM_ACTIONS)
         self._clock = GaitClock(1)
@@ -223,7 +224,8 @@ class UlcController(Controller):
         return self._history.reshape(1, -1)
 
     def compute(self, state: LowState, command: np.ndarray) -> np.ndarray:
-        command = limit_arm_excursion(np.clip(command, self.trained_low, self.trained_high), self.trained_low, self.trained_high)
+        command = limit_arm_excursion(np.clip(command, self.trained_low, self.trained_high), self.trained_low, self.trained_high,
+                                      self.arm_excursion_limit)
         obs = self.observation(state, command).astype(np.float32)
         action = self.session.run(None, {"obs": obs})[0][0].astype(np.float64)
         self._last_action = action
