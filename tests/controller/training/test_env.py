@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.training.config import CurriculumCfg, TaskCfg
+from ulc_teleop.controller.training.config import CurriculumCfg, TaskCfg, task_cfg
 from ulc_teleop.controller.training.env import Curriculum, UlcEnv, sample_goals
 from ulc_teleop.controller.training.posture import pelvis_pitch
 from ulc_teleop.controller.ulc_policy import OBS_DIM
@@ -43,6 +43,13 @@ def test_a_share_of_goals_sits_on_the_faces_and_corners_of_the_alpha_box():
     assert 0.35 < rows.mean() < 0.45  # the extreme share, each of its fields at an end with p = 1/2
     assert 0.45 < on_end[rows][:, 1:].mean() < 0.55
     assert not (np.isclose(uniform[:, staged], low[staged]) | np.isclose(uniform[:, staged], high[staged]))[:, 1:].any()
+
+
+def test_the_cpu_velocity_gate_is_above_what_standing_still_scores():
+    cfg = task_cfg("cpu")
+    goals = sample_goals(np.random.default_rng(0), 20000, 0.75, 0.15, cfg.commands.standing_fraction, cfg.commands.extreme_fraction)
+    standing_still = np.exp(-np.sum(goals[:, C.VELOCITY][:, :2] ** 2, axis=1) / cfg.rewards.track_velocity[1] ** 2).mean()
+    assert cfg.curriculum.velocity > standing_still + 0.03
 
 
 def _kernels(value: float) -> dict:

@@ -147,11 +147,13 @@ PROFILES = {"paper": 8192, "cpu": 256}  # envs: 256 is where 2 cores peak (5,600
 def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     """The task for a profile: the paper's gates, or the cpu profile's.
 
-    The cpu profile opens the height stage once velocity tracking is at the
-    level of the warm start (R_vel ≈ 0.6: the distilled actor's, with E_v
-    within 10 % of the holosoma baseline's in the evaluation harness): the
-    paper's 0.8 is what a policy trained from scratch on 8192 envs reaches,
-    which 2 cores cannot afford before T2 and T3 even start.  It also checks
+    The cpu profile's velocity gate is R_vel ≥ 0.66, not the paper's 0.8
+    (what a policy trained from scratch on 8192 envs reaches, which 2 cores
+    cannot afford before T2 and T3 even start).  It was 0.6 (the distilled
+    actor's level) until session 4 measured that a robot standing still scores
+    0.62 on these goals (10 % of them standing): the T3 line then passed the
+    gate at 0.62–0.63 while it stopped walking forward (+0.01 m/s held under a
+    0.5 m/s command; the checkpoint before T3, scoring 0.67, walked at +0.23).  It also checks
     the gates every 20 updates instead of 50 (each check still sees 20 × 24
     steps of every env).
 
@@ -182,7 +184,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
     if profile == "cpu":
-        cfg.curriculum.velocity = 0.6
+        cfg.curriculum.velocity = 0.66
         cfg.curriculum.every_updates = 20
         cfg.rewards.track_height = (1.0, 0.15)
         cfg.curriculum.upper = 0.5
