@@ -61,8 +61,9 @@ class HolosomaTargets:
     policy is stepped once per env step (its gait clock and last action are
     its own) and restarted with the envs the last step reset; asked again for
     the same state (rsl-rl asks at the start of every ``learn`` call) it
-    answers from a cache.  Arms are residual on the commanded arm joints, as
-    in the ULC action.
+    answers from a cache.  Labels are in the ULC action's terms, residual on
+    the commanded arm and waist angles (``ulc_policy.joint_targets``), so with
+    a torso command the waist label is holosoma's waist minus that command.
     """
 
     def __init__(self, env):
