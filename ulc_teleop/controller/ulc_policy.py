@@ -94,10 +94,10 @@ def joint_targets(action: np.ndarray, command: np.ndarray, residual_joints=RESID
     return ACTION_SCALE * np.asarray(action) + base
 
 
-# Arm commands are limited jointly as well as per joint: with every joint of an arm at
-# an end of its trained range at once (what the per-field clamp makes of a far
-# reach) the policy fell in 8 of 10 walking probes, with the same deviation scaled
-# to the size of a typical training goal in none (docs/results.md).  The size is
+# Arm commands are limited jointly as well as per joint: with every arm joint at an
+# end of its trained range at once (what the per-field clamp makes of a far reach)
+# the 46.8 M-step policy fell in 5 of 6 walking probes, and this limit cut its
+# whole-space falls from 93 % to 50 % (docs/results.md, item 22).  The size is
 # the norm of the arm's deviation from the default with each joint's deviation in
 # units of its trained range on that side; uniform training goals have an RMS size
 # of sqrt(7/3) per arm.
