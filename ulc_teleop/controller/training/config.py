@@ -180,13 +180,17 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     recovered (the arms' 10 Hz PD gains let 0–2 kg wrist loads sag them), so
     0.8 would never open.  0.5 still means ‖Δq_arms‖ ≤ 0.29 rad over the 14
     joints, a mean joint error of about 0.06 rad (the outside check allows 0.12).
-    Every other threshold and weight is the paper's.
+    The velocity reward's weight is 2.0, not 1.0 (since 63.3 M steps, session
+    4): with T3's perturbations the policy gave up walking for balance, and
+    at weight 1.0 walking earned only 1.0 × (0.67 − 0.62) per second over
+    standing still.  Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
     if profile == "cpu":
         cfg.curriculum.velocity = 0.66
         cfg.curriculum.every_updates = 20
         cfg.rewards.track_height = (1.0, 0.15)
+        cfg.rewards.track_velocity = (2.0, cfg.rewards.track_velocity[1])
         cfg.curriculum.upper = 0.5
         cfg.curriculum.t3_after_alpha2 = 0.7
     return cfg
