@@ -150,14 +150,15 @@ def metadata_for_export(**training_info) -> dict:
     }
 
 
-def check_metadata(meta: dict) -> None:
+def check_metadata(meta: dict) -> tuple[int, ...]:
+    """Refuse a policy this runtime cannot run; return its residual joints."""
     expected = metadata_for_export()
     for key in ("joint_names", "observation", "history", "command_fields", "action_scale"):
         if meta.get(key) != expected[key]:
             raise IncompatiblePolicy(f"policy metadata {key!r} does not match this runtime: {meta.get(key)!r}")
-    residual_joints_of(meta)
     if not np.allclose(meta["default_pose"], expected["default_pose"]) or not np.allclose(meta["command_default"], expected["command_default"]):
         raise IncompatiblePolicy("policy was trained around a different default pose or default command")
+    return residual_joints_of(meta)
 
 
 def newest_policy(directory: Path = POLICY_DIR) -> Path:
@@ -178,8 +179,7 @@ class UlcController(Controller):
 
         self.path = Path(onnx_path)
         self.metadata = json.loads(self.path.with_suffix(".json").read_text())
-        check_metadata(self.metadata)
-        self.residual_joints = residual_joints_of(self.metadata)
+        self.residual_joints = check_metadata(self.metadata)
         options = ort.SessionOptions()
         options.intra_op_num_threads = 1
         options.inter_op_num_threads = 1
