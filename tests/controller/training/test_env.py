@@ -152,6 +152,25 @@ def test_squat_pelvis_pitch_is_masked_off_base_orientation():
     np.testing.assert_allclose(charged, [(pitch - standing_allowance) ** 2, 0.0, 0.0], atol=1e-12)
 
 
+def test_a_share_of_resets_loads_both_wrists_with_the_heaviest_payload():
+    cfg = TaskCfg(num_envs=2)
+    cfg.events.heavy_load_fraction = 0.3
+    env = UlcEnv(cfg, seed=0, nthread=1)
+    wrists = env._wrists
+    payloads = []
+    for _ in range(400):
+        env._randomise(0)
+        payloads.append(env.payload[0].copy())
+        np.testing.assert_allclose(env.physics.models[0].body_mass[wrists], env._wrist_mass + env.payload[0])
+    env.close()
+    payloads = np.array(payloads)
+    low, high = cfg.events.wrist_mass
+    assert payloads.min() >= low and payloads.max() <= high
+    heavy = np.all(payloads == high, axis=1)
+    assert 0.22 < heavy.mean() < 0.38
+    assert np.ptp(payloads[~heavy]) > 0.8 * (high - low)  # the rest stays uniform over the range
+
+
 def _rollout(seed: int, steps: int = 20) -> np.ndarray:
     env = UlcEnv(TaskCfg(num_envs=4), seed=seed, nthread=1)
     actions = torch.as_tensor(np.random.default_rng(1).normal(size=(steps, 4, 29)) * 0.3, dtype=torch.float32)

@@ -71,6 +71,11 @@ class TerminationsCfg:
 class EventsCfg:
     static_friction: tuple[float, float] = (0.7, 1.0)
     wrist_mass: tuple[float, float] = (0.0, 2.0)
+    # Share of resets that put the top of ``wrist_mass`` on both wrists (our choice): a
+    # carried box, the evaluation's loaded scenario.  Uniform loads give both wrists more
+    # than 1.8 kg in 1 % of episodes, and at 69 M steps the policy fell in 31 % of the loaded
+    # evaluation's episodes against 4 % without the load (docs/results.md).
+    heavy_load_fraction: float = 0.25
     base_mass: tuple[float, float] = (-5.0, 5.0)
     reset_joint_noise: float = 0.05
 

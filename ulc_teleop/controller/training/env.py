@@ -263,7 +263,8 @@ class UlcEnv:
         model = self.physics.models[env]
         model.geom_friction[self._floor, 0] = self.rng.uniform(*ev.static_friction)
         model.body_mass[model.body("pelvis").id] = self._pelvis_mass + self.rng.uniform(*ev.base_mass)
-        self.payload[env] = self.rng.uniform(*ev.wrist_mass, size=2)
+        heavy = self.rng.random() < ev.heavy_load_fraction
+        self.payload[env] = ev.wrist_mass[1] if heavy else self.rng.uniform(*ev.wrist_mass, size=2)
         model.body_mass[self._wrists] = self._wrist_mass + self.payload[env]
 
     def _reset_envs(self, env_ids: np.ndarray) -> dict | None:
