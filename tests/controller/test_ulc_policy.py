@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -9,7 +10,8 @@ import pytest
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.ulc_policy import (
-    ACTION_SCALE, FRAME_DIM, HISTORY, OBS_DIM, OBSERVATION, IncompatiblePolicy, UlcController, check_metadata,
+    ACTION_SCALE, ARM_INTEGRAL_LIMIT, FRAME_DIM, HISTORY, OBS_DIM, OBSERVATION, ArmIntegrator, IncompatiblePolicy, UlcController,
+    check_metadata,
     ARM_EXCURSION_LIMIT, ARM_SIDES, joint_targets, limit_arm_excursion, metadata_for_export, observation_frame,
     residual_joints_of,
 )
@@ -84,6 +86,23 @@ def test_metadata_mismatch_is_refused():
     meta["history"] = 3
     with pytest.raises(IncompatiblePolicy, match="history"):
         check_metadata(meta)
+
+
+def test_arm_integrator_accumulates_the_error_within_its_limit_and_resets():
+    integrator = ArmIntegrator(2, gain=2.0, dt=0.02)
+    error = np.full((2, 14), 0.1)
+    error[1] = -0.1
+    offset = integrator(np.zeros((2, 14)), error)
+    np.testing.assert_allclose(offset, 2.0 * 0.02 * error)
+    for _ in range(1000):
+        offset = integrator(np.zeros((2, 14)), error)
+    np.testing.assert_allclose(offset[0], ARM_INTEGRAL_LIMIT)
+    np.testing.assert_allclose(offset[1], -ARM_INTEGRAL_LIMIT)
+    integrator.reset([1])
+    assert np.all(integrator.offset[1] == 0.0) and np.all(integrator.offset[0] == ARM_INTEGRAL_LIMIT)
+    assert not np.any(ArmIntegrator(1, gain=0.0)(np.zeros((1, 14)), np.ones((1, 14))))  # policies trained without one
+    with pytest.raises(IncompatiblePolicy, match="integral gain"):
+        ArmIntegrator(1, gain=float("nan"))
 
 
 @pytest.fixture(scope="module")
@@ -163,3 +182,28 @@ def test_commands_are_clamped_into_the_trained_ranges(exported, robot):
     standing = controller.compute(state, C.default_command())
     np.testing.assert_allclose(deep, standing)  # the policy saw the standing command
     assert controller.trained_low[C.index("height")] == controller.trained_high[C.index("height")] == C.DEFAULT[C.index("height")]
+
+
+def test_the_runtime_integrates_the_arm_error_only_for_policies_trained_with_it(exported, tmp_path, robot):
+    meta = json.loads(exported.with_suffix(".json").read_text())
+    assert meta["arm_integral_gain"] > 0  # the task config's, written at export
+    without = tmp_path / "without.onnx"
+    without.write_bytes(exported.read_bytes())
+    del meta["arm_integral_gain"]
+    without.with_suffix(".json").write_text(json.dumps(meta))
+    elbow = G1_JOINTS.index["left_elbow_joint"]
+    state = robot.read_state()
+    sagged = state.q.copy()
+    sagged[elbow] -= 0.2  # the arm 0.2 rad below its commanded (default) angle
+    state = dataclasses.replace(state, q=sagged)
+    command = C.default_command()
+    runs = {}
+    for name, path in (("with", exported), ("without", without)):
+        controller = UlcController(path)
+        controller.reset(state)
+        runs[name] = [controller.compute(state, command) for _ in range(3)]
+    step = controller.arm_integrator.dt * json.loads(exported.with_suffix(".json").read_text())["arm_integral_gain"]
+    np.testing.assert_allclose(runs["with"][2][elbow] - runs["without"][2][elbow],
+                               3 * step * (command[C.index("left_elbow_joint")] - state.q[elbow]), rtol=1e-9)
+    legs = list(LEG_JOINTS)
+    np.testing.assert_allclose(runs["with"][2][legs], runs["without"][2][legs])

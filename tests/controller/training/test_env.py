@@ -171,6 +171,25 @@ def test_a_share_of_resets_loads_both_wrists_with_the_heaviest_payload():
     assert np.ptp(payloads[~heavy]) > 0.8 * (high - low)  # the rest stays uniform over the range
 
 
+def test_the_env_adds_the_arm_integrators_offsets_to_the_arm_targets():
+    cfg = TaskCfg(num_envs=2)
+    cfg.actions.arm_integral_gain = 2.0
+    env = UlcEnv(cfg, seed=0, nthread=1)
+    offsets = np.zeros((2, len(ARM_JOINTS)))
+    for _ in range(3):
+        q_arms = env._joint_pos()[:, ARM_JOINTS].copy()
+        action = torch.zeros(2, 29)
+        env.step(action)
+        target_arms = C.commanded_joint_angles(env.commands.effective, ARM_JOINTS)
+        offsets = offsets + 2.0 * 0.02 * (target_arms - q_arms)
+        sent = env.physics._ctrl[:, 0, env.physics.actuator_of_joint] / G1_JOINTS.kp
+        np.testing.assert_allclose(sent[:, ARM_JOINTS], target_arms + offsets, atol=1e-12)
+    assert np.abs(offsets).max() > 1e-4
+    env._reset_envs(np.array([1]))
+    assert not env.arm_integrator.offset[1].any() and env.arm_integrator.offset[0].any()
+    env.close()
+
+
 def _rollout(seed: int, steps: int = 20) -> np.ndarray:
     env = UlcEnv(TaskCfg(num_envs=4), seed=seed, nthread=1)
     actions = torch.as_tensor(np.random.default_rng(1).normal(size=(steps, 4, 29)) * 0.3, dtype=torch.float32)

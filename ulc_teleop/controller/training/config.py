@@ -23,6 +23,13 @@ class CommandsCfg:
 
 
 @dataclass
+class ActionsCfg:
+    # Integral action on the arm targets, 1/s (our choice; ``ulc_policy.ArmIntegrator``): the
+    # policy's arms stood 0.077 rad off target without a wrist load and 0.046 rad with 2 kg.
+    arm_integral_gain: float = 2.0
+
+
+@dataclass
 class ObservationsCfg:
     # uniform noise half-widths
     ang_vel_noise: float = 0.2
@@ -108,6 +115,7 @@ class TaskCfg:
     num_envs: int = 64
     decimation: int = 4
     commands: CommandsCfg = field(default_factory=CommandsCfg)
+    actions: ActionsCfg = field(default_factory=ActionsCfg)
     observations: ObservationsCfg = field(default_factory=ObservationsCfg)
     rewards: RewardsCfg = field(default_factory=RewardsCfg)
     terminations: TerminationsCfg = field(default_factory=TerminationsCfg)

@@ -21,7 +21,7 @@ from ulc_teleop.controller.training import rewards as R
 from ulc_teleop.controller.training.config import TaskCfg
 from ulc_teleop.controller.training.physics import FEET, BatchedPhysics
 from ulc_teleop.controller.training.posture import pelvis_pitch as squat_pelvis_pitch
-from ulc_teleop.controller.ulc_policy import FRAME_DIM, HISTORY, NUM_ACTIONS, joint_targets, observation_frame
+from ulc_teleop.controller.ulc_policy import FRAME_DIM, HISTORY, NUM_ACTIONS, ArmIntegrator, joint_targets, observation_frame
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 
 DT = 0.02
@@ -165,6 +165,7 @@ class UlcEnv:
         self._floor = model.geom("floor").id
         self.payload = np.zeros((self.num_envs, 2))
         self.gait = GaitClock(self.num_envs)
+        self.arm_integrator = ArmIntegrator(self.num_envs, self.cfg.actions.arm_integral_gain)
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
         self._steps_to_resample = np.zeros(self.num_envs, dtype=np.int64)
         self.action = np.zeros((self.num_envs, NUM_ACTIONS))
@@ -281,6 +282,7 @@ class UlcEnv:
         self.physics.set_state(env_ids, qpos, np.zeros((k, self.physics.model.nv)))
         self.commands.reset(C.DEFAULT, env_ids)
         self.gait.reset(env_ids)
+        self.arm_integrator.reset(env_ids)
         self._resample(env_ids)
         self.action[env_ids] = 0.0
         self.previous_action[env_ids] = 0.0
@@ -301,7 +303,9 @@ class UlcEnv:
         self._resample(np.flatnonzero(self._steps_to_resample <= 0))
         intended, effective = self.commands.step()
         self.gait.step(effective[:, C.VELOCITY])
-        self.physics.step(joint_targets(self.action, effective))
+        targets = joint_targets(self.action, effective)
+        targets[:, ARM_JOINTS] += self.arm_integrator(self._joint_pos()[:, ARM_JOINTS], C.commanded_joint_angles(effective, ARM_JOINTS))
+        self.physics.step(targets)
         self.episode_length_buf += 1
         m = self._measure()
         reward, kernels = self._rewards(m, intended)
