@@ -10,8 +10,7 @@ import pytest
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.ulc_policy import (
-    ACTION_SCALE, ARM_INTEGRAL_LIMIT, FRAME_DIM, HISTORY, OBS_DIM, OBSERVATION, ArmIntegrator, IncompatiblePolicy, UlcController,
-    check_metadata,
+    ACTION_SCALE, FRAME_DIM, HISTORY, OBS_DIM, OBSERVATION, IncompatiblePolicy, UlcController, check_metadata,
     ARM_EXCURSION_LIMIT, ARM_SIDES, joint_targets, limit_arm_excursion, metadata_for_export, observation_frame,
     residual_joints_of,
 )
@@ -86,23 +85,6 @@ def test_metadata_mismatch_is_refused():
     meta["history"] = 3
     with pytest.raises(IncompatiblePolicy, match="history"):
         check_metadata(meta)
-
-
-def test_arm_integrator_accumulates_the_error_within_its_limit_and_resets():
-    integrator = ArmIntegrator(2, gain=2.0, dt=0.02)
-    error = np.full((2, 14), 0.1)
-    error[1] = -0.1
-    offset = integrator(np.zeros((2, 14)), error)
-    np.testing.assert_allclose(offset, 2.0 * 0.02 * error)
-    for _ in range(1000):
-        offset = integrator(np.zeros((2, 14)), error)
-    np.testing.assert_allclose(offset[0], ARM_INTEGRAL_LIMIT)
-    np.testing.assert_allclose(offset[1], -ARM_INTEGRAL_LIMIT)
-    integrator.reset([1])
-    assert np.all(integrator.offset[1] == 0.0) and np.all(integrator.offset[0] == ARM_INTEGRAL_LIMIT)
-    assert not np.any(ArmIntegrator(1, gain=0.0)(np.zeros((1, 14)), np.ones((1, 14))))  # policies trained without one
-    with pytest.raises(IncompatiblePolicy, match="integral gain"):
-        ArmIntegrator(1, gain=float("nan"))
 
 
 @pytest.fixture(scope="module")

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ulc_teleop.controller.arm_integrator import DEFAULT_GAIN
+
 
 @dataclass
 class CommandsCfg:
@@ -24,9 +26,9 @@ class CommandsCfg:
 
 @dataclass
 class ActionsCfg:
-    # Integral action on the arm targets, 1/s (our choice; ``ulc_policy.ArmIntegrator``): the
+    # Integral action on the arm targets, 1/s (our choice; ``arm_integrator.ArmIntegrator``): the
     # policy's arms stood 0.077 rad off target without a wrist load and 0.046 rad with 2 kg.
-    arm_integral_gain: float = 2.0
+    arm_integral_gain: float = DEFAULT_GAIN
 
 
 @dataclass

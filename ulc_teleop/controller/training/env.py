@@ -21,7 +21,8 @@ from ulc_teleop.controller.training import rewards as R
 from ulc_teleop.controller.training.config import TaskCfg
 from ulc_teleop.controller.training.physics import FEET, BatchedPhysics
 from ulc_teleop.controller.training.posture import pelvis_pitch as squat_pelvis_pitch
-from ulc_teleop.controller.ulc_policy import FRAME_DIM, HISTORY, NUM_ACTIONS, ArmIntegrator, joint_targets, observation_frame
+from ulc_teleop.controller.arm_integrator import ArmIntegrator
+from ulc_teleop.controller.ulc_policy import FRAME_DIM, HISTORY, NUM_ACTIONS, joint_targets, observation_frame
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 
 DT = 0.02
