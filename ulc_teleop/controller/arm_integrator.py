@@ -1,4 +1,4 @@
-"""Integral action on the arm joint targets, shared by the ULC runtime, its training env and the baseline."""
+"""Integral action on the arm joint targets, shared by the ULC runtime and its training env."""
 
 from __future__ import annotations
 
@@ -24,7 +24,8 @@ class ArmIntegrator:
     without training (same policy, gain 2/s) it cut that error to 0.003 rad and
     the arm error inside the trained ranges from 0.074 to 0.040 rad
     (docs/results.md).  A gain of 0 is no integrator: ULC policies trained without one
-    (the gain is in each policy's metadata).  The baseline's PD arms use it too.
+    (the gain is in each policy's metadata).  The baseline's PD arms do without:
+    with it the baseline no longer held a −0.65 rad torso twist (docs/results.md, item 26).
     """
 
     def __init__(self, num_envs: int, gain: float, limit: float = ARM_INTEGRAL_LIMIT, dt: float = 1.0 / CONTROL_HZ):

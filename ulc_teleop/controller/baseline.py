@@ -3,9 +3,7 @@
 Legs come from the published holosoma G1 locomotion policy driven by the
 command's (vx, vy, ωz); the waist follows the commanded torso yaw/roll/pitch
 clipped to the waist joints' own range (no hip bending, no height control),
-and the arms go to the commanded joint targets, with the same integral action
-on their targets as a ULC policy's (``arm_integrator``; over the whole
-evaluation it cut the arm error 0.043 → 0.034 rad and falls 36 % → 25 %).  It gives the app a
+and the arms go straight to the commanded joint targets.  It gives the app a
 walking robot without a trained ULC policy and is the baseline row of every
 evaluation.
 """
@@ -15,12 +13,11 @@ from __future__ import annotations
 import numpy as np
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.arm_integrator import DEFAULT_GAIN, ArmIntegrator
 from ulc_teleop.controller.base import Controller
 from ulc_teleop.controller.frames import projected_gravity
 from ulc_teleop.controller.holosoma_loco import MODEL_RESOURCE, PACKAGE_PIN, HolosomaLocomotionPolicy
 from ulc_teleop.robots.base import LowState
-from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, LEG_JOINTS
+from ulc_teleop.robots.g1.joints import G1_JOINTS, LEG_JOINTS
 
 ARM_SWING = 0.3
 
@@ -43,11 +40,9 @@ class BaselineController(Controller):
 
     def __init__(self):
         self.legs = HolosomaLocomotionPolicy()
-        self.arm_integrator = ArmIntegrator(1, DEFAULT_GAIN)
 
     def reset(self, state: LowState) -> None:
         self.legs.reset()
-        self.arm_integrator.reset()
 
     def compute(self, state: LowState, command: np.ndarray) -> np.ndarray:
         policy_targets = self.legs.act(
@@ -56,5 +51,4 @@ class BaselineController(Controller):
         targets = np.empty(G1_JOINTS.count)
         targets[LEG_JOINTS] = policy_targets[LEG_JOINTS]
         targets[list(C.COMMANDED_JOINTS)] = C.commanded_joint_angles(command)
-        targets[ARM_JOINTS] += self.arm_integrator(state.q[ARM_JOINTS][None], targets[ARM_JOINTS][None])[0]
         return targets
