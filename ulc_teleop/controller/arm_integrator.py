@@ -14,18 +14,19 @@ ARM_INTEGRAL_LIMIT = 0.5  # rad per joint: about the sag of a horizontal arm und
 class ArmIntegrator:
     """Integral action on the arm joint targets of N robots.
 
-    The arms' PD gains (10 Hz, 14–17 N·m/rad) let gravity and the 0–2 kg wrist
-    loads pull the arms off their targets, and a policy has no integral state of
-    its own: at 73 M steps the policy held its arms 0.077 rad off target (mean over
-    the joints, standing) without a load and 0.046 rad with 2 kg on each wrist, one
-    compensation learnt for the average load.  Accumulating the error (target −
-    measured) into the targets removes the steady error for any load in about
-    1/gain seconds, and the policy's residual action is left the motion.  Run
-    without training (same policy, gain 2/s) it cut that error to 0.003 rad and
-    the arm error inside the trained ranges from 0.074 to 0.040 rad
-    (docs/results.md).  A gain of 0 is no integrator: ULC policies trained without one
-    (the gain is in each policy's metadata).  The baseline's PD arms do without:
-    with it the baseline no longer held a −0.65 rad torso twist (docs/results.md, item 26).
+    A policy's residual arm actions hold the arms off their targets wherever the
+    arm reward (σ 0.35 rad over 14 joints) pays too little to correct them, and the
+    10 Hz PD gains (14–17 N·m/rad) let gravity and wrist loads do the same; a
+    policy has no integral state to remove a steady error with.  At 73 M steps
+    the policy's arms stood 0.077 rad off target (mean over the joints, standing)
+    without a load and 0.046 rad with 2 kg on each wrist.  Accumulating the error
+    (target − measured) into the targets removes a steady error in about 1/gain
+    seconds and leaves the policy's residual the motion.  Run on that policy
+    without training (gain 2/s) it cut the standing error to 0.003 rad and the arm
+    error inside the trained ranges from 0.074 to 0.040 rad (docs/results.md,
+    item 26).  A gain of 0 is no integrator: ULC policies trained without one (the
+    gain is in each policy's metadata).  The baseline's PD arms do without it:
+    with it the baseline no longer held a −0.65 rad torso twist (same item).
     """
 
     def __init__(self, num_envs: int, gain: float, limit: float = ARM_INTEGRAL_LIMIT, dt: float = 1.0 / CONTROL_HZ):
