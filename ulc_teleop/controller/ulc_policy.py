@@ -39,9 +39,9 @@ from pathlib import Path
 import numpy as np
 
 from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.arm_integrator import ArmIntegrator
 from ulc_teleop.controller.base import Controller
 from ulc_teleop.controller.frames import projected_gravity
-from ulc_teleop.controller.arm_integrator import ArmIntegrator
 from ulc_teleop.controller.gait import GaitClock
 from ulc_teleop.robots.base import LowState
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
