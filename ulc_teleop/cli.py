@@ -82,7 +82,11 @@ def _cmd_train(args) -> int:
 
     torch.set_num_threads(args.torch_threads)
     trainer = train(Path(args.run_dir), args.minutes, args.profile, args.resume, args.num_envs, args.distill_iterations,
-                    symmetry=args.symmetry, kickstart_at=args.kickstart_at, kickstart_teacher=args.kickstart_teacher, note=args.note)
+                    symmetry=args.symmetry, kickstart_at=args.kickstart_at, kickstart_teacher=args.kickstart_teacher,
+                    kickstart_settings={field: value for field, value in (("weight", args.kickstart_weight),
+                                        ("min_speed", args.kickstart_min_speed), ("height_sigma", args.kickstart_height_sigma))
+                                        if value is not None},
+                    note=args.note)
     if args.export:
         print(f"exported {trainer.export()}")
     return 0
@@ -200,6 +204,12 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--kickstart-teacher", default="distilled", choices=("distilled", "holosoma"),
                        help="whose leg and waist actions the kickstart term imitates: the frozen distilled actor's, "
                             "or the published holosoma policy's in the states PPO visits")
+    train.add_argument("--kickstart-weight", type=float, default=None, metavar="W",
+                       help="on resume, the imitation weight at the anneal's start (KickstartCfg.weight; kept in the checkpoint)")
+    train.add_argument("--kickstart-min-speed", type=float, default=None, metavar="V",
+                       help="on resume, imitate only samples commanded to walk at V m/s or more (walking guidance)")
+    train.add_argument("--kickstart-height-sigma", type=float, default=None, metavar="S",
+                       help="on resume, imitate samples commanded S m off the default height less (exp(-dh^2/S^2))")
     train.add_argument("--note", default=None, help="why this invocation changes the run: logged as an `intervention` line")
     train.set_defaults(func=_cmd_train)
 

@@ -344,10 +344,11 @@ def test_train_command_saves_a_checkpoint_on_sigterm(tmp_path):
     resumed.runner.alg.kickstart_iterations = 700  # as if far into the anneal
     resumed.save()
     subprocess.run([sys.executable, "-m", "ulc_teleop.cli", "train", "--run-dir", str(run_dir), "--num-envs", "4", "--minutes", "0",
-                    "--resume", "--kickstart-at", "0", "--note", "anneal restarted"], check=True, capture_output=True)
+                    "--resume", "--kickstart-at", "0", "--kickstart-min-speed", "0.2", "--note", "anneal restarted"],
+                   check=True, capture_output=True)
     restarted = Trainer(run_dir, num_envs=4, nthread=1)
     restarted.load()
-    assert restarted.runner.alg.kickstart_iterations == 0
+    assert restarted.runner.alg.kickstart_iterations == 0 and restarted.runner.alg.kickstart.min_speed == 0.2
     last = json.loads((run_dir / "train_log.jsonl").read_text().splitlines()[-1])
     assert last["intervention"] == "anneal restarted" and last["ppo_iterations"] == resumed.state.ppo_iterations
 
@@ -393,3 +394,27 @@ def test_holosoma_targets_step_with_the_env_and_feed_the_kickstart(tmp_path):
         alg._imitate(obs, 1.0)
     assert distance() < 0.7 * before  # towards holosoma's actions (the fresh actor starts far from them)
     env.close()
+
+
+def test_walking_guidance_imitates_only_walking_samples_at_the_teachers_height_and_persists(tmp_path):
+    from dataclasses import replace
+
+    from ulc_teleop.controller.training.kickstart import HEIGHT_INDEX, PLANAR_VELOCITY_INDICES, TORSO_INDICES
+    from ulc_teleop.controller.training.trainer import Trainer
+
+    trainer = Trainer(tmp_path, num_envs=4, nthread=1)
+    alg = trainer.runner.alg
+    alg.set_teacher(alg.actor)
+    obs = torch.zeros(5, trainer.env.get_observations()["policy"].shape[1])
+    obs[:, PLANAR_VELOCITY_INDICES[0]] = torch.tensor([0.3, 0.1, 0.3, 0.0, 0.0])
+    obs[:, PLANAR_VELOCITY_INDICES[1]] = torch.tensor([0.0, 0.0, 0.0, 0.25, 0.0])
+    obs[2, HEIGHT_INDEX] = -0.1  # a squat: holosoma does not know it
+    obs[4, TORSO_INDICES[0]] = 0.3
+    np.testing.assert_allclose(alg.sample_weights(obs), [1, 1, 1, 1, np.exp(-9)], rtol=1e-5)  # defaults: torso only
+    alg.kickstart = replace(alg.kickstart, min_speed=0.2, height_sigma=0.05)
+    np.testing.assert_allclose(alg.sample_weights(obs), [1, 0, np.exp(-4), 1, 0], rtol=1e-5, atol=1e-12)
+    trainer.save()
+    resumed = Trainer(tmp_path, num_envs=4, nthread=1)
+    resumed.load()
+    assert resumed.runner.alg.kickstart.min_speed == 0.2 and resumed.runner.alg.kickstart.height_sigma == 0.05
+    assert Trainer(tmp_path / "fresh", num_envs=2, nthread=1).runner.alg.kickstart.min_speed == 0.0  # class default untouched

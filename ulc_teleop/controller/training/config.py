@@ -110,6 +110,10 @@ class KickstartCfg:
     weight: float = 0.3  # at the first PPO update, annealed linearly to 0 (1.0 overrode balance: see the run log)
     decay_iterations: int = 1500
     torso_sigma: float = 0.1  # rad: samples commanded to bend or twist the torso are imitated less
+    # Walking guidance on a run that stopped walking (``train --kickstart-min-speed/--kickstart-height-sigma``):
+    # only samples commanded to walk, at about the teacher's own height, are imitated.
+    min_speed: float = 0.0  # m/s: samples with a slower velocity command (vx, vy) are not imitated
+    height_sigma: float | None = None  # m: samples commanded off the default height imitated less (None: all, squat-shifted)
 
 
 @dataclass

@@ -26,6 +26,7 @@ otherwise is rsl-rl's PPO unchanged.
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import numpy as np
 import torch
@@ -42,6 +43,7 @@ _COMMAND_OFFSET = sum(t.size for t in OBSERVATION[: [t.name for t in OBSERVATION
 # Height and torso commands (minus their defaults) in the newest frame of the policy observation.
 HEIGHT_INDEX = (HISTORY - 1) * FRAME_DIM + _COMMAND_OFFSET + C.HEIGHT
 TORSO_INDICES = (HISTORY - 1) * FRAME_DIM + _COMMAND_OFFSET + np.arange(C.TORSO.start, C.TORSO.stop)
+PLANAR_VELOCITY_INDICES = (HISTORY - 1) * FRAME_DIM + _COMMAND_OFFSET + np.arange(C.VELOCITY.start, C.VELOCITY.start + 2)
 IMITATED_JOINTS = torch.as_tensor([i for i in range(G1_JOINTS.count) if i not in set(ARM_JOINTS)])
 
 
@@ -119,8 +121,7 @@ class KickstartPPO(PPO):
         with torch.no_grad():
             teacher = obs["teacher"] if "teacher" in obs.keys() else self.teacher(obs)  # holosoma's, or the distilled actor's
             target = (teacher + squat_shift(obs["policy"][:, HEIGHT_INDEX]))[:, IMITATED_JOINTS]
-            torso_command = obs["policy"][:, TORSO_INDICES]
-            sample_weight = torch.exp(-torch.sum(torso_command**2, dim=-1) / self.kickstart.torso_sigma**2)
+            sample_weight = self.sample_weights(obs["policy"])
         optimizer = self._imitation_optimizer
         for group in optimizer.param_groups:
             group["lr"] = self.learning_rate * weight
@@ -135,11 +136,23 @@ class KickstartPPO(PPO):
             total += loss.item() / self.num_mini_batches
         return total
 
+    def sample_weights(self, policy_obs: torch.Tensor) -> torch.Tensor:
+        """How much each sample is imitated (0–1), from the commands in its newest frame."""
+        cfg = self.kickstart
+        torso_command = policy_obs[:, TORSO_INDICES]
+        weight = torch.exp(-torch.sum(torso_command**2, dim=-1) / cfg.torso_sigma**2)
+        if cfg.height_sigma is not None:
+            weight = weight * torch.exp(-policy_obs[:, HEIGHT_INDEX] ** 2 / cfg.height_sigma**2)
+        if cfg.min_speed > 0.0:
+            speed = torch.linalg.vector_norm(policy_obs[:, PLANAR_VELOCITY_INDICES], dim=-1)
+            weight = weight * (speed >= cfg.min_speed)
+        return weight
+
     def kickstart_state(self) -> dict | None:
         if self.teacher is None:
             return None
         return {"teacher": self.teacher.state_dict(), "iterations": self.kickstart_iterations,
-                "optimizer": self._imitation_optimizer.state_dict()}
+                "optimizer": self._imitation_optimizer.state_dict(), "cfg": dataclasses.asdict(self.kickstart)}
 
     def load_kickstart_state(self, state: dict | None) -> None:
         if state is None:
@@ -148,5 +161,7 @@ class KickstartPPO(PPO):
         self.set_teacher(self.actor)
         self.teacher.load_state_dict(state["teacher"])
         self.kickstart_iterations = state["iterations"]
+        if "cfg" in state:  # the term's settings travel with it (older checkpoints: the defaults)
+            self.kickstart = KickstartCfg(**state["cfg"])
         if "optimizer" in state:
             self._imitation_optimizer.load_state_dict(state["optimizer"])
