@@ -152,6 +152,20 @@ def test_squat_pelvis_pitch_is_masked_off_base_orientation():
     np.testing.assert_allclose(charged, [(pitch - standing_allowance) ** 2, 0.0, 0.0], atol=1e-12)
 
 
+def test_the_cpu_profile_charges_the_com_term_only_for_commands_to_stand():
+    env = UlcEnv(task_cfg("cpu", 2), seed=0, nthread=1)
+    m = env._measure()
+    m["com"] = m["com"].copy()
+    m["com"][:, 0] += 0.2  # the CoM a step ahead of the feet, as in a walking gait
+    command = np.tile(C.DEFAULT, (2, 1))
+    command[1, 0] = 0.5
+    env._rewards(m, command)
+    scored = env.episode_sums["com_over_feet"] / 0.02 / env.cfg.rewards.com_over_feet[0]
+    env.close()
+    assert scored[0] < 0.5 and scored[1] == pytest.approx(1.0)
+    assert TaskCfg().rewards.com_while_walking  # the paper's task charges it always
+
+
 def test_a_share_of_resets_loads_both_wrists_with_the_heaviest_payload():
     cfg = TaskCfg(num_envs=2)
     cfg.events.heavy_load_fraction = 0.3
@@ -344,11 +358,15 @@ def test_train_command_saves_a_checkpoint_on_sigterm(tmp_path):
     resumed.runner.alg.kickstart_iterations = 700  # as if far into the anneal
     resumed.save()
     subprocess.run([sys.executable, "-m", "ulc_teleop.cli", "train", "--run-dir", str(run_dir), "--num-envs", "4", "--minutes", "0",
-                    "--resume", "--kickstart-at", "0", "--kickstart-min-speed", "0.2", "--note", "anneal restarted"],
+                    "--resume", "--kickstart-at", "0", "--kickstart-min-speed", "0.2", "--exploration-std", "0.3", "0.1",
+                    "--note", "anneal restarted"],
                    check=True, capture_output=True)
     restarted = Trainer(run_dir, num_envs=4, nthread=1)
     restarted.load()
     assert restarted.runner.alg.kickstart_iterations == 0 and restarted.runner.alg.kickstart.min_speed == 0.2
+    std = torch.exp(restarted.actor.distribution.log_std_param.detach()).numpy()
+    np.testing.assert_allclose(std[ARM_JOINTS], 0.1, rtol=1e-5)
+    np.testing.assert_allclose(np.delete(std, ARM_JOINTS), 0.3, rtol=1e-5)
     last = json.loads((run_dir / "train_log.jsonl").read_text().splitlines()[-1])
     assert last["intervention"] == "anneal restarted" and last["ppo_iterations"] == resumed.state.ppo_iterations
 

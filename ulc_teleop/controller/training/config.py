@@ -52,6 +52,7 @@ class RewardsCfg:
     track_torso_roll: tuple[float, float] = (0.25, 0.2)
     track_torso_pitch: tuple[float, float] = (0.5, 0.2)
     com_over_feet: tuple[float, float] = (0.5, 0.2)
+    com_while_walking: bool = True  # False: commands to walk (|cmd| > 0.1) score the CoM term's full value
     termination: float = -200.0
     lin_vel_z: float = -1.0
     power: float = -0.001
@@ -202,7 +203,12 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     The velocity reward's weight is 2.0, not 1.0 (since 63.3 M steps, session
     4): with T3's perturbations the policy gave up walking for balance, and
     at weight 1.0 walking earned only 1.0 × (0.67 − 0.62) per second over
-    standing still.  Every other threshold and weight is the paper's.
+    standing still.  And the CoM-over-feet term charges only commands to
+    stand (since 97.9 M steps, session 6): a walking gait carries the CoM
+    ahead of the feet by design (holosoma walking 0.4 m/s in this env scores
+    0.21 of its 0.5, a robot standing 0.48), so the term pushed against the
+    first forward lean of every step while the policy stood under forward
+    commands.  Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
     if profile == "cpu":
@@ -210,6 +216,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.curriculum.every_updates = 20
         cfg.rewards.track_height = (1.0, 0.15)
         cfg.rewards.track_velocity = (2.0, cfg.rewards.track_velocity[1])
+        cfg.rewards.com_while_walking = False
         cfg.curriculum.upper = 0.5
         cfg.curriculum.t3_after_alpha2 = 0.7
     return cfg

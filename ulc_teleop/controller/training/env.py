@@ -369,7 +369,7 @@ class UlcEnv:
             "track_torso_yaw": w.track_torso_yaw[0] * kernels["torso_yaw"],
             "track_torso_roll": w.track_torso_roll[0] * kernels["torso_roll"],
             "track_torso_pitch": w.track_torso_pitch[0] * kernels["torso_pitch"],
-            "com_over_feet": w.com_over_feet[0] * kernels["com"],
+            "com_over_feet": w.com_over_feet[0] * (kernels["com"] if w.com_while_walking else np.where(moving, 1.0, kernels["com"])),
             "lin_vel_z": w.lin_vel_z * R.lin_vel_z(m["v_heading"][:, 2]),
             "power": w.power * R.power(m["torque"], m["dq"]),
             "joint_acc": w.joint_acc * R.joint_acc(m["dq"], self.previous_joint_vel, DT),

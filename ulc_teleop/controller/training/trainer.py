@@ -270,7 +270,7 @@ def _git_commit() -> str:
 def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = False, num_envs: int | None = None,
           distill_iterations: int = 200, checkpoint_minutes: float = 3.0, chunk: int = 5, symmetry: bool = False,
           kickstart_at: int | None = None, kickstart_teacher: str = "distilled", kickstart_settings: dict | None = None,
-          note: str | None = None) -> Trainer:
+          exploration_std: tuple[float, float] | None = None, note: str | None = None) -> Trainer:
     # SIGINT/SIGTERM finish the chunk in progress, then save and stop: a checkpoint
     # always holds whole chunks (weights and counters agree).  A second signal
     # stops at once and keeps the last periodic checkpoint.  Installed explicitly:
@@ -297,6 +297,8 @@ def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = Fa
         if trainer.runner.alg.teacher is None:
             raise ValueError("kickstart settings: this run has no kickstart teacher yet (it is set when PPO starts)")
         trainer.runner.alg.kickstart = replace(trainer.runner.alg.kickstart, **kickstart_settings)  # saved with it
+    if exploration_std is not None:
+        trainer.set_exploration(*exploration_std)
     if note:
         trainer.log(intervention=note)  # every change to a running run is on its record
     deadline = time.monotonic() + minutes * 60
