@@ -45,9 +45,19 @@ def test_a_share_of_goals_sits_on_the_faces_and_corners_of_the_alpha_box():
     assert not (np.isclose(uniform[:, staged], low[staged]) | np.isclose(uniform[:, staged], high[staged]))[:, 1:].any()
 
 
+def test_a_share_of_goals_only_walks():
+    rng = np.random.default_rng(2)
+    goals = sample_goals(rng, 4000, 0.85, 0.25, 0.0, extreme_fraction=0.25, locomotion_fraction=0.2)
+    plain = np.all(goals[:, C.HEIGHT:] == C.DEFAULT[C.HEIGHT:], axis=1)
+    assert 0.17 < plain.mean() < 0.23
+    assert np.abs(goals[plain, 0]).max() > 0.4  # they walk over the full velocity range
+    assert task_cfg("cpu").commands.locomotion_fraction == 0.2 and TaskCfg().commands.locomotion_fraction == 0.0
+
+
 def test_the_cpu_velocity_gate_is_above_what_standing_still_scores():
     cfg = task_cfg("cpu")
-    goals = sample_goals(np.random.default_rng(0), 20000, 0.75, 0.15, cfg.commands.standing_fraction, cfg.commands.extreme_fraction)
+    goals = sample_goals(np.random.default_rng(0), 20000, 0.75, 0.15, cfg.commands.standing_fraction, cfg.commands.extreme_fraction,
+                         cfg.commands.locomotion_fraction)
     standing_still = np.exp(-np.sum(goals[:, C.VELOCITY][:, :2] ** 2, axis=1) / cfg.rewards.track_velocity[1] ** 2).mean()
     assert cfg.curriculum.velocity > standing_still + 0.03
 

@@ -22,6 +22,10 @@ class CommandsCfg:
     # but uniform sampling almost never visits them: at α3 = 0.1 a policy that tracked its
     # box (no falls) fell in 27 of 30 whole-space evaluation episodes (docs/results.md).
     extreme_fraction: float = 0.25
+    # Share of goals that only walk: height, torso and arms at their defaults (our choice; the cpu
+    # profile's).  With α2 = 0.85 and α3 = 0.25 uniform sampling put about 0.4 % of goals near
+    # the default height and torso, the operator's most common command (docs/results.md).
+    locomotion_fraction: float = 0.0
 
 
 @dataclass
@@ -208,7 +212,10 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     ahead of the feet by design (holosoma walking 0.4 m/s in this env scores
     0.21 of its 0.5, a robot standing 0.48), so the term pushed against the
     first forward lean of every step while the policy stood under forward
-    commands.  Every other threshold and weight is the paper's.
+    commands.  A fifth of its goals only walk (``CommandsCfg.locomotion_fraction``, since
+    98.8 M steps): as α2 and α3 widened, goals near the default height and
+    torso became rare and the policy lost exactly the plain walking the
+    operator asks for most.  Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
     if profile == "cpu":
@@ -217,6 +224,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.rewards.track_height = (1.0, 0.15)
         cfg.rewards.track_velocity = (2.0, cfg.rewards.track_velocity[1])
         cfg.rewards.com_while_walking = False
+        cfg.commands.locomotion_fraction = 0.2
         cfg.curriculum.upper = 0.5
         cfg.curriculum.t3_after_alpha2 = 0.7
     return cfg

@@ -123,11 +123,12 @@ class Curriculum:
 
 
 def sample_goals(rng: np.random.Generator, n: int, alpha2: float, alpha3: float, standing_fraction: float,
-                 extreme_fraction: float = 0.0) -> np.ndarray:
+                 extreme_fraction: float = 0.0, locomotion_fraction: float = 0.0) -> np.ndarray:
     """Command goals: velocity over the full range (T1), height and torso/arms scaled from the default by α.
 
     In ``extreme_fraction`` of the goals each height, torso and arm field is, with
     probability 1/2, at one end (either) of its range: the faces and corners of the box.
+    In ``locomotion_fraction`` of them height, torso and arms stay at their defaults.
     """
     lower, upper, default = C.LOWER, C.UPPER, C.DEFAULT
     goals = rng.uniform(lower, upper, size=(n, C.DIM))
@@ -141,7 +142,9 @@ def sample_goals(rng: np.random.Generator, n: int, alpha2: float, alpha3: float,
     scale[C.TORSO] = alpha3
     scale[C.ARMS] = alpha3
     scale[C.VELOCITY] = 1.0
-    return default + scale * (goals - default)
+    goals = default + scale * (goals - default)
+    goals[rng.random(n) < locomotion_fraction, staged] = default[staged]
+    return goals
 
 
 class UlcEnv:
@@ -255,7 +258,8 @@ class UlcEnv:
         if len(env_ids) == 0:
             return
         goals = sample_goals(self.rng, len(env_ids), self.curriculum.alpha2, self.curriculum.alpha3,
-                             self.cfg.commands.standing_fraction, self.cfg.commands.extreme_fraction)
+                             self.cfg.commands.standing_fraction, self.cfg.commands.extreme_fraction,
+                             self.cfg.commands.locomotion_fraction)
         self.commands.set_goal(goals, env_ids)
         self._steps_to_resample[env_ids] = int(round(self.cfg.commands.resample_seconds / DT))
 
