@@ -12,6 +12,7 @@ the simulated robot did.
 
 from __future__ import annotations
 
+import json
 import socket
 import threading
 import time
@@ -145,6 +146,14 @@ def client(sim):
     browser.close()
 
 
+@pytest.fixture
+def client_ulc():
+    with SimConsole(port=free_port(), controller="ulc", scene="flat") as session:
+        browser = ViserClient(session.console.url)
+        yield session, browser
+        browser.close()
+
+
 def test_console_drives_robot_over_websocket(sim, client):
     commands: deque = deque(maxlen=500)
     safety: list = []
@@ -258,3 +267,66 @@ def test_cli_sim_serves_the_console_and_stops_on_ctrl_c():
     finally:
         if process.poll() is None:
             process.kill()
+
+
+def _shipped_policy_alpha3() -> float:
+    from ulc_teleop.controller.ulc_policy import newest_policy
+
+    return float(json.loads(newest_policy().with_suffix(".json").read_text())["alpha3"])
+
+
+@pytest.mark.xfail(_shipped_policy_alpha3() == 0.0, strict=True,
+                   reason="the shipped ULC policy was not trained on torso and arms (alpha3 = 0), so it cannot twist: "
+                          "issue 5 waits on issue 4; strict, so shipping a policy that can makes this a plain test")
+def test_console_drives_the_ulc_policy_to_walk_squat_twist_and_reach(client_ulc):
+    """The console's done-when with the shipped ULC policy: walk, squat, twist the torso, move both hands."""
+    sim, client = client_ulc
+    commands: deque = deque(maxlen=500)
+    sim.bus.subscribe("cmd", commands.append)
+    assert wait_until(lambda: len(commands) > 5 and sim.console.operator.retargeter is not None, 15.0)
+    height = lambda: sim.robot.sim.base_position()[2]  # noqa: E731
+
+    # walk: hold Forward for 3 s
+    base0, yaw0 = sim.robot.sim.base_position(), float(yaw_of(sim.robot.sim.base_quaternion()))
+    client.hold(client.gui("Forward"), seconds=3.0)
+    moved = sim.robot.sim.base_position() - base0
+    forward = moved[0] * np.cos(yaw0) + moved[1] * np.sin(yaw0)
+    assert forward > 0.2, f"robot walked only {forward:.2f} m forward"
+    time.sleep(1.0)
+
+    # squat: the height slider to its bottom (the policy's trained range)
+    height_slider = client.gui("height (m)")
+    low = sim.console._ranges["height"][0]
+    standing = height()
+    client.choose(height_slider, low)
+    assert wait_until(lambda: standing - height() > 0.08, 6.0), "the robot did not squat"
+    client.choose(height_slider, float(C.DEFAULT[C.HEIGHT]))
+    assert wait_until(lambda: abs(height() - standing) < 0.04, 6.0), "the robot did not stand up again"
+
+    # twist: torso yaw slider
+    from ulc_teleop.controller.frames import torso_yaw_roll_pitch
+
+    client.choose(client.gui("torso yaw"), 0.4)
+    def measured_yaw() -> float:
+        state = sim.robot.read_state()
+        return float(torso_yaw_roll_pitch(state.pelvis_imu.quaternion, state.torso_imu.quaternion)[0])
+
+    assert wait_until(lambda: measured_yaw() > 0.3, 5.0), f"torso yaw {measured_yaw():.2f} for a 0.4 command"
+    client.choose(client.gui("torso yaw"), 0.0)
+    assert wait_until(lambda: abs(measured_yaw()) < 0.1, 5.0)
+
+    # both hands: engage, drag each gizmo forward and up; each simulated wrist moves toward its target
+    client.click(client.gui("Engage hands"))
+    assert wait_until(lambda: sim.console.operator.hands_engaged, 5.0)
+    time.sleep(0.3)
+    shift = np.array([0.10, 0.0, 0.08])
+    for side in ("left", "right"):
+        name = f"/robot_frame/{side}_palm"
+        start = np.array(client.find(lambda m: m["type"] == "SetPositionMessage" and m["name"] == name)["position"])
+        wxyz = client.find(lambda m: m["type"] == "SetOrientationMessage" and m["name"] == name)["wxyz"]
+        wrist_before = in_pelvis_frame(sim, f"{side}_wrist_yaw_link")
+        client.drag(name, wxyz, np.linspace(start, start + shift, 12))
+        time.sleep(1.5)
+        moved = (in_pelvis_frame(sim, f"{side}_wrist_yaw_link") - wrist_before) @ (shift / np.linalg.norm(shift))
+        assert moved > 0.04, f"simulated {side} wrist moved only {moved:.3f} m toward the target"
+    assert sim.node.loop.safety.mode is Mode.RUN
