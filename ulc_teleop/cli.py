@@ -149,7 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--headless", action="store_true", help="no UI: run the sim and print a status line per second")
     sim.add_argument("--seconds", type=float, default=10.0, help="headless run length in sim seconds")
     sim.add_argument("--scene", default="flat", choices=("flat", "tabletop"))
-    sim.add_argument("--controller", default="baseline", choices=("baseline", "ulc"))
+    sim.add_argument("--controller", default="ulc", choices=("baseline", "ulc"))
     sim.add_argument("--realtime", action="store_true", help="pace the headless sim to wall-clock time")
     sim.add_argument("--port", type=int, default=8080)
     sim.add_argument("--host", default="127.0.0.1")

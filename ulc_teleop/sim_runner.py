@@ -55,7 +55,7 @@ def make_controller(name: str, policy: str | None = None, trained_ranges: bool =
     raise ValueError(f"unknown controller {name!r}")
 
 
-def run_headless(seconds: float, scene: str = "flat", controller: str = "baseline", realtime: bool = False,
+def run_headless(seconds: float, scene: str = "flat", controller: str = "ulc", realtime: bool = False,
                  connect: list[str] | None = None, listen: list[str] | None = None) -> int:
     from ulc_teleop.app.robot_node import NodeConfig, RobotNode
     from ulc_teleop.transport import messages as M

@@ -387,7 +387,7 @@ class Console:
 class SimConsole:
     """Everything in one process: loopback bus, the simulated robot node (thread, real time) and the console."""
 
-    def __init__(self, *, port: int = 8080, host: str = "127.0.0.1", controller: str = "baseline", scene: str = "flat",
+    def __init__(self, *, port: int = 8080, host: str = "127.0.0.1", controller: str = "ulc", scene: str = "flat",
                  connect: list[str] | None = None, listen: list[str] | None = None):
         from ulc_teleop.app.robot_node import NodeConfig, RobotNode
         from ulc_teleop.robots.mujoco_backend import MujocoG1
@@ -426,7 +426,7 @@ class SimConsole:
         self.close()
 
 
-def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "baseline", scene: str = "flat",
+def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "ulc", scene: str = "flat",
         connect: list[str] | None = None, listen: list[str] | None = None,
         record_repo_id: str | None = None, dataset_root: str | None = None) -> int:
     """``ulc-teleop sim``: serve the console until Ctrl-C (exit 2 when the controller cannot be built)."""
