@@ -306,8 +306,10 @@ def test_console_drives_the_ulc_policy_to_walk_squat_twist_and_reach(client_ulc)
     assert wait_until(lambda: abs(measured_yaw()) < 0.1, 5.0)
 
     # both hands: engage, drag each gizmo forward and up; the IK moves that arm's command and the
-    # policy's arm follows it to within 0.1 rad (measured: 0.02-0.03).  The whole-body IK reaches
-    # partly with torso and height, so the wrist moves 3-8 cm relative to the pelvis.
+    # policy's arm follows it to within 0.1 rad (measured: 0.02-0.03), so the wrist moves 3-8 cm
+    # relative to the pelvis.  Not asserted, because it is not true yet: that the palm reaches
+    # the target.  The IK solves on its own model at the commanded height and torso, and the
+    # policy stands ~6 cm below a 0.75 m command, so the palms end 6-9 cm from the targets.
     client.click(client.gui("Engage hands"))
     assert wait_until(lambda: sim.console.operator.hands_engaged, 5.0)
     time.sleep(0.3)
