@@ -23,8 +23,9 @@ class CommandsCfg:
     # box (no falls) fell in 27 of 30 whole-space evaluation episodes (docs/results.md).
     extreme_fraction: float = 0.25
     # Share of goals that only walk: height, torso and arms at their defaults (our choice; the cpu
-    # profile's).  With α2 = 0.85 and α3 = 0.25 uniform sampling put about 0.4 % of goals near
-    # the default height and torso, the operator's most common command (docs/results.md).
+    # profile's).  With α2 = 0.85 and α3 = 0.25 uniform sampling put 0.27 % of goals within 5 cm
+    # of the default height and 0.1 rad of the upright torso, the operator's most common command
+    # (docs/results.md, item 28).
     locomotion_fraction: float = 0.0
 
 
@@ -208,12 +209,12 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     4): with T3's perturbations the policy gave up walking for balance, and
     at weight 1.0 walking earned only 1.0 × (0.67 − 0.62) per second over
     standing still.  And the CoM-over-feet term charges only commands to
-    stand (since 97.9 M steps, session 6): a walking gait carries the CoM
+    stand (since 99.2 M steps, session 6): a walking gait carries the CoM
     ahead of the feet by design (holosoma walking 0.4 m/s in this env scores
     0.21 of its 0.5, a robot standing 0.48), so the term pushed against the
     first forward lean of every step while the policy stood under forward
     commands.  A fifth of its goals only walk (``CommandsCfg.locomotion_fraction``, since
-    98.8 M steps): as α2 and α3 widened, goals near the default height and
+    105.6 M steps): as α2 and α3 widened, goals near the default height and
     torso became rare and the policy lost exactly the plain walking the
     operator asks for most.  Every other threshold and weight is the paper's.
     """
