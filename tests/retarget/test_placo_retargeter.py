@@ -269,3 +269,69 @@ def test_apply_to_replaces_only_height_torso_and_arms():
     np.testing.assert_array_equal(out[commands.ARMS], commands.UPPER[commands.ARMS])
     with pytest.raises(commands.InvalidCommand):
         result.apply_to(np.zeros(7))
+
+
+def _pelvis_quat(retargeter: Retargeter, yaw: float = 0.0) -> np.ndarray:
+    """The IK pelvis orientation as an IMU would report it (w, x, y, z), turned by ``yaw`` about world z."""
+    rotation = Rotation.from_euler("z", yaw) * Rotation.from_matrix(retargeter.pelvis_pose()[:3, :3])
+    return np.roll(rotation.as_quat(), 1)
+
+
+def test_measured_palms_of_the_ik_state_are_its_palms_whatever_the_heading(retargeter):
+    left, right = retargeter.engage()
+    left[:3, 3] += (0.12, 0.05, -0.2)  # a posture with bent legs, a pitched torso and a moved arm
+    for _ in range(40):
+        retargeter.solve(left, right)
+    q = retargeter.joint_positions()
+    for yaw in (0.0, 1.3, -2.5):  # the IMU's yaw is arbitrary: the palms are placed relative to the feet
+        for measured, ik in zip(retargeter.measured_palms(q, _pelvis_quat(retargeter, yaw)), retargeter.palm_poses()):
+            np.testing.assert_allclose(measured, ik, atol=1e-4)  # the soft sole tasks let the soles creep by microns
+    with pytest.raises(ValueError):
+        retargeter.measured_palms(np.zeros(3), _pelvis_quat(retargeter))
+    with pytest.raises(ValueError):
+        retargeter.measured_palms(q, np.array([np.nan, 0.0, 0.0, 0.0]))
+
+
+def _track_with_imperfect_robot(retargeter: Retargeter, feedback: bool, ticks: int = 150) -> tuple[float, RetargetResult]:
+    """The IK drives a "robot" that realises its posture off: knees 0.12 rad more bent, waist yaw 70 %, a 2-tick lag.
+
+    Returns the robot's final palm distance to the (left) target, and the last result.
+    """
+    knees = [G1_JOINTS.index[f"{s}_knee_joint"] for s in ("left", "right")]
+    waist_yaw = G1_JOINTS.index["waist_yaw_joint"]
+    left, right = retargeter.engage()
+    left[:3, 3] += (0.10, 0.0, 0.08)
+    pending: list[tuple[np.ndarray, np.ndarray]] = []
+    measured = None
+    for _ in range(ticks):
+        result = retargeter.solve(left, right, measured=measured if feedback else None)
+        real = retargeter.joint_positions()
+        real[knees] += 0.12
+        real[waist_yaw] *= 0.7
+        pending.append((real, _pelvis_quat(retargeter)))
+        measured = retargeter.measured_palms(*pending.pop(0)) if len(pending) > 2 else None
+    return float(np.linalg.norm(retargeter.measured_palms(*pending[-1])[0][:3, 3] - left[:3, 3])), result
+
+
+def test_palm_feedback_brings_the_real_palm_onto_the_target(retargeter):
+    open_loop, _ = _track_with_imperfect_robot(retargeter, feedback=False)
+    closed_loop, result = _track_with_imperfect_robot(retargeter, feedback=True)
+    assert open_loop > 0.03, f"the imperfect robot should miss without feedback (missed by {open_loop:.3f} m)"
+    assert closed_loop < 0.005, f"with feedback the real palm ends {closed_loop:.3f} m from the target"
+    assert np.linalg.norm(result.correction[0]) > 0.03  # the IK aims past the target by the robot's offset
+    assert result.position_error.max() < 0.01  # ... and reaches what it aims at
+    retargeter.engage()
+    result = retargeter.solve(*retargeter.targets)
+    np.testing.assert_array_equal(result.correction, np.zeros((2, 3)))  # engage starts with no correction
+
+
+def test_palm_feedback_is_bounded_and_ignores_bad_measurements(retargeter):
+    left, right = retargeter.engage()
+    far = left.copy()
+    far[:3, 3] += (2.0, 0.0, 0.0)  # a measurement 2 m off (a glitch) only moves the aim by the bound
+    bad = np.full((4, 4), np.nan)
+    for _ in range(100):
+        result = retargeter.solve(left, right, measured=(far, bad))
+    assert np.linalg.norm(result.correction[0]) == pytest.approx(Retargeter.MAX_PALM_CORRECTION)
+    np.testing.assert_array_equal(result.correction[1], np.zeros(3))
+    _within_command_ranges(result)

@@ -53,6 +53,15 @@ def wait_until(condition, timeout: float, poll: float = 0.02):
     return condition()
 
 
+def palm_in_robot_frame(sim, side: str) -> np.ndarray:
+    """The simulated palm in the console's robot frame (where the gizmos live), from MuJoCo directly."""
+    frame = sim.console.robot_frame
+    yaw = float(yaw_of(np.asarray(frame.wxyz)))
+    offset = sim.robot.data.site_xpos[sim.robot.model.site(f"{side}_palm").id] - np.asarray(frame.position)
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([c * offset[0] + s * offset[1], -s * offset[0] + c * offset[1], offset[2]])
+
+
 def in_pelvis_frame(sim, body: str) -> np.ndarray:
     model, data = sim.robot.model, sim.robot.data
     pelvis, target = model.body("pelvis").id, model.body(body).id
@@ -305,11 +314,9 @@ def test_console_drives_the_ulc_policy_to_walk_squat_twist_and_reach(client_ulc)
     client.choose(client.gui("torso yaw"), 0.0)
     assert wait_until(lambda: abs(measured_yaw()) < 0.1, 5.0)
 
-    # both hands: engage, drag each gizmo forward and up; the IK moves that arm's command and the
-    # policy's arm follows it to within 0.1 rad (measured: 0.02-0.03), so the wrist moves 3-8 cm
-    # relative to the pelvis.  Not asserted, because it is not true yet: that the palm reaches
-    # the target.  The IK solves on its own model at the commanded height and torso, and the
-    # policy stands ~6 cm below a 0.75 m command, so the palms end 6-9 cm from the targets.
+    # both hands: engage, drag each gizmo 13 cm forward and up; the IK moves that arm's command, the
+    # policy's arm follows it, and the palm feedback brings the simulated palm onto the gizmo
+    # (measured: 0.4-0.9 cm after 3 s; 6.5-8 cm without feedback, the policy standing ~6 cm low).
     client.click(client.gui("Engage hands"))
     assert wait_until(lambda: sim.console.operator.hands_engaged, 5.0)
     time.sleep(0.3)
@@ -318,16 +325,11 @@ def test_console_drives_the_ulc_policy_to_walk_squat_twist_and_reach(client_ulc)
         name = f"/robot_frame/{side}_palm"
         start = np.array(client.find(lambda m: m["type"] == "SetPositionMessage" and m["name"] == name)["position"])
         wxyz = client.find(lambda m: m["type"] == "SetOrientationMessage" and m["name"] == name)["wxyz"]
-        wrist_before = in_pelvis_frame(sim, f"{side}_wrist_yaw_link")
         command_before = commands[-1].values[arm].copy()
-        joints = ARM_JOINTS[:7] if side == "left" else ARM_JOINTS[7:]
-        q_before = sim.robot.read_state().q[joints]
         client.drag(name, wxyz, np.linspace(start, start + shift, 12))
-        time.sleep(1.5)
-        command_after = commands[-1].values[arm]
-        assert np.linalg.norm(command_after - command_before) > 0.2, f"the {side} arm command did not follow the gizmo"
-        q_after = sim.robot.read_state().q[joints]
-        assert np.linalg.norm(q_after - command_after) < min(0.1, 0.5 * np.linalg.norm(q_before - command_after))
-        moved = np.linalg.norm(in_pelvis_frame(sim, f"{side}_wrist_yaw_link") - wrist_before)
-        assert moved > 0.02, f"simulated {side} wrist moved only {moved:.3f} m"
+        target = start + shift
+        gap = lambda: np.linalg.norm(palm_in_robot_frame(sim, side) - target)  # noqa: E731
+        assert wait_until(lambda: gap() < 0.02, 5.0), (
+            f"the simulated {side} palm ended {gap():.3f} m from its gizmo; IK correction {sim.console.operator.retarget_result.correction}")
+        assert np.linalg.norm(commands[-1].values[arm] - command_before) > 0.2, f"the {side} arm command did not follow"
     assert sim.node.loop.safety.mode is Mode.RUN

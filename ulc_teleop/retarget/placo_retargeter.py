@@ -23,10 +23,25 @@ control tick with placo:
   top is the 0.76 m default stance clipped) and torso yaw, roll and pitch
   inside their ranges are one-sided bounds of the IK itself (strong tasks
   switched on at a range edge only), so the IK does not lean on a posture ULC
-  cannot be asked for;
+  cannot be asked for; :meth:`Retargeter.limit_to` narrows them, and the arm
+  joints' limits, to a controller's operational range;
 * step damping that grows with the remaining palm error (Levenberg-Marquardt
   style), which keeps the solver from oscillating against joint velocity limits
   when a target is out of reach.
+
+Palm feedback closes the loop through the robot.  The IK solves open-loop on
+its own model, but the policy realises its posture only approximately (it
+stands a few centimetres below a tall height command and twists the torso a
+little less than asked), so the real palms would settle several centimetres
+from where the IK puts them.  Given the robot's measured joints and pelvis
+orientation (:meth:`Retargeter.measured_palms`, placed relative to the feet so
+it needs no base position), :meth:`Retargeter.solve` estimates each palm's
+offset between the IK's palm and the real one with a first-order filter
+(:attr:`Retargeter.FEEDBACK_TIME_CONSTANT`) and aims the IK at the operator's
+target plus that offset, so the real palm converges on the target.  The
+estimate is bounded (:attr:`Retargeter.MAX_PALM_CORRECTION`); it is an
+observer, not an integrator of the target error, so an unreachable target does
+not wind it up.
 
 The IK state is what ULC is asked to realise: from it the retargeter reads the
 pelvis height above the ground, the torso yaw/roll/pitch in the ULC convention
@@ -48,11 +63,12 @@ import math
 import os
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ulc_teleop.controller import commands
+from ulc_teleop.controller.frames import quat_to_matrix
 from ulc_teleop.robots.g1.description import DEFAULT_PELVIS_HEIGHT, FOOT_CONTACT_POINTS, SITES
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
 from ulc_teleop.robots.g1.urdf import build_urdf
@@ -86,9 +102,10 @@ class RetargetResult:
     arms: np.ndarray  # (14,) arm joint targets, DDS order (== commands.ARM_FIELDS order)
     torso: np.ndarray  # (3,) torso yaw, roll, pitch (ULC convention, frames.torso_yaw_roll_pitch)
     height: float  # pelvis height above the ground
-    position_error: np.ndarray  # (2,) m, left/right palm distance to target after solving
+    position_error: np.ndarray  # (2,) m, left/right IK palm distance to its target (operator's + correction) after solving
     rotation_error: np.ndarray  # (2,) rad
     solve_seconds: float
+    correction: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))  # m, per palm: the feedback offset in use
 
     def apply_to(self, command: np.ndarray) -> np.ndarray:
         """Copy of a 21-vector ULC command with height, torso and arms replaced, clamped to commands.LOWER/UPPER.
@@ -188,6 +205,20 @@ def step_pose(current: np.ndarray, target: np.ndarray, max_translation: float, m
     return out
 
 
+def _feet_frame(robot) -> np.ndarray:
+    """4x4 ground frame of a placo robot's feet: under the soles' midpoint, at the lower sole, along their mean heading.
+
+    A lifted foot moves the midpoint; the lower sole is the one on the ground.
+    """
+    soles = [np.array(robot.get_T_world_frame(SOLE_FRAMES[s])) for s in SIDES]
+    forward = soles[0][:3, 0] + soles[1][:3, 0]
+    frame = np.eye(4)
+    frame[:3, :3] = _rot_z(math.atan2(forward[1], forward[0]))
+    frame[:2, 3] = 0.5 * (soles[0][:2, 3] + soles[1][:2, 3])
+    frame[2, 3] = min(soles[0][2, 3], soles[1][2, 3])
+    return frame
+
+
 def _clockwise_hull(points: np.ndarray) -> list[np.ndarray]:
     """Convex hull of 2D points, clockwise (the order placo's CoM polygon constraint expects)."""
     pts = sorted({(float(x), float(y)) for x, y in np.round(points, 12)})
@@ -277,6 +308,12 @@ class Retargeter:
     DAMPING_WEIGHT = 1e-3  # step regularization ...
     DAMPING_PER_ERROR = 1.0  # ... plus this times the weighted squared palm error
     BOUND_WEIGHT = 1e3
+    # Palm feedback (see the module docstring): how fast the estimated IK-to-real palm offset
+    # follows the measurement, and its largest size.  The time constant is several times the
+    # policy's arm response (about 0.1 s), so the lag of a moving arm barely enters the estimate.
+    FEEDBACK_TIME_CONSTANT = 0.5  # s
+    MAX_PALM_CORRECTION = 0.20  # m
+    FEEDBACK_REACH = 0.02  # m: the estimate adapts only while the IK palm is this close to where it aims
     HEIGHT_MARGIN = 0.01  # the IK keeps the pelvis this far above the command's minimum
 
     def __init__(self, position_weight=1.0, orientation_weight=0.1, iterations_per_tick=3, dt=0.02):
@@ -297,6 +334,7 @@ class Retargeter:
             with os.fdopen(fd, "w") as handle:
                 handle.write(build_urdf())
             self.robot = placo.RobotWrapper(path, placo.Flags.ignore_collisions)
+            self._probe = placo.RobotWrapper(path, placo.Flags.ignore_collisions)  # forward kinematics of measured states
         finally:
             os.unlink(path)
         robot = self.robot
@@ -355,20 +393,45 @@ class Retargeter:
         # torso angles (torso orientation tasks masked to the one rotation axis each angle moves).
         height_task = solver.add_position_task("pelvis", np.zeros(3))
         height_task.mask.set_axises("z")
-        # The command's top (0.75 m) is the default standing pose's 0.76 m clipped: the IK may stand that tall.
-        top = max(_HEIGHT_RANGE[1], DEFAULT_PELVIS_HEIGHT)
-        bottom = _HEIGHT_RANGE[0] + self.HEIGHT_MARGIN
-        self._height_bound = _Bound("height_bound", height_task, bottom, top, self.BOUND_WEIGHT)
+        self._height_bound = _Bound("height_bound", height_task, 0.0, 0.0, self.BOUND_WEIGHT)
         self._torso_bounds = []
-        for i, (name, axis, frame) in enumerate((("yaw", "z", "task"), ("roll", "x", "custom"), ("pitch", "y", "local"))):
+        for name, axis, frame in (("yaw", "z", "task"), ("roll", "x", "custom"), ("pitch", "y", "local")):
             task = solver.add_orientation_task("torso_link", np.eye(3))
             task.mask.set_axises(axis, frame)
-            bound = _Bound(f"torso_{name}_bound", task, float(_TORSO_LO[i]), float(_TORSO_HI[i]), self.BOUND_WEIGHT)
-            self._torso_bounds.append(bound)
+            self._torso_bounds.append(_Bound(f"torso_{name}_bound", task, 0.0, 0.0, self.BOUND_WEIGHT))
+        self._set_bounds(commands.LOWER, commands.UPPER)
 
         self._targets: dict[str, np.ndarray] = {}
+        self._correction = np.zeros((2, 3))
+        self._feet_anchor = np.eye(4)
         self.qp_failures = 0  # QP steps placo could not solve (state held); should stay 0
         self.engage()
+
+    def limit_to(self, lower: np.ndarray, upper: np.ndarray) -> None:
+        """Keep the IK inside a controller's operational command range (21-vectors, ``commands`` layout).
+
+        The arm fields become the arm joints' limits, the torso and height
+        fields the IK's one-sided bounds.  The IK then only asks for postures
+        the controller realises, which the palm feedback relies on: a palm
+        offset that comes from a clipped command cannot be corrected, and
+        chasing it would move the other arm.  Takes effect from the next
+        :meth:`engage`.
+        """
+        lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+        if lower.shape != (commands.DIM,) or upper.shape != (commands.DIM,) or np.any(lower > upper):
+            raise ValueError(f"command range must be two {commands.DIM}-vectors with lower <= upper")
+        lower, upper = np.maximum(lower, commands.LOWER), np.minimum(upper, commands.UPPER)
+        for joint, lo, hi in zip(ARM_JOINTS, lower[commands.ARMS], upper[commands.ARMS]):
+            self.robot.set_joint_limits(G1_JOINTS.names[joint], float(lo), float(hi))
+            self._lower[joint], self._upper[joint] = lo, hi
+        self._set_bounds(lower, upper)
+
+    def _set_bounds(self, lower: np.ndarray, upper: np.ndarray) -> None:
+        """Height and torso bounds from a command range (the command's 0.75 m top is the 0.76 m stance clipped)."""
+        self._height_bound.lo = float(lower[commands.HEIGHT]) + self.HEIGHT_MARGIN
+        self._height_bound.hi = max(float(upper[commands.HEIGHT]), DEFAULT_PELVIS_HEIGHT)
+        for bound, lo, hi in zip(self._torso_bounds, lower[commands.TORSO], upper[commands.TORSO]):
+            bound.lo, bound.hi = float(lo), float(hi)
 
     # ------------------------------------------------------------------ state
 
@@ -396,7 +459,7 @@ class Retargeter:
                 raise ValueError(f"q_joints must have {G1_JOINTS.count} values in DDS order; got shape {joints.shape}")
             if not np.all(np.isfinite(joints)):
                 raise ValueError("q_joints has non-finite values")
-            joints = np.clip(joints, self._lower, self._upper)
+        joints = np.clip(joints, self._lower, self._upper)  # inside the IK's limits (limit_to may narrow the arms')
         torso = np.asarray(torso, dtype=np.float64).reshape(-1)
         if torso.shape != (3,) or not np.all(np.isfinite(torso)):
             raise ValueError("torso must be three finite angles (yaw, roll, pitch)")
@@ -436,6 +499,8 @@ class Retargeter:
         for bound in (self._height_bound, *self._torso_bounds):
             bound.deactivate()
         self._damping.configure("damping", "soft", self.DAMPING_WEIGHT)
+        self._feet_anchor = _feet_frame(robot)
+        self._correction = np.zeros((2, 3))
 
         palms = self.palm_poses()
         self._targets = {side: pose.copy() for side, pose in zip(SIDES, palms)}
@@ -458,6 +523,33 @@ class Retargeter:
         """The IK state's (left, right) palm poses, 4x4, robot frame."""
         return tuple(np.array(self.robot.get_T_world_frame(PALM_FRAMES[s])) for s in SIDES)
 
+    def measured_palms(self, q_joints: np.ndarray, pelvis_quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The real robot's (left, right) palm poses in the robot frame, from its joints and pelvis orientation.
+
+        ``q_joints`` is the measured DDS joint vector and ``pelvis_quat`` the pelvis
+        IMU's w, x, y, z quaternion (its yaw does not matter).  The palms are placed
+        relative to the feet, as the robot frame is (:data:`ROBOT_FRAME_DOC`): the
+        midpoint of the soles and their mean heading now sit where the IK's soles
+        were planted at engage.  No base position is needed, so this works on the
+        real robot as well as in simulation.
+        """
+        joints = np.asarray(q_joints, dtype=np.float64).reshape(-1)
+        quat = np.asarray(pelvis_quat, dtype=np.float64).reshape(-1)
+        if joints.shape != (G1_JOINTS.count,) or quat.shape != (4,):
+            raise ValueError(f"need {G1_JOINTS.count} joint angles and a 4-value quaternion; got {joints.shape}, {quat.shape}")
+        if not (np.all(np.isfinite(joints)) and np.all(np.isfinite(quat))) or np.linalg.norm(quat) < 1e-6:
+            raise ValueError("measured state has non-finite values or a zero quaternion")
+        probe = self._probe
+        q = np.array(probe.neutral_state().q, dtype=np.float64)
+        q[self._joint_q] = np.clip(joints, G1_JOINTS.lower, G1_JOINTS.upper)  # the joints' own limits, not the IK's
+        probe.state.q = q
+        pelvis = np.eye(4)
+        pelvis[:3, :3] = quat_to_matrix(quat / np.linalg.norm(quat))
+        probe.set_T_world_fbase(pelvis)
+        probe.update_kinematics()
+        to_robot = self._feet_anchor @ np.linalg.inv(_feet_frame(probe))
+        return tuple(to_robot @ np.array(probe.get_T_world_frame(PALM_FRAMES[s])) for s in SIDES)
+
     @property
     def targets(self) -> tuple[np.ndarray, np.ndarray]:
         """The rate-limited (left, right) palm targets the IK is tracking now."""
@@ -473,21 +565,47 @@ class Retargeter:
 
     # ------------------------------------------------------------------ solving
 
-    def solve(self, left: np.ndarray, right: np.ndarray) -> RetargetResult:
-        """One tick: move the IK state toward the two palm target poses (4x4, robot frame); returns ULC command fields."""
+    def solve(self, left: np.ndarray, right: np.ndarray, measured: tuple[np.ndarray, np.ndarray] | None = None
+              ) -> RetargetResult:
+        """One tick: move the IK state toward the two palm target poses (4x4, robot frame); returns ULC command fields.
+
+        ``measured`` is the real robot's (left, right) palm poses this tick
+        (:meth:`measured_palms`); with it the palm feedback updates its offsets,
+        without it (no fresh robot state) they are held.
+        """
         start = time.perf_counter()
         goals = {side: self._sanitize(side, pose) for side, pose in zip(SIDES, (left, right))}
+        if measured is not None:
+            self._update_correction(measured)
         max_translation = self.MAX_PALM_SPEED * self.dt
         max_rotation = self.MAX_PALM_ANGULAR_SPEED * self.dt
-        for side in SIDES:
+        for i, side in enumerate(SIDES):
             self._targets[side] = step_pose(self._targets[side], goals[side], max_translation, max_rotation)
-            self._palm_tasks[side].T_world_frame = self._targets[side]
+            aimed = self._targets[side].copy()
+            aimed[:3, 3] += self._correction[i]
+            self._palm_tasks[side].T_world_frame = aimed
         for _ in range(self.iterations_per_tick):
             self._iterate()
         self.robot.update_kinematics()
         result = self._result(goals)
         result.solve_seconds = time.perf_counter() - start
         return result
+
+    def _update_correction(self, measured: tuple[np.ndarray, np.ndarray]) -> None:
+        """Filter each palm's IK-minus-real offset toward its new measurement (bounded; non-finite input ignored)."""
+        blend = 1.0 - math.exp(-self.dt / self.FEEDBACK_TIME_CONSTANT)
+        for i, side in enumerate(SIDES):
+            real = np.asarray(measured[i], dtype=np.float64)
+            if real.shape != (4, 4) or not np.all(np.isfinite(real)):
+                continue
+            ik_palm = self.robot.get_T_world_frame(PALM_FRAMES[side])[:3, 3]
+            if np.linalg.norm(ik_palm - self._palm_tasks[side].T_world_frame[:3, 3]) > self.FEEDBACK_REACH:
+                continue  # the IK cannot reach its aim (joint or range limits): a larger correction would not help
+            offset = self._correction[i] + blend * ((ik_palm - real[:3, 3]) - self._correction[i])
+            size = float(np.linalg.norm(offset))
+            if size > self.MAX_PALM_CORRECTION:
+                offset *= self.MAX_PALM_CORRECTION / size
+            self._correction[i] = offset
 
     def _sanitize(self, side: str, pose) -> np.ndarray:
         """A usable goal: non-finite input holds the current target; rotation projected onto SO(3), position boxed."""
@@ -523,10 +641,10 @@ class Retargeter:
         robot = self.robot
         robot.update_kinematics()
         error = 0.0
-        for side in SIDES:
+        for i, side in enumerate(SIDES):
             palm = robot.get_T_world_frame(PALM_FRAMES[side])
             target = self._targets[side]
-            error += self.position_weight * float(np.sum((palm[:3, 3] - target[:3, 3]) ** 2))
+            error += self.position_weight * float(np.sum((palm[:3, 3] - target[:3, 3] - self._correction[i]) ** 2))
             error += self.orientation_weight * _rotation_angle(palm[:3, :3].T @ target[:3, :3]) ** 2
         self._damping.configure("damping", "soft", self.DAMPING_WEIGHT + self.DAMPING_PER_ERROR * error)
 
@@ -584,7 +702,7 @@ class Retargeter:
         rotation_error = np.zeros(2)
         for i, side in enumerate(SIDES):
             palm = robot.get_T_world_frame(PALM_FRAMES[side])
-            position_error[i] = np.linalg.norm(palm[:3, 3] - goals[side][:3, 3])
+            position_error[i] = np.linalg.norm(palm[:3, 3] - goals[side][:3, 3] - self._correction[i])
             rotation_error[i] = _rotation_angle(palm[:3, :3].T @ goals[side][:3, :3])
         return RetargetResult(
             arms=np.clip(arms, _ARM_LO, _ARM_HI),
@@ -593,6 +711,7 @@ class Retargeter:
             position_error=position_error,
             rotation_error=rotation_error,
             solve_seconds=0.0,
+            correction=self._correction.copy(),
         )
 
 

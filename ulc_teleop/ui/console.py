@@ -100,12 +100,13 @@ class Console:
 
     def __init__(self, bus: Bus, *, host: str = "127.0.0.1", port: int = 8080, scene: str = "flat",
                  command_range: dict[str, tuple[float, float]] | None = None, operator: Operator | None = None,
-                 view_hz: float = VIEW_HZ):
+                 view_hz: float = VIEW_HZ, palm_feedback: bool = True):
         from ulc_teleop.retarget import Retargeter
 
         self.bus = bus
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
-        self.operator = operator or Operator(bus, retargeter_factory=Retargeter, command_range=command_range)
+        self.operator = operator or Operator(bus, retargeter_factory=Retargeter, command_range=command_range,
+                                             palm_feedback=palm_feedback)
         self.telemetry = Telemetry(bus)
         self.view = RobotView(self.server, scene=scene)
         self.view_hz = view_hz
@@ -337,7 +338,8 @@ class Console:
             self._show_posture(Posture(float(value[C.HEIGHT]), tuple(value[C.TORSO])))
         if op.hands_engaged and result is not None:
             error = result.position_error * 100
-            self.hands_md.content = (f"IK error L {error[0]:.1f} cm, R {error[1]:.1f} cm · "
+            real = "" if op.hand_error is None else f"hands L {op.hand_error[0] * 100:.1f} cm, R {op.hand_error[1] * 100:.1f} cm from targets · "
+            self.hands_md.content = (f"{real}IK error L {error[0]:.1f} cm, R {error[1]:.1f} cm · "
                                      f"solve {result.solve_seconds * 1e3:.1f} ms")
 
     # ---- loops ------------------------------------------------------------------------------------
@@ -398,7 +400,9 @@ class SimConsole:
         self.robot = MujocoG1(scene=scene)
         self.robot.connect()
         self.node = RobotNode(self.bus, self.robot, control, NodeConfig(render_thread=True))
-        self.console = Console(self.bus, host=host, port=port, scene=scene, command_range=getattr(control, "command_range", None))
+        # Palm feedback for controllers that realise the IK's height and torso (ULC), not the decoupled baseline.
+        self.console = Console(self.bus, host=host, port=port, scene=scene, command_range=getattr(control, "command_range", None),
+                               palm_feedback="height" in control.capabilities)
         self._node_thread = threading.Thread(target=self._run_node, name="robot-node", daemon=True)
 
     def _run_node(self) -> None:

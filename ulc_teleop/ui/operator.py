@@ -40,6 +40,8 @@ from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
 
 CONTROL_HZ = 50.0
+# A robot state older than this (local arrival time) is not used to correct the palms: the IK then holds its offsets.
+STATE_FRESH_S = 0.1
 VELOCITY_LOWER, VELOCITY_UPPER = np.array(C.LOWER[C.VELOCITY]), np.array(C.UPPER[C.VELOCITY])
 
 
@@ -160,12 +162,20 @@ class Operator:
 
     Thread-safe: widget callbacks (viser's thread pool) and the control loop
     share one lock.  ``retargeter_factory`` builds the IK lazily (placo takes a
-    second to load); ``None`` disables the hands.
+    second to load); ``None`` disables the hands.  ``palm_feedback`` feeds the
+    measured palms back into the IK (the retargeter's palm feedback), for
+    controllers that realise the whole-body posture the IK asks for, and keeps
+    the IK inside the command range (``Retargeter.limit_to``) so that it asks
+    for nothing the controller cannot realise.  The decoupled baseline's legs
+    sway the upper body on their own, and feedback would turn that sway into
+    arm motion the operator did not ask for; without feedback the IK solves
+    unrestricted and its command is clipped into the range.
     """
 
     def __init__(self, bus: Bus, retargeter_factory: Callable[[], object] | None = None, scheme: WalkScheme = WalkScheme(),
-                 command_range: dict[str, tuple[float, float]] | None = None):
+                 command_range: dict[str, tuple[float, float]] | None = None, palm_feedback: bool = True):
         self.bus = bus
+        self.palm_feedback = palm_feedback
         self.walk = Walk(scheme)
         # Every target is kept inside the controller's operational range (where it tracks without falling).
         self.lower, self.upper = np.array(C.LOWER), np.array(C.UPPER)
@@ -181,6 +191,7 @@ class Operator:
         self.hands_engaged = False
         self.hand_targets: tuple[np.ndarray, np.ndarray] | None = None
         self.hand_solution: tuple[np.ndarray, np.ndarray] | None = None  # IK palms (what is commanded)
+        self.hand_error: np.ndarray | None = None  # (2,) m, the real palms' distances to their targets (fresh state only)
         self.retarget_result = None
         self.retargeter = None
         self.retargeter_error: str | None = None
@@ -194,6 +205,7 @@ class Operator:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.state: M.RobotState | None = None
+        self._state_arrival = 0.0  # local time.time() of the newest state
         self.state_arrived = threading.Event()  # set on every robot state (the console's view waits on it)
         self._state_sub = bus.subscribe("state", self._on_state)
         if retargeter_factory is None:
@@ -244,7 +256,10 @@ class Operator:
         if self._retargeter_ready.is_set():
             return
         try:
-            self.retargeter = self._retargeter_factory()
+            retargeter = self._retargeter_factory()
+            if self.palm_feedback:  # feedback needs an IK that asks only for what the controller realises
+                retargeter.limit_to(self.lower, self.upper)
+            self.retargeter = retargeter
         except Exception as error:  # noqa: BLE001 -- placo missing or broken: the console still works without hands
             self.retargeter_error = f"retargeter unavailable: {error}"
         self._retargeter_ready.set()
@@ -265,6 +280,7 @@ class Operator:
             palms = self.retargeter.engage(q_joints=np.array(state.q), height=None, torso=torso)
             self.hand_targets = tuple(p.copy() for p in palms)
             self.hand_solution = tuple(p.copy() for p in palms)
+            self.hand_error = None
             self.hands_engaged = True
             self._input()
             return palms
@@ -330,7 +346,10 @@ class Operator:
             target[C.ARMS] = self.manual.arms
             solved_at = None
             if self.hands_engaged and self.retargeter is not None and self.hand_targets is not None:
-                result = self.retargeter.solve(*self.hand_targets)
+                measured = self._measured_palms(now)
+                if measured is not None:
+                    self.hand_error = np.array([np.linalg.norm(m[:3, 3] - t[:3, 3]) for m, t in zip(measured, self.hand_targets)])
+                result = self.retargeter.solve(*self.hand_targets, measured=measured if self.palm_feedback else None)
                 solved_at = time.time()
                 target = result.apply_to(target)
                 self.retarget_result = result
@@ -350,6 +369,16 @@ class Operator:
         self.bus.publish("cmd", message)
         return values
 
+    def _measured_palms(self, now: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """The real palms in the robot frame from the newest state, or None when it is stale or unusable."""
+        state = self.state
+        if state is None or now - self._state_arrival > STATE_FRESH_S:
+            return None
+        try:
+            return self.retargeter.measured_palms(state.q, state.pelvis_quat)
+        except ValueError:  # a non-finite state sample: hold the offsets, the safety layer deals with the robot
+            return None
+
     def _remember(self, values: np.ndarray, stamp: float, event: float | None) -> None:
         """Keep when each distinct command was first sent, to time its arrival in the robot state."""
         key = values.tobytes()
@@ -364,6 +393,7 @@ class Operator:
 
     def _on_state(self, state: M.RobotState) -> None:
         self.state = state
+        self._state_arrival = time.time()
         self.state_arrived.set()
         if state.command is None:
             return

@@ -1,0 +1,68 @@
+"""The operator's hands path: measured palms fed back into the IK only when enabled and only from fresh states."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("placo")
+
+from ulc_teleop.controller import commands as C  # noqa: E402
+from ulc_teleop.retarget import Retargeter  # noqa: E402
+from ulc_teleop.robots.g1.joints import G1_JOINTS  # noqa: E402
+from ulc_teleop.transport.bus import Bus  # noqa: E402
+from ulc_teleop.transport.messages import RobotState  # noqa: E402
+from ulc_teleop.ui.operator import STATE_FRESH_S, Operator  # noqa: E402
+
+
+def _standing_state() -> RobotState:
+    q = np.array(G1_JOINTS.default)
+    return RobotState(tick=0, time=0.0, q=q, dq=np.zeros(29), tau_est=np.zeros(29), pelvis_quat=[1.0, 0, 0, 0],
+                      pelvis_gyro=np.zeros(3), pelvis_accel=[0, 0, 9.81], torso_quat=[1.0, 0, 0, 0], torso_gyro=np.zeros(3),
+                      stamp=time.time())
+
+
+def _wait(condition, timeout=5.0) -> bool:
+    end = time.monotonic() + timeout
+    while not condition() and time.monotonic() < end:
+        time.sleep(0.01)
+    return condition()
+
+
+@pytest.mark.parametrize("feedback", [True, False])
+def test_hands_use_measured_palms_when_fresh_and_enabled(feedback):
+    bus = Bus()
+    shoulder = C.index("left_shoulder_pitch_joint")
+    operator = Operator(bus, retargeter_factory=Retargeter, palm_feedback=feedback,
+                        command_range={"left_shoulder_pitch_joint": (-1.0, 0.5)})
+    try:
+        operator.load_retargeter()
+        robot_limits = operator.retargeter.robot.get_joint_limits("left_shoulder_pitch_joint")
+        # with feedback the IK itself stays inside the command range; without, its command is clipped afterwards
+        assert (tuple(robot_limits) == pytest.approx((-1.0, 0.5))) is feedback
+        bus.publish("state", _standing_state())
+        assert _wait(lambda: operator.state is not None)
+        left, right = operator.engage_hands()
+        moved = left.copy()
+        moved[:3, 3] += (0.05, 0.0, 0.0)  # the operator moves the left target; the "robot" does not follow
+        operator.set_hand_target("left", moved)
+        for _ in range(25):
+            bus.publish("state", _standing_state())  # fresh, still the standing robot
+            time.sleep(0.005)
+            operator.tick()
+        correction = operator.retarget_result.correction
+        assert operator.hand_error[0] == pytest.approx(0.05, abs=0.005)  # the real palm is where it started
+        assert operator.hand_error[1] < 0.005
+        if feedback:  # the IK aims past the target by what the robot lags
+            assert correction[0, 0] > 0.01
+        else:
+            np.testing.assert_array_equal(correction, np.zeros((2, 3)))
+        time.sleep(2 * STATE_FRESH_S)  # the state stream stops: the correction is held
+        operator.tick()
+        np.testing.assert_array_equal(operator.retarget_result.correction, correction)
+        assert np.all(operator.last_command[shoulder] <= 0.5)
+    finally:
+        operator.stop()
+        bus.close()
