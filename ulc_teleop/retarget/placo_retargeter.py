@@ -313,7 +313,6 @@ class Retargeter:
     # policy's arm response (about 0.1 s), so the lag of a moving arm barely enters the estimate.
     FEEDBACK_TIME_CONSTANT = 0.5  # s
     MAX_PALM_CORRECTION = 0.20  # m
-    FEEDBACK_REACH = 0.02  # m: the estimate adapts only while the IK palm is this close to where it aims
     HEIGHT_MARGIN = 0.01  # the IK keeps the pelvis this far above the command's minimum
 
     def __init__(self, position_weight=1.0, orientation_weight=0.1, iterations_per_tick=3, dt=0.02):
@@ -599,8 +598,6 @@ class Retargeter:
             if real.shape != (4, 4) or not np.all(np.isfinite(real)):
                 continue
             ik_palm = self.robot.get_T_world_frame(PALM_FRAMES[side])[:3, 3]
-            if np.linalg.norm(ik_palm - self._palm_tasks[side].T_world_frame[:3, 3]) > self.FEEDBACK_REACH:
-                continue  # the IK cannot reach its aim (joint or range limits): a larger correction would not help
             offset = self._correction[i] + blend * ((ik_palm - real[:3, 3]) - self._correction[i])
             size = float(np.linalg.norm(offset))
             if size > self.MAX_PALM_CORRECTION:
