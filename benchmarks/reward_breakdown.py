@@ -1,11 +1,12 @@
 """Reward per second, term by term: a checkpoint's actor against holosoma's actions, one held command.
 
     python benchmarks/reward_breakdown.py training_runs/ulc_cpu_v2/checkpoint.pt --vx 0.5
+    python benchmarks/reward_breakdown.py training_runs/ulc_cpu_v2/checkpoint.pt --vx 0 --wz 1.0
 
 Half of the training env's envs run the checkpoint's deterministic actor, the
 other half the published holosoma locomotion policy (through the ULC action
 space, as the kickstart sees it), all under the same held command with no
-wrist load.  Printed: the forward velocity each half reaches and each reward
+wrist load.  Printed: the forward velocity and yaw rate each half reaches and each reward
 term's rate over the last 8 s.  If the teacher's walking out-earns the policy's
 standing, the policy sits in a local optimum, not in what the reward asks for.
 """
@@ -31,22 +32,24 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint", type=Path)
     parser.add_argument("--vx", type=float, default=0.5)
+    parser.add_argument("--wz", type=float, default=0.0, help="yaw rate command, rad/s")
     parser.add_argument("--envs", type=int, default=16, help="half run the actor, half holosoma")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as run_dir:
         shutil.copy(args.checkpoint, Path(run_dir) / "checkpoint.pt")
         trainer = Trainer(Path(run_dir), "cpu", num_envs=args.envs, nthread=2)
         trainer.load()
-        breakdown(trainer, args.vx)
+        breakdown(trainer, args.vx, args.wz)
 
 
-def breakdown(trainer: Trainer, vx: float) -> None:
+def breakdown(trainer: Trainer, vx: float, wz: float = 0.0) -> None:
     env, n = trainer.env, trainer.env.num_envs
     half = n // 2
     env.cfg.events.heavy_load_fraction = 0.0
     env.cfg.events.wrist_mass = (0.0, 0.0)
     goals = np.tile(C.DEFAULT, (n, 1))
-    goals[:, 0] = vx
+    goals[:, C.index("vx")] = vx
+    goals[:, C.index("wz")] = wz
 
     def hold(env_ids: np.ndarray) -> None:  # the env resamples goals on reset; this probe holds one
         env.commands.set_goal(goals[env_ids], env_ids)
@@ -57,7 +60,7 @@ def breakdown(trainer: Trainer, vx: float) -> None:
     teacher = HolosomaTargets(env)
     obs = env.get_observations()
     rates: dict[str, list[np.ndarray]] = {}
-    velocity, falls = [], np.zeros(n)
+    velocity, yaw_rate, falls = [], [], np.zeros(n)
     with torch.no_grad():
         for step in range(int(SECONDS / DT)):
             actions = trainer.actor(obs).clone()
@@ -69,13 +72,16 @@ def breakdown(trainer: Trainer, vx: float) -> None:
             if done.any():
                 hold(np.flatnonzero(done))
             if step * DT >= SETTLE_SECONDS:
-                velocity.append(env._measure()["v_heading"][:, 0].copy())
+                measured = env._measure()
+                velocity.append(measured["v_heading"][:, 0].copy())
+                yaw_rate.append(measured["gyro"][:, 2].copy())
                 for name, sums in env.episode_sums.items():
                     rate = (sums - before.get(name, 0.0)) / DT
                     rate[done] = np.nan  # a reset zeroes the sums
                     rates.setdefault(name, []).append(rate)
-    v = np.mean(velocity, axis=0)
-    print(f"vx {vx:+.2f} held: forward velocity actor {v[:half].mean():+.3f} m/s, holosoma {v[half:].mean():+.3f}; "
+    v, w = np.mean(velocity, axis=0), np.mean(yaw_rate, axis=0)
+    print(f"vx {vx:+.2f}, wz {wz:+.2f} held: forward velocity actor {v[:half].mean():+.3f} m/s, holosoma {v[half:].mean():+.3f}; "
+          f"yaw rate actor {w[:half].mean():+.3f} rad/s, holosoma {w[half:].mean():+.3f}; "
           f"falls {int(falls[:half].sum())} / {int(falls[half:].sum())}")
     print(f"{'term (reward/s)':30s} {'actor':>8s} {'holosoma':>9s} {'diff':>7s}")
     totals = np.zeros(2)

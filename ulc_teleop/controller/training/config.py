@@ -213,7 +213,11 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     ahead of the feet by design (holosoma walking 0.4 m/s in this env scores
     0.21 of its 0.5, a robot standing 0.48), so the term pushed against the
     first forward lean of every step while the policy stood under forward
-    commands.  A fifth of its goals only walk (``CommandsCfg.locomotion_fraction``, since
+    commands.  The yaw-rate reward's weight is 2.5, not 1.25 (since 120.6 M
+    steps, session 7): doubling the velocity weight alone had halved turning's
+    share of the reward, and the policy turned at 0.65 rad/s under a held 1.0
+    while holosoma's turning in the same env earned 0.47 reward/s more from
+    that term (0.91 in all; ``benchmarks/reward_breakdown.py --vx 0 --wz 1``).  A fifth of its goals only walk (``CommandsCfg.locomotion_fraction``, since
     105.6 M steps): as α2 and α3 widened, goals near the default height and
     torso became rare and the policy lost exactly the plain walking the
     operator asks for most.  Every other threshold and weight is the paper's.
@@ -224,6 +228,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.curriculum.every_updates = 20
         cfg.rewards.track_height = (1.0, 0.15)
         cfg.rewards.track_velocity = (2.0, cfg.rewards.track_velocity[1])
+        cfg.rewards.track_yaw_rate = (2.5, cfg.rewards.track_yaw_rate[1])
         cfg.rewards.com_while_walking = False
         cfg.commands.locomotion_fraction = 0.2
         cfg.curriculum.upper = 0.5
