@@ -22,18 +22,9 @@ import time
 
 import numpy as np
 
-from ulc_teleop.controller.frames import yaw_of
 from ulc_teleop.ui.console import SIDES, SimConsole
 
 OFFSETS = {"forward+up": (0.10, 0.0, 0.08), "down": (0.05, 0.0, -0.12), "outward": (0.0, 0.10, 0.0), "inward+up": (0.05, -0.08, 0.10)}
-
-
-def palm_in_robot_frame(sim: SimConsole, side: str) -> np.ndarray:
-    frame = sim.console.robot_frame
-    yaw = float(yaw_of(np.asarray(frame.wxyz)))
-    offset = sim.robot.data.site_xpos[sim.robot.model.site(f"{side}_palm").id] - np.asarray(frame.position)
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([c * offset[0] + s * offset[1], -s * offset[0] + c * offset[1], offset[2]])
 
 
 def move_target(operator, side: str, start: np.ndarray, goal: np.ndarray, seconds: float = 0.5, steps: int = 12) -> None:
@@ -72,7 +63,7 @@ def main() -> None:
                     move_target(operator, side, start, goal)
                     time.sleep(args.settle)
                     result = operator.retarget_result
-                    cells += [100 * np.linalg.norm(palm_in_robot_frame(sim, side) - goal[:3, 3]),
+                    cells += [100 * np.linalg.norm(sim.palm_in_robot_frame(side) - goal[:3, 3]),
                               100 * result.position_error[i], 100 * np.linalg.norm(result.correction[i])]
                     move_target(operator, side, goal, start)
                     time.sleep(1.0)

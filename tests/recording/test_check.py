@@ -32,7 +32,7 @@ def recorded(tmp_path_factory) -> Path:
         recorder.save_episode()
 
         recorder.start_episode("flawed")
-        slot = 0
+        slot, previous_camera_time = 0, None
         for i in range(8):
             slot += 4 if i == 4 else 1  # frames 3 -> 4 skip three slots
             t = slot / 30

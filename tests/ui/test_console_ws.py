@@ -53,15 +53,6 @@ def wait_until(condition, timeout: float, poll: float = 0.02):
     return condition()
 
 
-def palm_in_robot_frame(sim, side: str) -> np.ndarray:
-    """The simulated palm in the console's robot frame (where the gizmos live), from MuJoCo directly."""
-    frame = sim.console.robot_frame
-    yaw = float(yaw_of(np.asarray(frame.wxyz)))
-    offset = sim.robot.data.site_xpos[sim.robot.model.site(f"{side}_palm").id] - np.asarray(frame.position)
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([c * offset[0] + s * offset[1], -s * offset[0] + c * offset[1], offset[2]])
-
-
 def in_pelvis_frame(sim, body: str) -> np.ndarray:
     model, data = sim.robot.model, sim.robot.data
     pelvis, target = model.body("pelvis").id, model.body(body).id
@@ -328,7 +319,7 @@ def test_console_drives_the_ulc_policy_to_walk_squat_twist_and_reach(client_ulc)
         command_before = commands[-1].values[arm].copy()
         client.drag(name, wxyz, np.linspace(start, start + shift, 12))
         target = start + shift
-        gap = lambda: np.linalg.norm(palm_in_robot_frame(sim, side) - target)  # noqa: E731
+        gap = lambda: np.linalg.norm(sim.palm_in_robot_frame(side) - target)  # noqa: E731
         assert wait_until(lambda: gap() < 0.02, 5.0), (
             f"the simulated {side} palm ended {gap():.3f} m from its gizmo; IK correction {sim.console.operator.retarget_result.correction}")
         assert np.linalg.norm(commands[-1].values[arm] - command_before) > 0.2, f"the {side} arm command did not follow"

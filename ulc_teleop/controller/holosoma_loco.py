@@ -92,7 +92,6 @@ from __future__ import annotations
 
 import importlib.resources
 import json
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path

@@ -213,7 +213,7 @@ class OracleController(Controller):
     def compute(self, state, command: np.ndarray) -> np.ndarray:
         from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
 
-        data, pipeline = self.robot.data, self.pipeline
+        pipeline = self.pipeline
         if pipeline.engagements != self._engagements:
             self._engagements = pipeline.engagements
             self._stance = pipeline.frame

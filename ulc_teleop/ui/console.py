@@ -411,6 +411,12 @@ class SimConsole:
         finally:
             self.robot.disconnect()  # in this thread: it owns the camera renderers' GL context
 
+    def palm_in_robot_frame(self, side: str) -> np.ndarray:
+        """The simulated palm (MuJoCo ground truth) in the console's robot frame, where its gizmo is drawn."""
+        frame = self.console.robot_frame
+        offset = self.robot.data.site_xpos[self.robot.model.site(f"{side}_palm").id] - np.asarray(frame.position)
+        return world_to_heading(offset, np.asarray(frame.wxyz))
+
     def start(self) -> SimConsole:
         self.console.start()  # commands flow before the robot's watchdog starts counting
         self._node_thread.start()

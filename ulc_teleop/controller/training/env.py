@@ -8,14 +8,13 @@ actor runs unchanged in ``UlcController``.
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 import torch
 from tensordict import TensorDict
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.arm_integrator import ArmIntegrator
-from ulc_teleop.controller.frames import projected_gravity, quat_to_matrix, torso_yaw_roll_pitch, world_to_heading, wrap_angle
+from ulc_teleop.controller.frames import projected_gravity, torso_yaw_roll_pitch, world_to_heading, wrap_angle
 from ulc_teleop.controller.gait import GaitClock
 from ulc_teleop.controller.processing import CommandProcessor
 from ulc_teleop.controller.training import rewards as R

@@ -30,8 +30,8 @@ from ulc_teleop.controller.training import normalization
 from ulc_teleop.controller.training.config import ppo_cfg, task_cfg
 from ulc_teleop.controller.training.kickstart import HolosomaTargets
 from ulc_teleop.controller.training.env import UlcEnv
-from ulc_teleop.controller.ulc_policy import ACTION_SCALE, NUM_ACTIONS, POLICY_DIR, metadata_for_export
-from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
+from ulc_teleop.controller.ulc_policy import NUM_ACTIONS, POLICY_DIR, metadata_for_export
+from ulc_teleop.robots.g1.joints import ARM_JOINTS
 
 
 @dataclass
