@@ -44,3 +44,19 @@ def test_non_finite_is_rejected_and_last_valid_kept(bad):
 def test_wrong_shape_is_rejected_with_clear_error():
     with pytest.raises(C.InvalidCommand, match="21 values"):
         C.check_shape_and_finite(np.zeros(5))
+
+
+def test_range_bounds_narrow_the_command_space():
+    lower, upper = C.range_bounds({"height": (0.5, 0.9), "left_elbow_joint": (0.1, 0.4)})
+    i, e = C.index("height"), C.index("left_elbow_joint")
+    assert (lower[i], upper[i]) == (0.5, C.UPPER[i])  # clipped to the command space
+    assert (lower[e], upper[e]) == (0.1, 0.4)
+    others = np.ones(C.DIM, dtype=bool)
+    others[[i, e]] = False
+    np.testing.assert_array_equal(lower[others], C.LOWER[others])
+    np.testing.assert_array_equal(upper[others], C.UPPER[others])
+    np.testing.assert_array_equal(C.range_bounds(None)[0], C.LOWER)
+    with pytest.raises(ValueError, match="does not overlap"):
+        C.range_bounds({"height": (1.5, 2.0)})
+    with pytest.raises(ValueError):
+        C.range_bounds({"no_such_field": (0.0, 1.0)})

@@ -71,6 +71,37 @@ def test_command_pipeline_is_the_live_operator_path():
     assert np.all(np.abs(jumped - command) <= step + 1e-9)
 
 
+def test_command_pipeline_palm_feedback_takes_the_twist_out():
+    """With feedback, a robot that realises the IK's posture plus the twist leaves no correction; one that does not twist does."""
+    from scipy.spatial.transform import Rotation
+
+    from ulc_teleop.controller import commands as C
+    from ulc_teleop.retarget import Retargeter
+    from ulc_teleop.robots.g1.joints import G1_JOINTS
+    from ulc_teleop.tasks.scripted import CommandPipeline, Intent, Observation
+
+    def observe(q, pelvis: np.ndarray) -> Observation:
+        quat = np.roll(Rotation.from_matrix(pelvis[:3, :3]).as_quat(), 1)
+        return Observation(t=0.0, q=q, torso=np.zeros(3), base_pos=np.zeros(3), base_yaw=0.0, objects={}, pelvis_quat=quat)
+
+    def run(twists: bool) -> np.ndarray:
+        pipeline = CommandPipeline(Retargeter())
+        pipeline.enable_palm_feedback({"torso_yaw": (-0.5, 0.5)})
+        ik = pipeline.retargeter
+        obs = observe(np.array(G1_JOINTS.default), np.eye(4))
+        left, right = pipeline.engage(obs)
+        for _ in range(60):
+            command = pipeline.command(Intent(np.zeros(3), left, right, 0.4, "twist"), obs)
+            q = ik.joint_positions()  # the robot: the IK's joints, with or without the commanded twist of the waist
+            if twists:
+                q[G1_JOINTS.index["waist_yaw_joint"]] = command[C.index("torso_yaw")]
+            obs = observe(q, ik.pelvis_pose())
+        return pipeline.last_result.correction
+
+    assert np.abs(run(twists=True)).max() < 0.01
+    assert np.linalg.norm(run(twists=False), axis=1).min() > 0.05  # the twist it left out: the IK makes up for it
+
+
 def _labels(root):
     from ulc_teleop.recording.recorder import read_sidecar
     from ulc_teleop.tasks.runner import read_task_sidecar

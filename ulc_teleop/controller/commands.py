@@ -92,6 +92,17 @@ def default_command() -> np.ndarray:
     return DEFAULT.copy()
 
 
+def range_bounds(command_range: dict[str, tuple[float, float]] | None) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) 21-vectors: the command space narrowed to a controller's ``command_range`` (field -> (lo, hi))."""
+    lower, upper = LOWER.copy(), UPPER.copy()
+    for name, (lo, hi) in (command_range or {}).items():
+        i = index(name)
+        lower[i], upper[i] = max(float(lo), LOWER[i]), min(float(hi), UPPER[i])
+        if lower[i] > upper[i]:
+            raise ValueError(f"command range {name} = ({lo}, {hi}) does not overlap the command space")
+    return lower, upper
+
+
 class InvalidCommand(ValueError):
     """A command vector that cannot be used at all (wrong size, NaN, inf)."""
 

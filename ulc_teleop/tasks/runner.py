@@ -269,7 +269,10 @@ def make_task_controller(name: str, pipeline: CommandPipeline):
         return OracleController(pipeline)
     from ulc_teleop.sim_runner import make_controller
 
-    return make_controller(name)
+    control = make_controller(name, trained_ranges=True)
+    if "height" in control.capabilities:  # a whole-body controller (ULC): hands closed through the robot, as in the console
+        pipeline.enable_palm_feedback(control.command_range)
+    return control
 
 
 # ------------------------------------------------------------------------------------------ sidecar
@@ -371,7 +374,8 @@ def run_episode(session: SimSession, pipeline: CommandPipeline, task: Task, init
     robot = session.robot
     start_obs = Observation(t=0.0, q=np.asarray(low.q),
                             torso=torso_yaw_roll_pitch(low.pelvis_imu.quaternion, low.torso_imu.quaternion),
-                            base_pos=robot.sim.base_position(), base_yaw=float(init.robot[2]), objects=_objects(robot))
+                            base_pos=robot.sim.base_position(), base_yaw=float(init.robot[2]), objects=_objects(robot),
+                            pelvis_quat=np.asarray(low.pelvis_imu.quaternion))
     pipeline.reset()
     ctx = ScriptContext(pipeline, init, start_obs)
     script = task.script(ctx)
@@ -385,7 +389,7 @@ def run_episode(session: SimSession, pipeline: CommandPipeline, task: Task, init
         except StopIteration:
             break
         phases.setdefault(intent.phase, round(obs.t, 3))
-        step = session.step(pipeline.command(intent))
+        step = session.step(pipeline.command(intent, obs))
         state = step.state
         obs = observation_from_state(state, float(state.time), _objects(robot), step.mode)
         ctx.obs = obs

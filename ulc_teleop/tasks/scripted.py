@@ -243,6 +243,7 @@ class Observation:
     base_yaw: float
     objects: dict[str, ObjectPose]
     mode: str = "run"
+    pelvis_quat: np.ndarray | None = None  # measured (IMU, w x y z): lets the IK compare the real palms with its own
 
     @property
     def base_frame(self) -> Frame2D:
@@ -253,7 +254,8 @@ def observation_from_state(state, t: float, objects: dict[str, ObjectPose], mode
     """From a bus RobotState (sim ground truth base pose) or a LowState-like object with base fields."""
     base_quat = np.asarray(state.base_quat if getattr(state, "base_quat", None) is not None else state.pelvis_quat)
     return Observation(t=t, q=np.asarray(state.q), torso=torso_yaw_roll_pitch(np.asarray(state.pelvis_quat), np.asarray(state.torso_quat)),
-                       base_pos=np.asarray(state.base_pos), base_yaw=float(yaw_of(base_quat)), objects=objects, mode=mode)
+                       base_pos=np.asarray(state.base_pos), base_yaw=float(yaw_of(base_quat)), objects=objects, mode=mode,
+                       pelvis_quat=np.asarray(state.pelvis_quat))
 
 
 @dataclass
@@ -282,13 +284,21 @@ class CommandPipeline:
 
     Velocity goes straight into the command's velocity fields; the twist is
     applied as described in the module docstring.  ``last_result`` keeps the
-    IK's reachability (palm position errors) for logging.
+    IK's reachability (palm position errors) for logging.  With
+    :meth:`enable_palm_feedback` the measured palms go back into the IK, as the
+    console does for a controller that realises the whole-body posture.
     """
 
     def __init__(self, retargeter, dt: float = DT):
         self.retargeter = retargeter
         self.limiter = RateLimiter(dt=dt)
+        self.palm_feedback = False
         self.reset()
+
+    def enable_palm_feedback(self, command_range: dict[str, tuple[float, float]] | None) -> None:
+        """Feed the measured palms back into the IK, kept inside the controller's ``command_range``."""
+        self.retargeter.limit_to(*C.range_bounds(command_range))
+        self.palm_feedback = True
 
     def reset(self) -> None:
         self.limiter.reset(C.default_command())
@@ -306,18 +316,31 @@ class CommandPipeline:
         self.frame = obs.base_frame
         return palms
 
-    def command(self, intent: Intent) -> np.ndarray:
+    def command(self, intent: Intent, obs: Observation | None = None) -> np.ndarray:
+        """The next ULC command for ``intent``; ``obs`` (this tick's observation) feeds the palm feedback."""
         target = C.default_command()
         target[C.VELOCITY] = intent.velocity
         if self.engaged:
             # The twist turns the torso about the waist, which sits on the pelvis: pivot at the IK's pelvis.
             pivot = np.array(self.retargeter.robot.get_T_world_frame("pelvis"))[:2, 3] if intent.twist else (0.0, 0.0)
-            result = self.retargeter.solve(twisted(intent.left, intent.twist, pivot), twisted(intent.right, intent.twist, pivot))
+            result = self.retargeter.solve(twisted(intent.left, intent.twist, pivot), twisted(intent.right, intent.twist, pivot),
+                                           measured=self._measured_palms(obs, intent.twist, pivot))
             target = result.apply_to(target)
             target[C.index("torso_yaw")] += intent.twist
             self.last_result = result
             self.twist = float(intent.twist)
         return np.clip(self.limiter.step(np.clip(target, C.LOWER, C.UPPER)), C.LOWER, C.UPPER)
+
+
+    def _measured_palms(self, obs: Observation | None, twist: float, pivot) -> tuple[np.ndarray, np.ndarray] | None:
+        """The real palms as the IK sees them (the twist taken out, like its targets'), or None without feedback."""
+        if not self.palm_feedback or obs is None or obs.pelvis_quat is None:
+            return None
+        try:
+            palms = self.retargeter.measured_palms(obs.q, obs.pelvis_quat)
+        except ValueError:  # a non-finite sample: the correction is held
+            return None
+        return tuple(twisted(palm, twist, pivot) for palm in palms)
 
 
 class ScriptContext:

@@ -178,10 +178,7 @@ class Operator:
         self.palm_feedback = palm_feedback
         self.walk = Walk(scheme)
         # Every target is kept inside the controller's operational range (where it tracks without falling).
-        self.lower, self.upper = np.array(C.LOWER), np.array(C.UPPER)
-        for name, (lo, hi) in (command_range or {}).items():
-            i = C.index(name)
-            self.lower[i], self.upper[i] = max(lo, C.LOWER[i]), min(hi, C.UPPER[i])
+        self.lower, self.upper = C.range_bounds(command_range)
         self.manual = Posture(float(C.DEFAULT[C.HEIGHT]), (0.0, 0.0, 0.0))
         self.limiter = RateLimiter(dt=1.0 / CONTROL_HZ)
         self.latency = Latency()
