@@ -400,7 +400,8 @@ class Retargeter:
             self._torso_bounds.append(_Bound(f"torso_{name}_bound", task, 0.0, 0.0, self.BOUND_WEIGHT))
         self._set_bounds(commands.LOWER, commands.UPPER)
 
-        self._targets: dict[str, np.ndarray] = {}
+        self._targets: dict[str, np.ndarray] = {}  # rate-limited operator targets
+        self._aimed: dict[str, np.ndarray] = {}  # what the palm tasks track: the targets plus the feedback correction
         self._correction = np.zeros((2, 3))
         self._feet_anchor = np.eye(4)
         self.qp_failures = 0  # QP steps placo could not solve (state held); should stay 0
@@ -413,8 +414,8 @@ class Retargeter:
         fields the IK's one-sided bounds.  The IK then only asks for postures
         the controller realises, which the palm feedback relies on: a palm
         offset that comes from a clipped command cannot be corrected, and
-        chasing it would move the other arm.  Takes effect from the next
-        :meth:`engage`.
+        chasing it would move the other arm.  Call it before :meth:`engage`,
+        which clips the starting arm joints into the narrowed limits.
         """
         lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
         if lower.shape != (commands.DIM,) or upper.shape != (commands.DIM,) or np.any(lower > upper):
@@ -503,8 +504,9 @@ class Retargeter:
 
         palms = self.palm_poses()
         self._targets = {side: pose.copy() for side, pose in zip(SIDES, palms)}
+        self._aimed = {side: pose.copy() for side, pose in self._targets.items()}
         for side in SIDES:
-            self._palm_tasks[side].T_world_frame = self._targets[side]
+            self._palm_tasks[side].T_world_frame = self._aimed[side]
         return palms
 
     def _set_support_polygon(self, soles: dict[str, np.ndarray]) -> None:
@@ -580,9 +582,9 @@ class Retargeter:
         max_rotation = self.MAX_PALM_ANGULAR_SPEED * self.dt
         for i, side in enumerate(SIDES):
             self._targets[side] = step_pose(self._targets[side], goals[side], max_translation, max_rotation)
-            aimed = self._targets[side].copy()
-            aimed[:3, 3] += self._correction[i]
-            self._palm_tasks[side].T_world_frame = aimed
+            self._aimed[side] = self._targets[side].copy()
+            self._aimed[side][:3, 3] += self._correction[i]
+            self._palm_tasks[side].T_world_frame = self._aimed[side]
         for _ in range(self.iterations_per_tick):
             self._iterate()
         self.robot.update_kinematics()
@@ -638,10 +640,10 @@ class Retargeter:
         robot = self.robot
         robot.update_kinematics()
         error = 0.0
-        for i, side in enumerate(SIDES):
+        for side in SIDES:
             palm = robot.get_T_world_frame(PALM_FRAMES[side])
-            target = self._targets[side]
-            error += self.position_weight * float(np.sum((palm[:3, 3] - target[:3, 3] - self._correction[i]) ** 2))
+            target = self._aimed[side]
+            error += self.position_weight * float(np.sum((palm[:3, 3] - target[:3, 3]) ** 2))
             error += self.orientation_weight * _rotation_angle(palm[:3, :3].T @ target[:3, :3]) ** 2
         self._damping.configure("damping", "soft", self.DAMPING_WEIGHT + self.DAMPING_PER_ERROR * error)
 
