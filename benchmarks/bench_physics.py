@@ -11,7 +11,7 @@ import argparse
 import os
 import time
 
-import ulc_teleop  # noqa: F401,I001  (must precede mujoco: it selects the offscreen GL backend)
+import ulc_teleop  # noqa: F401  (must precede mujoco: it selects the offscreen GL backend)
 import mujoco
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 from ulc_teleop.robots.mujoco_backend import MujocoG1

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 METRICS = ("E_v", "E_w", "E_h", "E_y", "E_p", "E_r", "E_a")
 PAPER_WHOLE = {
@@ -22,7 +23,7 @@ def _cell(value, std=None) -> str:
 
 
 def main(paths: list[str]) -> None:
-    results = [json.load(open(p)) for p in paths]
+    results = [json.loads(Path(p).read_text()) for p in paths]
     print("| controller | scenario | " + " | ".join(METRICS) + " | fall rate |")
     print("|---|---|" + "---|" * (len(METRICS) + 1))
     for name, row in PAPER_WHOLE.items():

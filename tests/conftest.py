@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import ulc_teleop  # noqa: F401,I001  (first: it picks MuJoCo's offscreen GL backend before mujoco is imported)
+import ulc_teleop  # noqa: F401  (first: it picks MuJoCo's offscreen GL backend before mujoco is imported)
 import json
 from pathlib import Path
 

@@ -62,9 +62,9 @@ def _cmd_eval(args) -> int:
 
 
 def _cmd_model_policy(args) -> int:
-    from ulc_teleop.controller.training.trainer import Trainer
-
     import torch
+
+    from ulc_teleop.controller.training.trainer import Trainer
 
     run_dir = Path(args.run_dir)
     profile = torch.load(run_dir / "checkpoint.pt", weights_only=False, map_location="cpu")["profile"]

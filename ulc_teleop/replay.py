@@ -280,7 +280,7 @@ def format_report(report: DriftReport) -> str:
         f"from the {report.start}",
         f"joint q drift: RMS {report.joint_q_rms:.4f} rad (worst frame {report.joint_q_rms_worst_frame:.4f} rad; {groups})",
         f"root height drift: RMS {report.root_height_rms:.4f} m, max {report.root_height_max:.4f} m",
-        ("base position drift: final {:.4f} m, max {:.4f} m".format(report.base_xy_final, report.base_xy_max)
+        (f"base position drift: final {report.base_xy_final:.4f} m, max {report.base_xy_max:.4f} m"
          if report.base_xy_max is not None else "base position drift: not recorded"),
     ]
     if report.replay_tripped or report.recorded_tripped:

@@ -10,8 +10,20 @@ import pytest
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.ulc_policy import (
-    ACTION_SCALE, FRAME_DIM, HISTORY, OBS_DIM, OBSERVATION, IncompatiblePolicy, UlcController, check_metadata,
-    ARM_EXCURSION_LIMIT, ARM_SIDES, joint_targets, limit_arm_excursion, metadata_for_export, observation_frame,
+    ACTION_SCALE,
+    ARM_EXCURSION_LIMIT,
+    ARM_SIDES,
+    FRAME_DIM,
+    HISTORY,
+    OBS_DIM,
+    OBSERVATION,
+    IncompatiblePolicy,
+    UlcController,
+    check_metadata,
+    joint_targets,
+    limit_arm_excursion,
+    metadata_for_export,
+    observation_frame,
     residual_joints_of,
 )
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, LEG_JOINTS, WAIST_JOINTS

@@ -6,6 +6,7 @@ share the CPU.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import queue
@@ -389,10 +390,8 @@ def _wait_line(lines: queue.Queue, seen: list[str], needle: str, timeout: float)
     while time.monotonic() < deadline:
         if any(needle in line for line in seen):
             return
-        try:
+        with contextlib.suppress(queue.Empty):
             seen.append(lines.get(timeout=0.2))
-        except queue.Empty:
-            pass
     pytest.fail(f"{needle!r} not seen in the recorder's output:\n{''.join(seen[-30:])}")
 
 
@@ -425,7 +424,7 @@ def test_kill_9_mid_episode_keeps_every_saved_episode(tmp_path):
             for episode in range(3):
                 started = logged("episode started")
                 count = started()
-                send_control(bus, "start", lambda: started() > count, task=f"task {episode}")
+                send_control(bus, "start", lambda: started() > count, task=f"task {episode}")  # noqa: B023 -- waited on here
                 time.sleep(1.5)  # ~45 frames (fewer on a starved CPU, never none)
                 if episode < 2:
                     send_control(bus, "stop", logged(f"episode {episode} saved"))

@@ -10,7 +10,7 @@ pytest.importorskip("placo")
 
 from ulc_teleop.controller import commands  # noqa: E402
 from ulc_teleop.controller.frames import torso_yaw_roll_pitch  # noqa: E402
-from ulc_teleop.retarget import ROBOT_FRAME_DOC, RetargetResult, Retargeter, step_pose, torso_angles  # noqa: E402
+from ulc_teleop.retarget import ROBOT_FRAME_DOC, Retargeter, RetargetResult, step_pose, torso_angles  # noqa: E402
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS  # noqa: E402
 from ulc_teleop.robots.g1.urdf import build_urdf  # noqa: E402
 

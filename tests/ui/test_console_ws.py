@@ -314,13 +314,14 @@ def test_console_drives_the_ulc_policy_to_walk_squat_twist_and_reach(client_ulc)
     shift = np.array([0.10, 0.0, 0.08])
     for side, arm in (("left", LEFT_ARM), ("right", RIGHT_ARM)):
         name = f"/robot_frame/{side}_palm"
-        start = np.array(client.find(lambda m: m["type"] == "SetPositionMessage" and m["name"] == name)["position"])
-        wxyz = client.find(lambda m: m["type"] == "SetOrientationMessage" and m["name"] == name)["wxyz"]
+        # The lambdas below run before the loop moves on (B023 does not apply).
+        start = np.array(client.find(lambda m: m["type"] == "SetPositionMessage" and m["name"] == name)["position"])  # noqa: B023
+        wxyz = client.find(lambda m: m["type"] == "SetOrientationMessage" and m["name"] == name)["wxyz"]  # noqa: B023
         command_before = commands[-1].values[arm].copy()
         client.drag(name, wxyz, np.linspace(start, start + shift, 12))
         target = start + shift
-        gap = lambda: np.linalg.norm(sim.palm_in_robot_frame(side) - target)  # noqa: E731
-        assert wait_until(lambda: gap() < 0.02, 5.0), (
+        gap = lambda: np.linalg.norm(sim.palm_in_robot_frame(side) - target)  # noqa: E731, B023
+        assert wait_until(lambda: gap() < 0.02, 5.0), (  # noqa: B023
             f"the simulated {side} palm ended {gap():.3f} m from its gizmo; IK correction {sim.console.operator.retarget_result.correction}")
         assert np.linalg.norm(commands[-1].values[arm] - command_before) > 0.2, f"the {side} arm command did not follow"
     assert sim.node.loop.safety.mode is Mode.RUN

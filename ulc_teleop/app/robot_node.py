@@ -39,7 +39,7 @@ class NodeConfig:
 class CameraWorker:
     """Renders and publishes stereo frames from pose snapshots, off the control thread."""
 
-    def __init__(self, node: "RobotNode"):
+    def __init__(self, node: RobotNode):
         import mujoco
 
         from ulc_teleop.robots.mujoco_backend import SimExtras

@@ -20,8 +20,8 @@ trip is reported through ``on_event`` (the bus publishes it).
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 

@@ -204,7 +204,7 @@ class UlcController(Controller):
         self.arm_integrator = ArmIntegrator(1, float(self.metadata.get("arm_integral_gain", 0.0)))
 
     @classmethod
-    def load_default(cls) -> "UlcController":
+    def load_default(cls) -> UlcController:
         return cls(newest_policy())
 
     def reset(self, state: LowState) -> None:

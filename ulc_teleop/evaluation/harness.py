@@ -40,8 +40,8 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Callable
 
 import numpy as np
 
@@ -52,13 +52,13 @@ from ulc_teleop.controller.loop import ControlLoop
 from ulc_teleop.controller.processing import CommandProcessor
 from ulc_teleop.controller.safety import SafetyLayer
 from ulc_teleop.evaluation.metrics import (
+    Measurement,
     TrackingAccumulator,
     capability_mask,
     fallen,
     measure,
     step_errors,
     summarize_seeds,
-    Measurement,
 )
 from ulc_teleop.robots.g1.joints import ARM_JOINTS
 from ulc_teleop.robots.mujoco_backend import MujocoG1
@@ -160,10 +160,8 @@ class CommandSampler:
             d = C.DEFAULT
             for i in self.edge_fields:
                 below, above = d[i] - self.low[i], self.high[i] - d[i]
-                if below > 0 and above > 0:
-                    up = self.rng.random(n) < 0.5  # either extreme, equally likely
-                else:
-                    up = np.full(n, above > 0)
+                # either extreme, equally likely, where the default lies inside the range
+                up = self.rng.random(n) < 0.5 if below > 0 and above > 0 else np.full(n, above > 0)
                 extreme = np.where(up, self.high[i], self.low[i])
                 fraction = self.rng.uniform(*EDGE_FRACTION, size=n)
                 goals[:, i] = d[i] + fraction * (extreme - d[i])

@@ -6,10 +6,10 @@ dataset back and reports on it (``ulc-teleop dataset check``).
 """
 
 from ulc_teleop.recording.recorder import (
+    BusRecorder,
     DiskFullError,
     Recorder,
     RecordingError,
-    BusRecorder,
     default_root,
     read_sidecar,
     recover,

@@ -858,7 +858,7 @@ class BusRecorder:
         try:
             while not self._stop.is_set():
                 with self._wake:
-                    self._wake.wait_for(lambda: self._controls or self._state_seq != seen or self._stop.is_set(), 0.2)
+                    self._wake.wait_for(lambda: self._controls or self._state_seq != seen or self._stop.is_set(), 0.2)  # noqa: B023 -- waited on here
                     controls = list(self._controls)
                     self._controls.clear()
                     state, seq = self._state, self._state_seq

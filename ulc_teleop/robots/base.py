@@ -51,12 +51,12 @@ class LowCmd:
     tau: np.ndarray = field(default_factory=lambda: np.zeros(NUM_MOTORS))
 
     @classmethod
-    def hold(cls, q) -> "LowCmd":
+    def hold(cls, q) -> LowCmd:
         """Stiff PD hold at ``q`` with the default gains."""
         return cls(q=np.array(q, dtype=np.float64))
 
     @classmethod
-    def damping(cls, kd_scale: float = 1.0) -> "LowCmd":
+    def damping(cls, kd_scale: float = 1.0) -> LowCmd:
         """Zero stiffness, joint damping only: the safe state to fall back to."""
         return cls(q=np.zeros(NUM_MOTORS), kp=np.zeros(NUM_MOTORS), kd=G1_JOINTS.kd * kd_scale)
 

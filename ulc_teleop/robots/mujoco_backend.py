@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from ulc_teleop.robots.base import ImuState, LowCmd, LowState, NUM_MOTORS, RobotBackend
+from ulc_teleop.robots.base import NUM_MOTORS, ImuState, LowCmd, LowState, RobotBackend
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 from ulc_teleop.robots.g1.mjcf import HEAD_CAMERAS, build_model
 from ulc_teleop.robots.scenes import object_qpos_addresses
@@ -47,7 +47,7 @@ class ModelIndex:
     actuator: np.ndarray
 
     @classmethod
-    def of(cls, model: mujoco.MjModel) -> "ModelIndex":
+    def of(cls, model: mujoco.MjModel) -> ModelIndex:
         joints = [model.joint(name) for name in G1_JOINTS.names]
         return cls(
             qpos=np.array([j.qposadr[0] for j in joints]),

@@ -32,17 +32,26 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.base import CONTROL_DT, Controller
 from ulc_teleop.tasks.scripted import (
-    CommandPipeline, Frame2D, Observation, SceneInit, ScriptContext, Task, apply_scene, get_task, object_pose,
-    observation_from_state, rot_z,
+    CommandPipeline,
+    Frame2D,
+    Observation,
+    SceneInit,
+    ScriptContext,
+    Task,
+    apply_scene,
+    get_task,
+    object_pose,
+    observation_from_state,
+    rot_z,
 )
 
 TASK_SIDECAR = "meta/ulc_teleop_tasks.json"

@@ -69,8 +69,8 @@ where the script wants them.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Iterator
 
 import numpy as np
 from scipy.spatial.transform import Rotation

@@ -26,7 +26,6 @@ import weakref
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Generic, TypeVar
 
 import zenoh
 
@@ -36,8 +35,6 @@ log = logging.getLogger(__name__)
 
 LOCAL_LISTEN = "tcp/127.0.0.1:0"
 LOG_INTERVAL_S = 5.0
-
-M = TypeVar("M", bound=Message)
 
 
 @dataclass(frozen=True)
@@ -125,7 +122,7 @@ class Subscription:
         self.undeclare()
 
 
-class Latest(Generic[M]):
+class Latest[M: Message]:
     """Keeps the newest message of a topic and when it arrived.
 
     ``received_at`` is ``time.monotonic()`` on arrival, so :meth:`age` is what

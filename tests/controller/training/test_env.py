@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+
 import numpy as np
 import pytest
 import torch
@@ -407,7 +408,7 @@ def test_holosoma_targets_step_with_the_env_and_feed_the_kickstart(tmp_path):
     assert torch.all(obs["teacher"][:, arms].abs() < 5.0)  # arms residual on the commanded joints
     trainer.start_ppo()
     trainer.ppo(2, critic_warmup=0)  # the group travels with the rollout
-    assert "teacher" in alg.storage.observations.keys()
+    assert "teacher" in alg.storage.observations
     obs = env.get_observations()
     for parameter in alg.actor.parameters():
         parameter.requires_grad_(True)

@@ -119,7 +119,7 @@ class KickstartPPO(PPO):
 
     def _imitate(self, obs: TensorDict, weight: float) -> float:
         with torch.no_grad():
-            teacher = obs["teacher"] if "teacher" in obs.keys() else self.teacher(obs)  # holosoma's, or the distilled actor's
+            teacher = obs["teacher"] if "teacher" in obs else self.teacher(obs)  # holosoma's, or the distilled actor's
             target = (teacher + squat_shift(obs["policy"][:, HEIGHT_INDEX]))[:, IMITATED_JOINTS]
             sample_weight = self.sample_weights(obs["policy"])
         optimizer = self._imitation_optimizer

@@ -102,7 +102,7 @@ def augment(env=None, obs=None, actions=None):
     if obs is not None:
         mirrored = obs.clone()
         mirrored["policy"] = mirror(obs["policy"], POLICY_SOURCE, POLICY_SIGN)
-        if "privileged" in obs.keys():
+        if "privileged" in obs:
             mirrored["privileged"] = mirror(obs["privileged"], PRIVILEGED_SOURCE, PRIVILEGED_SIGN)
         out_obs = torch.cat([obs, mirrored], dim=0)
     if actions is not None:

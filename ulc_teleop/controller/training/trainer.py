@@ -28,8 +28,8 @@ import torch
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training import normalization
 from ulc_teleop.controller.training.config import ppo_cfg, task_cfg
-from ulc_teleop.controller.training.kickstart import HolosomaTargets
 from ulc_teleop.controller.training.env import UlcEnv
+from ulc_teleop.controller.training.kickstart import HolosomaTargets
 from ulc_teleop.controller.ulc_policy import NUM_ACTIONS, POLICY_DIR, metadata_for_export
 from ulc_teleop.robots.g1.joints import ARM_JOINTS
 

@@ -43,7 +43,7 @@ class Shape:
     visual: bool = True
     collision: str | None = None  # None, "foot" or "body"
 
-    def mirrored(self) -> "Shape":
+    def mirrored(self) -> Shape:
         w, x, y, z = self.quat
         return replace(
             self,
