@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from ulc_teleop.controller.training.config import SYMMETRY_MODES, SymmetryCfg
+
 NOT_BUILT_EXIT = 2
 
 
@@ -82,7 +84,8 @@ def _cmd_train(args) -> int:
 
     torch.set_num_threads(args.torch_threads)
     trainer = train(Path(args.run_dir), args.minutes, args.profile, args.resume, args.num_envs, args.distill_iterations,
-                    symmetry=args.symmetry, kickstart_at=args.kickstart_at, kickstart_teacher=args.kickstart_teacher,
+                    symmetry=None if args.symmetry is None else SymmetryCfg(args.symmetry, args.mirror_loss_coeff),
+                    kickstart_at=args.kickstart_at, kickstart_teacher=args.kickstart_teacher,
                     kickstart_settings={field: value for field, value in (("weight", args.kickstart_weight),
                                         ("min_speed", args.kickstart_min_speed), ("height_sigma", args.kickstart_height_sigma))
                                         if value is not None},
@@ -196,7 +199,11 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--num-envs", type=int, default=None)
     train.add_argument("--distill-iterations", type=int, default=200)
     train.add_argument("--torch-threads", type=int, default=2)
-    train.add_argument("--symmetry", action="store_true", help="mirror-symmetry augmentation of PPO mini-batches")
+    train.add_argument("--symmetry", default=None, choices=SYMMETRY_MODES,
+                       help="left-right mirror symmetry in PPO: mirrored mini-batch copies (augment) or a mirror loss on "
+                            "the actor; default: off, or on resume what the checkpoint was trained with")
+    train.add_argument("--mirror-loss-coeff", type=float, default=SymmetryCfg.mirror_loss_coeff,
+                       help="weight of the mirror loss (--symmetry mirror-loss)")
     train.add_argument("--export", action="store_true", help="export the policy into the package when done")
     train.add_argument("--kickstart-at", type=int, default=None, metavar="N",
                        help="on resume, move the imitation weight's anneal to PPO update N (0: full weight again; "

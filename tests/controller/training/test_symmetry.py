@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from tensordict import TensorDict
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training import symmetry as S
-from ulc_teleop.controller.training.config import TaskCfg
+from ulc_teleop.controller.training.config import SymmetryCfg, TaskCfg
 from ulc_teleop.controller.training.env import UlcEnv
 from ulc_teleop.controller.ulc_policy import FRAME_DIM, OBS_DIM
 from ulc_teleop.robots.g1.joints import G1_JOINTS
@@ -79,8 +80,47 @@ def test_mirrored_state_gives_the_mirrored_observation():
 def test_ppo_update_with_mirrored_minibatches_runs(tmp_path):
     from ulc_teleop.controller.training.trainer import Trainer
 
-    trainer = Trainer(tmp_path, num_envs=4, nthread=1, symmetry=True)
+    trainer = Trainer(tmp_path, num_envs=4, nthread=1, symmetry=SymmetryCfg("augment"))
     trainer.distill(1, total=2, steps_per_iteration=4)
     trainer.start_ppo()
     trainer.ppo(1, critic_warmup=0)
     assert trainer.runner.alg.symmetry is not None and trainer.state.ppo_iterations == 1
+
+
+def _mirror_gap(actor, obs: TensorDict) -> float:
+    """Mean squared difference between the actions in mirrored states and the mirrored actions."""
+    n = obs.batch_size[0]
+    with torch.no_grad():
+        mirrored_obs, _ = S.augment(obs=obs)
+        actions = actor(mirrored_obs)
+        _, mirrored_actions = S.augment(actions=actions[:n])
+    return float(torch.mean((actions[n:] - mirrored_actions[n:]) ** 2))
+
+
+def test_mirror_loss_makes_the_actor_more_symmetric_and_a_resume_keeps_it(tmp_path):
+    from ulc_teleop.controller.training.trainer import Trainer, saved_symmetry, train
+
+    def gap_after_updates(symmetry: SymmetryCfg, run_dir) -> tuple[Trainer, float, float]:
+        trainer = Trainer(run_dir, num_envs=8, nthread=1, symmetry=symmetry)  # same seed: the same envs and actor
+        trainer.start_ppo()
+        trainer.runner.alg.schedule = "fixed"  # the KL schedule would drop this lopsided actor's rate to its floor
+        with torch.no_grad():  # a lopsided actor: each joint's target offset by its own amount, whatever the side
+            trainer.actor.mlp[-1].bias.copy_(torch.linspace(-0.5, 0.5, 29))
+        obs = trainer.env.get_observations().clone()
+        before = _mirror_gap(trainer.actor, obs)
+        trainer.ppo(3, critic_warmup=0)
+        return trainer, before, _mirror_gap(trainer.actor, obs)
+
+    _, before_plain, plain = gap_after_updates(SymmetryCfg(), tmp_path / "plain")
+    symmetry = SymmetryCfg("mirror-loss", mirror_loss_coeff=10.0)
+    trainer, before, mirrored = gap_after_updates(symmetry, tmp_path / "mirror")
+    assert before == pytest.approx(before_plain) and before > 0.05
+    assert mirrored < 0.5 * plain
+    assert isinstance(trainer.runner.alg.symmetry, S.SampledMirrorLoss) and trainer.runner.alg.symmetry.sample_fraction == 0.25
+    trainer.save()
+    assert saved_symmetry(trainer.checkpoint_path) == symmetry
+    resumed = train(tmp_path / "mirror", minutes=0.0, resume=True, num_envs=8)  # no symmetry given: the checkpoint's
+    assert resumed.symmetry == symmetry and resumed.runner.alg.symmetry.use_mirror_loss
+    assert saved_symmetry(tmp_path / "missing.pt") == SymmetryCfg()
+    with pytest.raises(ValueError, match="symmetry mode"):
+        SymmetryCfg("both")

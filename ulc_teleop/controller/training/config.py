@@ -135,15 +135,36 @@ class TaskCfg:
     curriculum: CurriculumCfg = field(default_factory=CurriculumCfg)
 
 
-def ppo_cfg(profile: str, symmetry: bool = False) -> dict:
-    """rsl-rl runner config: the paper's hyperparameters, or what 2 CPU cores afford.
+SYMMETRY_MODES = ("off", "augment", "mirror-loss")
 
-    ``symmetry`` adds mirrored copies of every sample to each PPO mini-batch
-    (``symmetry.augment``).  On 2 cores it is off by default: the update
-    already takes about half of an iteration (256 envs, medians: collection
-    0.86 s, update 0.95 s) and mirroring made it 4 s, while more real envs
-    cost collection time only.
+
+@dataclass(frozen=True)
+class SymmetryCfg:
+    """Left-right mirror symmetry in PPO (rsl-rl's ``Symmetry`` extension, mirrors from ``symmetry.py``).
+
+    ``augment`` adds mirrored copies of every sample to each PPO mini-batch.
+    On 2 cores the update already takes about half of an iteration (256
+    envs, medians: collection 0.86 s, update 0.95 s) and mirroring made it
+    4 s, while more real envs cost collection time only.  ``mirror-loss``
+    instead adds ``mirror_loss_coeff`` times the mean squared difference
+    between the actor's actions in the mirrored states and the mirror of its
+    actions (Mittal et al., ICRA 2024), on a sampled share of each mini-batch.
     """
+
+    mode: str = "off"  # one of SYMMETRY_MODES
+    mirror_loss_coeff: float = 0.1
+    mirror_loss_fraction: float = 0.25  # of each mini-batch (``symmetry.SampledMirrorLoss``)
+
+    def __post_init__(self):
+        if self.mode not in SYMMETRY_MODES:
+            raise ValueError(f"symmetry mode must be one of {SYMMETRY_MODES}, not {self.mode!r}")
+
+
+NO_SYMMETRY = SymmetryCfg()
+
+
+def ppo_cfg(profile: str, symmetry: SymmetryCfg = NO_SYMMETRY) -> dict:
+    """rsl-rl runner config: the paper's hyperparameters, or what 2 CPU cores afford (symmetry: see ``SymmetryCfg``)."""
     paper = profile == "paper"
     hidden = [1024, 512, 512, 256] if paper else [256, 256, 128]
     policy = {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu", "obs_normalization": True}
@@ -152,9 +173,12 @@ def ppo_cfg(profile: str, symmetry: bool = False) -> dict:
         "num_learning_epochs": 5, "num_mini_batches": 4, "clip_param": 0.2, "gamma": 0.99, "lam": 0.95, "entropy_coef": 0.006, "learning_rate": 1e-3, "schedule": "adaptive",
         "desired_kl": 0.01, "max_grad_norm": 1.0, "value_loss_coef": 1.0,
     }
-    if symmetry:
+    if symmetry.mode != "off":
         algorithm["symmetry_cfg"] = {"data_augmentation_func": "ulc_teleop.controller.training.symmetry:augment",
-                                     "use_data_augmentation": True, "use_mirror_loss": False}
+                                     "use_data_augmentation": symmetry.mode == "augment",
+                                     "use_mirror_loss": symmetry.mode == "mirror-loss",
+                                     "mirror_loss_coeff": symmetry.mirror_loss_coeff,
+                                     "mirror_loss_fraction": symmetry.mirror_loss_fraction}
     return {
         "num_steps_per_env": 24,
         "logger": {"class_name": "ulc_teleop.controller.training.trainer:shared_summary_writer"},

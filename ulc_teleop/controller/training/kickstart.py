@@ -36,6 +36,7 @@ from tensordict import TensorDict
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training.config import KickstartCfg
 from ulc_teleop.controller.training.posture import posture
+from ulc_teleop.controller.training.symmetry import SampledMirrorLoss
 from ulc_teleop.controller.ulc_policy import ACTION_SCALE, FRAME_DIM, HISTORY, OBSERVATION, joint_targets
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
 
@@ -95,6 +96,14 @@ class KickstartPPO(PPO):
     kickstart = KickstartCfg()
     kickstart_iterations = 0  # PPO updates (with a trainable actor) since the teacher was set
     _imitation_optimizer: torch.optim.Optimizer | None = None
+
+    def __init__(self, *args, symmetry_cfg: dict | None = None, **kwargs):
+        """rsl-rl's PPO; a mirror loss is the sampled one (``symmetry.SampledMirrorLoss``, its share in ``mirror_loss_fraction``)."""
+        symmetry_cfg = dict(symmetry_cfg) if symmetry_cfg else None
+        fraction = symmetry_cfg.pop("mirror_loss_fraction", 1.0) if symmetry_cfg else 1.0
+        super().__init__(*args, symmetry_cfg=symmetry_cfg, **kwargs)
+        if symmetry_cfg and symmetry_cfg.get("use_mirror_loss"):
+            self.symmetry = SampledMirrorLoss(**symmetry_cfg, sample_fraction=fraction)
 
     def set_teacher(self, actor: torch.nn.Module) -> None:
         self.teacher = copy.deepcopy(actor).eval()

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from rsl_rl.extensions import Symmetry
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training.env import PRIVILEGED
@@ -108,3 +109,30 @@ def augment(env=None, obs=None, actions=None):
     if actions is not None:
         out_actions = torch.cat([actions, mirror(actions, ACTION_SOURCE, ACTION_SIGN)], dim=0)
     return out_obs, out_actions
+
+
+class SampledMirrorLoss(Symmetry):
+    """rsl-rl's mirror loss, on a random ``sample_fraction`` of each mini-batch.
+
+    rsl-rl runs the actor with gradients on the whole mini-batch and its
+    mirror image; on 2 cores that tripled the update (1.1 → 3.3 s per
+    iteration at 256 envs).  Here the mirrored states get one pass with
+    gradients and the targets (the mirrored actions in the original states)
+    one without, on a quarter of the samples by default: the loss is a
+    regulariser, and a few hundred samples per mini-batch estimate it.
+    """
+
+    def __init__(self, *args, sample_fraction: float = 0.25, **kwargs):
+        super().__init__(*args, **kwargs)
+        if not 0.0 < sample_fraction <= 1.0:
+            raise ValueError(f"mirror loss sample fraction must be in (0, 1], not {sample_fraction}")
+        self.sample_fraction = sample_fraction
+
+    def compute_loss(self, actor, batch, original_batch_size: int) -> torch.Tensor:
+        count = max(1, int(round(self.sample_fraction * original_batch_size)))
+        sample = batch.observations[torch.randperm(original_batch_size)[:count]]
+        with torch.no_grad():
+            target = mirror(actor(sample), ACTION_SOURCE, ACTION_SIGN)
+        mirrored, _ = augment(obs=sample)
+        loss = torch.nn.functional.mse_loss(actor(mirrored[count:]), target)
+        return loss if self.use_mirror_loss else loss.detach()

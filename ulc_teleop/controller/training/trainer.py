@@ -19,7 +19,7 @@ import shutil
 import signal
 import subprocess
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +27,7 @@ import torch
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training import normalization
-from ulc_teleop.controller.training.config import ppo_cfg, task_cfg
+from ulc_teleop.controller.training.config import NO_SYMMETRY, SymmetryCfg, ppo_cfg, task_cfg
 from ulc_teleop.controller.training.env import UlcEnv
 from ulc_teleop.controller.training.kickstart import HolosomaTargets
 from ulc_teleop.controller.ulc_policy import NUM_ACTIONS, POLICY_DIR, metadata_for_export
@@ -45,7 +45,7 @@ class RunState:
 
 class Trainer:
     def __init__(self, run_dir: Path, profile: str = "cpu", num_envs: int | None = None, seed: int = 0, nthread: int = 2,
-                 symmetry: bool = False, kickstart_teacher: str = "distilled"):
+                 symmetry: SymmetryCfg = NO_SYMMETRY, kickstart_teacher: str = "distilled"):
         from rsl_rl.runners import OnPolicyRunner
 
         torch.manual_seed(seed)
@@ -53,6 +53,7 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.profile = profile
         self.env = UlcEnv(task_cfg(profile, num_envs), seed=seed, nthread=nthread)
+        self.symmetry = symmetry
         self.cfg = ppo_cfg(profile, symmetry)
         if kickstart_teacher == "holosoma":  # before the runner: the rollout storage takes its groups from the first observation
             self.env.extra_observations["teacher"] = HolosomaTargets(self.env)
@@ -87,6 +88,7 @@ class Trainer:
             "torch_rng": torch.get_rng_state(),
             "profile": self.profile,
             "num_envs": self.env.num_envs,
+            "symmetry": asdict(self.symmetry),  # a resume keeps it unless told otherwise
         }
         writer = _WRITERS.get(str(self.run_dir / "tb"))
         if writer is not None:
@@ -267,8 +269,15 @@ def _git_commit() -> str:
         return "unknown"
 
 
+def saved_symmetry(checkpoint: Path) -> SymmetryCfg:
+    """The symmetry a checkpoint was trained with (off for a missing one, or one saved before it was kept)."""
+    if not checkpoint.exists():
+        return NO_SYMMETRY
+    return SymmetryCfg(**(torch.load(checkpoint, weights_only=False).get("symmetry") or {}))
+
+
 def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = False, num_envs: int | None = None,
-          distill_iterations: int = 200, checkpoint_minutes: float = 3.0, chunk: int = 5, symmetry: bool = False,
+          distill_iterations: int = 200, checkpoint_minutes: float = 3.0, chunk: int = 5, symmetry: SymmetryCfg | None = None,
           kickstart_at: int | None = None, kickstart_teacher: str = "distilled", kickstart_settings: dict | None = None,
           exploration_std: tuple[float, float] | None = None, note: str | None = None) -> Trainer:
     # SIGINT/SIGTERM finish the chunk in progress, then save and stop: a checkpoint
@@ -285,6 +294,8 @@ def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = Fa
 
     signal.signal(signal.SIGINT, request_stop)
     signal.signal(signal.SIGTERM, request_stop)
+    if symmetry is None:  # the run's own: what its checkpoint was trained with, or off
+        symmetry = saved_symmetry(Path(run_dir) / "checkpoint.pt") if resume else NO_SYMMETRY
     trainer = Trainer(run_dir, profile, num_envs, symmetry=symmetry, kickstart_teacher=kickstart_teacher)
     if resume and trainer.checkpoint_path.exists():
         trainer.load()
