@@ -24,7 +24,7 @@ from ulc_teleop.sim_runner import make_controller
 PROBES: dict[str, dict[str, float]] = {
     "stand": {},
     "vx +0.5": {"vx": 0.5}, "vx +0.3": {"vx": 0.3}, "vx -0.4": {"vx": -0.4},
-    "vy +0.4": {"vy": 0.4}, "wz +1.0": {"wz": 1.0},
+    "vy +0.4": {"vy": 0.4}, "vy -0.4": {"vy": -0.4}, "wz +1.0": {"wz": 1.0}, "wz -1.0": {"wz": -1.0},
     "height 0.70": {"height": 0.70}, "height 0.62": {"height": 0.62},
     "height 0.55": {"height": 0.55}, "height 0.45": {"height": 0.45},
     "torso yaw +0.3": {"torso_yaw": 0.3}, "torso pitch +0.3": {"torso_pitch": 0.3},
