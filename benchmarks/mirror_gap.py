@@ -36,9 +36,7 @@ def mirror_gap(trainer: Trainer) -> tuple[np.ndarray, np.ndarray]:
         for step in range(SETTLE_STEPS + MEASURED_STEPS):
             action = trainer.actor(obs)
             if step >= SETTLE_STEPS:
-                n = obs.batch_size[0]
-                mirrored_obs, mirrored_actions = S.augment(obs=obs, actions=action)
-                gaps.append(((trainer.actor(mirrored_obs[n:]) - mirrored_actions[n:]) ** 2).mean(0).numpy())
+                gaps.append(S.mirror_gap(trainer.actor, obs).numpy())
                 actions.append((action**2).mean(0).numpy())
             obs, *_ = env.step(action)
     return np.sqrt(np.mean(gaps, axis=0)), np.sqrt(np.mean(actions, axis=0))

@@ -88,13 +88,7 @@ def test_ppo_update_with_mirrored_minibatches_runs(tmp_path):
 
 
 def _mirror_gap(actor, obs: TensorDict) -> float:
-    """Mean squared difference between the actions in mirrored states and the mirrored actions."""
-    n = obs.batch_size[0]
-    with torch.no_grad():
-        mirrored_obs, _ = S.augment(obs=obs)
-        actions = actor(mirrored_obs)
-        _, mirrored_actions = S.augment(actions=actions[:n])
-    return float(torch.mean((actions[n:] - mirrored_actions[n:]) ** 2))
+    return float(torch.mean(S.mirror_gap(actor, obs)))
 
 
 def test_mirror_loss_makes_the_actor_more_symmetric_and_a_resume_keeps_it(tmp_path):

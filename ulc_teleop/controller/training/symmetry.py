@@ -111,6 +111,17 @@ def augment(env=None, obs=None, actions=None):
     return out_obs, out_actions
 
 
+def mirror_gap(actor, obs) -> torch.Tensor:
+    """Per joint, the mean squared difference between the actor's actions in the mirrored states and
+    the mirror of its actions (0 for a mirror-symmetric actor); what the mirror loss drives down."""
+    n = obs.batch_size[0]
+    with torch.no_grad():
+        mirrored_obs, _ = augment(obs=obs)
+        actions = actor(mirrored_obs)
+        _, mirrored_actions = augment(actions=actions[:n])
+    return torch.mean((actions[n:] - mirrored_actions[n:]) ** 2, dim=0)
+
+
 class SampledMirrorLoss(Symmetry):
     """rsl-rl's mirror loss, on a random ``sample_fraction`` of each mini-batch.
 
