@@ -177,6 +177,23 @@ def test_the_cpu_profile_charges_the_com_term_only_for_commands_to_stand():
     assert TaskCfg().rewards.com_while_walking  # the paper's task charges it always
 
 
+def test_the_cpu_profile_rewards_walking_at_the_commanded_speed_more_sharply():
+    env = UlcEnv(task_cfg("cpu", 3), seed=0, nthread=1)
+    m = env._measure()
+    m["v_heading"] = np.zeros((3, 3))
+    m["v_heading"][:, 0] = [0.0, 0.2, 0.4]  # standing, walking at 40 % and at 80 % of the command
+    command = np.tile(C.DEFAULT, (3, 1))
+    command[:, 0] = 0.5
+    env._rewards(m, command)
+    weight, sigma = env.cfg.rewards.track_velocity_fine
+    fine = env.episode_sums["track_velocity_fine"] / 0.02 / weight
+    coarse = env.episode_sums["track_velocity"] / 0.02 / env.cfg.rewards.track_velocity[0]
+    env.close()
+    np.testing.assert_allclose(fine, np.exp(-np.array([0.5, 0.3, 0.1]) ** 2 / sigma**2), rtol=1e-9)
+    assert fine[2] - fine[1] > 2 * (coarse[2] - coarse[1])  # the step from 40 % to 80 % pays over twice as much
+    assert TaskCfg().rewards.track_velocity_fine[0] == 0.0  # the paper's task has the one kernel
+
+
 def test_a_share_of_resets_loads_both_wrists_with_the_heaviest_payload():
     cfg = TaskCfg(num_envs=2)
     cfg.events.heavy_load_fraction = 0.3

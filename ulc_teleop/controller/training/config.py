@@ -50,6 +50,10 @@ class RewardsCfg:
     """weight, and σ for the exp kernels (reward = w·exp(−err²/σ²))."""
 
     track_velocity: tuple[float, float] = (1.0, 0.5)
+    # A second, sharper velocity kernel (our choice; weight 0, off, in the paper's task).  With
+    # σ = 0.5 a robot standing still under the evaluation's commands keeps 0.63 of the term, so
+    # walking at 40 % of a command and at 80 % of it differ by little (``task_cfg``).
+    track_velocity_fine: tuple[float, float] = (0.0, 0.25)
     track_yaw_rate: tuple[float, float] = (1.25, 0.5)
     track_height: tuple[float, float] = (1.0, 0.4)
     track_arms: tuple[float, float] = (1.0, 0.35)
@@ -241,7 +245,14 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     steps, session 7): doubling the velocity weight alone had halved turning's
     share of the reward, and the policy turned at 0.65 rad/s under a held 1.0
     while holosoma's turning in the same env earned 0.47 reward/s more from
-    that term (0.91 in all; ``benchmarks/reward_breakdown.py --vx 0 --wz 1``).  A fifth of its goals only walk (``CommandsCfg.locomotion_fraction``, since
+    that term (0.91 in all; ``benchmarks/reward_breakdown.py --vx 0 --wz 1``).
+    A second velocity kernel with σ = 0.25 m/s and weight 1.0 rewards walking
+    at the commanded speed rather than near it (since 158 M steps, session 9):
+    held at vx = 0.5 the policy walked +0.20 m/s and its velocity term earned
+    1.31 reward/s against holosoma's 1.67 at +0.40 m/s in the same env; the
+    whole-space evaluation's E_v (0.35) was what standing still scores (0.34),
+    and the sharper kernel scores those two walks 0.23 and 0.86.  The gates
+    still read the σ = 0.5 kernel, so they mean what they meant.  A fifth of its goals only walk (``CommandsCfg.locomotion_fraction``, since
     105.6 M steps): as α2 and α3 widened, goals near the default height and
     torso became rare and the policy lost exactly the plain walking the
     operator asks for most.  Every other threshold and weight is the paper's.
@@ -253,6 +264,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.rewards.track_height = (1.0, 0.15)
         cfg.rewards.track_velocity = (2.0, cfg.rewards.track_velocity[1])
         cfg.rewards.track_yaw_rate = (2.5, cfg.rewards.track_yaw_rate[1])
+        cfg.rewards.track_velocity_fine = (1.0, cfg.rewards.track_velocity_fine[1])
         cfg.rewards.com_while_walking = False
         cfg.commands.locomotion_fraction = 0.2
         cfg.curriculum.upper = 0.5

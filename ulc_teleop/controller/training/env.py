@@ -339,6 +339,7 @@ class UlcEnv:
         torso_err = wrap_angle(m["torso"] - cmd[:, C.TORSO])
         kernels = {
             "velocity": R.track_velocity(m["v_heading"][:, :2], cmd[:, 0:2], w.track_velocity[1]),
+            "velocity_fine": R.track_velocity(m["v_heading"][:, :2], cmd[:, 0:2], w.track_velocity_fine[1]),
             "yaw_rate": R.track_scalar(m["gyro"][:, 2], cmd[:, 2], w.track_yaw_rate[1]),
             "height": R.track_scalar(m["height"], cmd[:, C.HEIGHT], w.track_height[1]),
             "upper": R.track_joints(m["q"][:, ARM_JOINTS], cmd[:, C.ARMS], w.track_arms[1]),
@@ -366,6 +367,7 @@ class UlcEnv:
         feet_gravity = projected_gravity(m["feet_quat"])[..., :2]
         terms = {
             "track_velocity": w.track_velocity[0] * kernels["velocity"],
+            "track_velocity_fine": w.track_velocity_fine[0] * kernels["velocity_fine"],
             "track_yaw_rate": w.track_yaw_rate[0] * kernels["yaw_rate"],
             "track_height": w.track_height[0] * kernels["height"],
             "track_arms": w.track_arms[0] * kernels["upper"],
