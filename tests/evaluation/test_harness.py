@@ -24,7 +24,7 @@ from ulc_teleop.evaluation.metrics import METRICS, Measurement
 from ulc_teleop.evaluation.report import to_markdown, write_plot
 from ulc_teleop.sim_runner import make_controller
 
-SCENARIO_KEYS = set(METRICS) | {"fall_rate", "time_to_fall", "envs", "steps", "seeds", "std"}
+SCENARIO_KEYS = set(METRICS) | {"fall_rate", "time_to_fall", "envs", "steps", "seeds", "std", "still"}
 
 
 class FakeController(Controller):
@@ -97,6 +97,15 @@ def test_errors_are_against_the_intended_command():
     assert whole["fall_rate"] == 0.0 and whole["time_to_fall"] is None and whole["episodes"] == 2
 
 
+def test_the_result_carries_what_a_robot_standing_still_would_score():
+    result = run_seed(PerfectEnv(2), SCENARIOS["whole"], steps=150, episode_steps=150, seed=0)
+    still = result["still"]
+    # The fake controller's velocity range is vx [-0.2, 0.3], vy the full space: a still robot's error is the speed asked.
+    assert 0.05 < still["E_v"] < 0.5 and still["E_w"] > 0.05 and still["E_a"] > 0.01
+    assert still["E_h"] is None  # the fake controller offers no height
+    assert result["E_v"] == pytest.approx(0.0, abs=1e-12)
+
+
 def test_falls_end_episodes_and_late_restarts_are_not_counted():
     result = run_seed(PerfectEnv(3, fall_after=40), SCENARIOS["whole"], steps=100, episode_steps=50, seed=1)
     # Each env: episode 1 falls at 0.8 s (step 40); episode 2 starts at step 40 and fits
@@ -151,6 +160,8 @@ def test_tiny_baseline_run_schema_and_values(tiny_result):
 def test_report_markdown_and_png(tiny_result, tmp_path):
     text = to_markdown(tiny_result)
     assert "| whole |" in text and "E_v (m/s)" in text and " / " in text
+    still_table = text.split("standing still")[1]
+    assert f"| whole | {tiny_result['scenarios']['whole']['still']['E_v']:.3f} |" in still_table
     path = write_plot(tiny_result, tmp_path / "plot.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

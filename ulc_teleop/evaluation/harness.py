@@ -52,11 +52,13 @@ from ulc_teleop.controller.loop import ControlLoop
 from ulc_teleop.controller.processing import CommandProcessor
 from ulc_teleop.controller.safety import SafetyLayer
 from ulc_teleop.evaluation.metrics import (
+    METRICS,
     Measurement,
     TrackingAccumulator,
     capability_mask,
     fallen,
     measure,
+    standing_still,
     step_errors,
     summarize_seeds,
 )
@@ -236,6 +238,7 @@ def run_seed(env: VectorEnv, scenario: Scenario, steps: int, episode_steps: int,
     processor = CommandProcessor(n, C.DIM, interval=INTERPOLATION_SECONDS, dt=CONTROL_DT, delay_p=DELAY_P,
                                  rng=np.random.default_rng(delay_seed), delay_enabled=scenario.delay)
     acc = TrackingAccumulator(tuple(controller.capabilities))
+    still = TrackingAccumulator(tuple(controller.capabilities))  # the same commands, a robot that never moves
     resample_every = int(round(RESAMPLE_SECONDS / CONTROL_DT))
     episode_steps = max(1, min(int(episode_steps), int(steps)))
     episode_step = np.zeros(n, dtype=np.int64)
@@ -252,6 +255,7 @@ def run_seed(env: VectorEnv, scenario: Scenario, steps: int, episode_steps: int,
         measurement = env.step(effective)
         fell = fallen(measurement)
         acc.add(step_errors(measurement, intended), ~fell)
+        still.add(step_errors(standing_still(n), intended), ~fell)
         episode_step += 1
         timeout = (episode_step >= episode_steps) & ~fell
         for i in np.flatnonzero(fell & counted):
@@ -264,13 +268,15 @@ def run_seed(env: VectorEnv, scenario: Scenario, steps: int, episode_steps: int,
             processor.reset(C.DEFAULT, done)
             episode_step[done] = 0
             counted[done] = t + 1 + episode_steps <= steps
-    return acc.result()
+    return {**acc.result(), "still": {m: v for m, v in still.result().items() if m in METRICS}}
 
 
 def _aggregate(per_seed: list[dict], profile: Profile) -> dict:
     mean, std = summarize_seeds(per_seed)
+    still, _ = summarize_seeds([r["still"] for r in per_seed])
     return {
         **mean,
+        "still": {m: still[m] for m in METRICS},
         "envs": profile.envs,
         "steps": profile.steps,
         "seeds": len(per_seed),

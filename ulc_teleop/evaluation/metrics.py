@@ -117,6 +117,18 @@ def measure(base_position, base_quaternion, base_linear_velocity, pelvis_gyro, t
     )
 
 
+def standing_still(n: int) -> Measurement:
+    """N robots that never leave the default pose.
+
+    Their errors are the floor a controller must beat to be tracking a command
+    at all: over the whole command space a robot that stands still scores
+    E_v ≈ 0.34 m/s, so an E_v near that means the velocity commands were ignored.
+    """
+    d = C.DEFAULT
+    return Measurement(velocity_xy=np.zeros((n, 2)), yaw_rate=np.zeros(n), height=np.full(n, d[C.HEIGHT]),
+                       torso=np.tile(d[C.TORSO], (n, 1)), arms=np.tile(d[C.ARMS], (n, 1)), tilt=np.zeros(n))
+
+
 def fallen(measurement: Measurement) -> np.ndarray:
     """Bool (N,): pelvis below :data:`FALL_HEIGHT` or tilted beyond :data:`FALL_TILT`."""
     return (measurement.height < FALL_HEIGHT) | (measurement.tilt > FALL_TILT)

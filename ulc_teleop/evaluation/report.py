@@ -55,6 +55,13 @@ def to_markdown(result: dict) -> str:
         cells = [name] + [_cell(row.get(m), std.get(m)) for m in METRICS]
         cells += [_cell(row.get("fall_rate"), std.get("fall_rate"), 2), _cell(row.get("time_to_fall"), std.get("time_to_fall"), 2)]
         lines.append("| " + " | ".join(cells) + " |")
+    still_rows = {name: row["still"] for name, row in scenarios.items() if row.get("still")}
+    if still_rows:
+        lines += ["", "A robot standing still at the default pose, under the same commands, would score "
+                  "(an error near this means the command was ignored):", "",
+                  "| Scenario | " + " | ".join(METRICS) + " |", "|" + "|".join(["---"] * (len(METRICS) + 1)) + "|"]
+        for name, still in still_rows.items():
+            lines.append(f"| {name} | " + " | ".join(_cell(still.get(m)) for m in METRICS) + " |")
     reachable = result.get("reachable") or {}
     if reachable:
         lines += ["", "## Reachable range", "",
