@@ -13,7 +13,7 @@ from ulc_teleop.controller.training.config import CurriculumCfg, TaskCfg, task_c
 from ulc_teleop.controller.training.env import Curriculum, UlcEnv, sample_goals
 from ulc_teleop.controller.training.posture import pelvis_pitch
 from ulc_teleop.controller.ulc_policy import OBS_DIM
-from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
+from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 
 
 def test_goals_stay_in_alpha_scaled_ranges():
@@ -192,6 +192,20 @@ def test_the_cpu_profile_rewards_walking_at_the_commanded_speed_more_sharply():
     np.testing.assert_allclose(fine, np.exp(-np.array([0.5, 0.3, 0.1]) ** 2 / sigma**2), rtol=1e-9)
     assert fine[2] - fine[1] > 2 * (coarse[2] - coarse[1])  # the step from 40 % to 80 % pays over twice as much
     assert TaskCfg().rewards.track_velocity_fine[0] == 0.0  # the paper's task has the one kernel
+
+
+def test_the_cpu_profile_charges_the_residual_arm_actions_and_nothing_else():
+    env = UlcEnv(task_cfg("cpu", 2), seed=0, nthread=1)
+    m = env._measure()
+    env.action[:] = 0.0
+    env.action[0, ARM_JOINTS] = 2.0  # a steady arm residual, which the arm integrator would cancel
+    env.action[1, WAIST_JOINTS] = 2.0  # legs and waist are not charged
+    env.previous_action[:] = env.action
+    env._rewards(m, np.tile(C.DEFAULT, (2, 1)))
+    charged = env.episode_sums["arm_action"] / 0.02 / env.cfg.rewards.arm_action
+    env.close()
+    np.testing.assert_allclose(charged, [4.0 * len(ARM_JOINTS), 0.0])
+    assert TaskCfg().rewards.arm_action == 0.0
 
 
 def test_a_share_of_resets_loads_both_wrists_with_the_heaviest_payload():

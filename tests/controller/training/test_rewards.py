@@ -29,6 +29,7 @@ def test_penalties():
     assert R.power(np.array([[2.0, -3.0]]), np.array([[1.0, 2.0]]))[0] == 8.0
     assert R.joint_acc(np.array([[1.0]]), np.array([[0.0]]), 0.02)[0] == pytest.approx(2500.0)
     assert R.action_rate(np.array([[1.0, 2.0]]), np.array([[0.0, 0.0]]))[0] == 5.0
+    assert R.action_magnitude(np.array([[1.0, -2.0], [0.0, 0.5]])).tolist() == [5.0, 0.25]
     assert R.soft_limit_excess(np.array([[-1.5, 1.2]]), np.array([-1.0, -1.0]), np.array([1.0, 1.0]))[0] == pytest.approx(0.7)
     assert R.torque_limit_excess(np.array([[50.0, -10.0]]), np.array([40.0, 40.0]))[0] == pytest.approx(50 - 0.999 * 40)
     assert R.joint_deviation(np.array([[0.1, -0.2]]), np.zeros(2))[0] == pytest.approx(0.3)

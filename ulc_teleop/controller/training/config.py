@@ -67,6 +67,10 @@ class RewardsCfg:
     power: float = -0.001
     joint_acc: float = -2.5e-7
     action_rate: float = -0.1
+    # −w·‖a_arms‖² on the residual arm actions (our choice; 0, off, in the paper's task, which has
+    # no arm integrator).  The integrator cancels any steady residual, so the reward has no
+    # gradient against one and it drifts until the integrator saturates (``task_cfg``).
+    arm_action: float = 0.0
     base_orientation: float = -5.0
     joint_limits: float = -2.0
     waist_torque_limits: float = -2.0
@@ -252,7 +256,15 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     1.31 reward/s against holosoma's 1.67 at +0.40 m/s in the same env; the
     whole-space evaluation's E_v (0.35) was what standing still scores (0.34),
     and the sharper kernel scores those two walks 0.23 and 0.86.  The gates
-    still read the σ = 0.5 kernel, so they mean what they meant.  A fifth of its goals only walk (``CommandsCfg.locomotion_fraction``, since
+    still read the σ = 0.5 kernel, so they mean what they meant.
+    The residual arm actions cost 0.01·‖a_arms‖² (since 164 M steps, session
+    9).  The arm integrator (``arm_integrator``) cancels a steady residual, so
+    nothing held the residual's bias down: at 162.9 M steps the actor's mean
+    arm actions reached −2.2 (−0.55 rad) on the right wrist roll and yaw,
+    ‖0.25·a_arms‖ averaged 1.41 rad over the 14 joints, and the integrators
+    sat at their ±0.5 rad limit 68–69 % of the time on those two joints (up
+    to 26 % on six others), where they can no longer correct anything: the arm
+    kernel stood at 0.41–0.46 against T3's 0.5 gate.  A fifth of its goals only walk (``CommandsCfg.locomotion_fraction``, since
     105.6 M steps): as α2 and α3 widened, goals near the default height and
     torso became rare and the policy lost exactly the plain walking the
     operator asks for most.  Every other threshold and weight is the paper's.
@@ -265,6 +277,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.rewards.track_velocity = (2.0, cfg.rewards.track_velocity[1])
         cfg.rewards.track_yaw_rate = (2.5, cfg.rewards.track_yaw_rate[1])
         cfg.rewards.track_velocity_fine = (1.0, cfg.rewards.track_velocity_fine[1])
+        cfg.rewards.arm_action = -0.01
         cfg.rewards.com_while_walking = False
         cfg.commands.locomotion_fraction = 0.2
         cfg.curriculum.upper = 0.5

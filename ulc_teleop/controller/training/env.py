@@ -379,6 +379,7 @@ class UlcEnv:
             "power": w.power * R.power(m["torque"], m["dq"]),
             "joint_acc": w.joint_acc * R.joint_acc(m["dq"], self.previous_joint_vel, DT),
             "action_rate": w.action_rate * R.action_rate(self.action, self.previous_action),
+            "arm_action": w.arm_action * R.action_magnitude(self.action[:, ARM_JOINTS]),
             "base_orientation": w.base_orientation * R.base_orientation(
                 pelvis_rpy_roll, pelvis_pitch,
                 (np.abs(cmd[:, C.TORSO.start + 1]) < 0.05).astype(float), (np.abs(cmd[:, C.TORSO.start + 2]) < 0.05).astype(float)),

@@ -47,6 +47,10 @@ def action_rate(action: np.ndarray, previous_action: np.ndarray) -> np.ndarray:
     return np.sum((action - previous_action) ** 2, axis=-1)
 
 
+def action_magnitude(action: np.ndarray) -> np.ndarray:
+    return np.sum(action**2, axis=-1)
+
+
 def base_orientation(roll: np.ndarray, pitch: np.ndarray, roll_mask: np.ndarray, pitch_mask: np.ndarray) -> np.ndarray:
     """Pelvis roll/pitch, each masked off when the torso command asks for that rotation."""
     return roll**2 * roll_mask + pitch**2 * pitch_mask
