@@ -1,0 +1,74 @@
+"""The residual arm actions of a checkpoint, joint by joint, and how often the arm integrator saturates.
+
+    python benchmarks/arm_residual.py training_runs/ulc_cpu_v2/checkpoint.pt [--no-load]
+
+The checkpoint's deterministic actor runs in the training env under the
+training's own command sampling and wrist loads (``--no-load``: none) for 10 s
+on 64 envs; the last 8 s are measured.  Printed: the arm kernel, the RMS arm
+error against the intended command, and per joint the mean and spread of the
+arm action, the residual it adds (×0.25 rad) and the share of steps on which
+the integrator's offset sits at its limit, where it can correct nothing.  A
+residual with a large steady mean is the integrator's to cancel: the reward
+has no gradient against it until the integrator runs out of range.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.arm_integrator import ARM_INTEGRAL_LIMIT
+from ulc_teleop.controller.training.env import DT
+from ulc_teleop.controller.training.trainer import Trainer
+from ulc_teleop.controller.ulc_policy import ACTION_SCALE
+from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
+
+SECONDS, SETTLE_SECONDS, ENVS = 10.0, 2.0, 64
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint", type=Path)
+    parser.add_argument("--no-load", action="store_true", help="no wrist loads")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as run_dir:
+        shutil.copy(args.checkpoint, Path(run_dir) / "checkpoint.pt")
+        trainer = Trainer(Path(run_dir), "cpu", num_envs=ENVS, nthread=2)
+        trainer.load()
+        env = trainer.env
+        if args.no_load:
+            env.cfg.events.heavy_load_fraction = 0.0
+            env.cfg.events.wrist_mass = (0.0, 0.0)
+        env._reset_envs(np.arange(env.num_envs))
+        obs = env.get_observations()
+        kernel, error, actions, saturated = [], [], [], []
+        with torch.no_grad():
+            for step in range(int(SECONDS / DT)):
+                obs, _, _, _ = env.step(trainer.actor(obs))
+                if step * DT < SETTLE_SECONDS:
+                    continue
+                arms = env._joint_pos()[:, ARM_JOINTS]
+                intended = C.commanded_joint_angles(env.commands.intended, ARM_JOINTS)
+                kernel.append(env.last_kernels["upper"])
+                error.append(np.sqrt(np.mean((arms - intended) ** 2, axis=-1)))
+                actions.append(env.action[:, ARM_JOINTS].copy())
+                saturated.append(np.abs(env.arm_integrator.offset) >= ARM_INTEGRAL_LIMIT - 1e-6)
+    actions = np.asarray(actions)
+    mean, spread = actions.mean(axis=(0, 1)), actions.std(axis=(0, 1))
+    share = np.asarray(saturated).mean(axis=(0, 1))
+    print(f"{args.checkpoint} at alpha3 {env.curriculum.alpha3:.2f}{', no wrist loads' if args.no_load else ''}: "
+          f"arm kernel {np.mean(kernel):.3f}, RMS arm error {np.mean(error):.3f} rad, "
+          f"|residual| {np.linalg.norm(ACTION_SCALE * actions, axis=-1).mean():.2f} rad over the 14 joints")
+    print(f"{'joint':28s} {'action':>7s} {'spread':>7s} {'residual':>9s} {'saturated':>10s}")
+    for joint, m, s, sat in zip(ARM_JOINTS, mean, spread, share, strict=True):
+        print(f"{G1_JOINTS.names[joint]:28s} {m:+7.2f} {s:7.2f} {ACTION_SCALE * m:+9.2f} {sat:10.2f}")
+
+
+if __name__ == "__main__":
+    main()
