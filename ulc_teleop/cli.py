@@ -89,7 +89,7 @@ def _cmd_train(args) -> int:
                     kickstart_settings={field: value for field, value in (("weight", args.kickstart_weight),
                                         ("min_speed", args.kickstart_min_speed), ("height_sigma", args.kickstart_height_sigma))
                                         if value is not None},
-                    exploration_std=args.exploration_std, note=args.note)
+                    exploration_std=args.exploration_std, recentre_arms=args.recentre_arm_actions, note=args.note)
     if args.export:
         print(f"exported {trainer.export()}")
     return 0
@@ -219,6 +219,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="on resume, imitate samples commanded S m off the default height less (exp(-dh^2/S^2))")
     train.add_argument("--exploration-std", type=float, nargs=2, default=None, metavar=("LEGS", "ARMS"),
                        help="on resume, set the action noise (std in action units) of legs and waist, and of the arms")
+    train.add_argument("--recentre-arm-actions", action="store_true",
+                       help="on resume, move the residual arm actions' steady bias out of the actor, keeping what it computes "
+                            "(training/recentre.py; the shift is logged)")
     train.add_argument("--note", default=None, help="why this invocation changes the run: logged as an `intervention` line")
     train.set_defaults(func=_cmd_train)
 

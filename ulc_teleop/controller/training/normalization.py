@@ -30,26 +30,39 @@ from ulc_teleop.controller.ulc_policy import FRAME_DIM, HISTORY, OBS_DIM, OBSERV
 
 CURRICULUM_FIELDS = np.arange(C.HEIGHT, C.DIM)  # height, torso, arms
 FULL_RANGE_STD = ((C.UPPER - C.LOWER) / math.sqrt(12.0))[CURRICULUM_FIELDS]
-_COMMAND_IN_FRAME = sum(t.size for t in OBSERVATION[: [t.name for t in OBSERVATION].index("command")])
 _COMMAND_IN_PRIVILEGED = sum(size for name, size in PRIVILEGED[: [n for n, _ in PRIVILEGED].index("intended_command")])
+
+
+GROUP_SIZES = {"policy": OBS_DIM, "privileged": sum(size for _, size in PRIVILEGED)}
+
+
+def group_offsets(obs_groups: list[str]) -> dict[str, int]:
+    """Where each observation group starts in a model's concatenated input."""
+    offsets, offset = {}, 0
+    for group in obs_groups:
+        if group not in GROUP_SIZES:
+            raise ValueError(f"unknown observation group {group!r}")
+        offsets[group] = offset
+        offset += GROUP_SIZES[group]
+    return offsets
+
+
+def policy_frame_columns(obs_groups: list[str], term: str, fields: np.ndarray) -> np.ndarray:
+    """Columns of ``fields`` of observation term ``term`` in every history frame of the policy group (none without it)."""
+    offsets = group_offsets(obs_groups)
+    if "policy" not in offsets:
+        return np.zeros(0, dtype=np.int64)
+    start = sum(t.size for t in OBSERVATION[: [t.name for t in OBSERVATION].index(term)])
+    return np.concatenate([offsets["policy"] + frame * FRAME_DIM + start + np.asarray(fields) for frame in range(HISTORY)])
 
 
 def pinned_columns(obs_groups: list[str]) -> tuple[np.ndarray, np.ndarray]:
     """Columns of the concatenated observation groups that hold curriculum commands, and their std."""
-    columns, stds, offset = [], [], 0
-    for group in obs_groups:
-        if group == "policy":
-            starts = [offset + frame * FRAME_DIM + _COMMAND_IN_FRAME for frame in range(HISTORY)]
-            offset += OBS_DIM
-        elif group == "privileged":
-            starts = [offset + _COMMAND_IN_PRIVILEGED]
-            offset += sum(size for _, size in PRIVILEGED)
-        else:
-            raise ValueError(f"unknown observation group {group!r}")
-        for start in starts:
-            columns.append(start + CURRICULUM_FIELDS)
-            stds.append(FULL_RANGE_STD)
-    return np.concatenate(columns), np.concatenate(stds)
+    columns = [policy_frame_columns(obs_groups, "command", CURRICULUM_FIELDS)]
+    if "privileged" in obs_groups:
+        columns.append(group_offsets(obs_groups)["privileged"] + _COMMAND_IN_PRIVILEGED + CURRICULUM_FIELDS)
+    columns = np.concatenate(columns)
+    return columns, np.resize(FULL_RANGE_STD, len(columns))
 
 
 class PinnedCommandNormalization(EmpiricalNormalization):

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.training import normalization
+from ulc_teleop.controller.training import normalization, recentre
 from ulc_teleop.controller.training.config import NO_SYMMETRY, SymmetryCfg, ppo_cfg, task_cfg
 from ulc_teleop.controller.training.env import UlcEnv
 from ulc_teleop.controller.training.kickstart import HolosomaTargets
@@ -279,7 +279,7 @@ def saved_symmetry(checkpoint: Path) -> SymmetryCfg:
 def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = False, num_envs: int | None = None,
           distill_iterations: int = 200, checkpoint_minutes: float = 3.0, chunk: int = 5, symmetry: SymmetryCfg | None = None,
           kickstart_at: int | None = None, kickstart_teacher: str = "distilled", kickstart_settings: dict | None = None,
-          exploration_std: tuple[float, float] | None = None, note: str | None = None) -> Trainer:
+          exploration_std: tuple[float, float] | None = None, recentre_arms: bool = False, note: str | None = None) -> Trainer:
     # SIGINT/SIGTERM finish the chunk in progress, then save and stop: a checkpoint
     # always holds whole chunks (weights and counters agree).  A second signal
     # stops at once and keeps the last periodic checkpoint.  Installed explicitly:
@@ -310,8 +310,13 @@ def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = Fa
         trainer.runner.alg.kickstart = replace(trainer.runner.alg.kickstart, **kickstart_settings)  # saved with it
     if exploration_std is not None:
         trainer.set_exploration(*exploration_std)
-    if note:
-        trainer.log(intervention=note)  # every change to a running run is on its record
+    intervention = {}
+    if recentre_arms:
+        shift = recentre.mean_arm_action(trainer.env, trainer.actor)
+        recentre.recentre_arm_actions(trainer.actor, trainer.runner.alg.critic, shift)
+        intervention["arm_action_shift"] = [round(float(x), 4) for x in shift]
+    if note or intervention:
+        trainer.log(intervention=note or "", **intervention)  # every change to a running run is on its record
     deadline = time.monotonic() + minutes * 60
     last_save = time.monotonic()
     try:
