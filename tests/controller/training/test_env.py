@@ -194,6 +194,13 @@ def test_the_cpu_profile_rewards_walking_at_the_commanded_speed_more_sharply():
     assert TaskCfg().rewards.track_velocity_fine[0] == 0.0  # the paper's task has the one kernel
 
 
+def test_the_cpu_profile_doubles_the_torso_weights_and_keeps_their_sigmas():
+    paper, cpu = TaskCfg().rewards, task_cfg("cpu").rewards
+    for term in ("track_torso_yaw", "track_torso_roll", "track_torso_pitch"):
+        assert getattr(cpu, term) == (2.0 * getattr(paper, term)[0], getattr(paper, term)[1])
+    assert paper.track_torso_roll == (0.25, 0.2) and paper.track_torso_pitch == (0.5, 0.2)
+
+
 def test_the_cpu_profile_charges_the_residual_arm_actions_and_nothing_else():
     env = UlcEnv(task_cfg("cpu", 2), seed=0, nthread=1)
     m = env._measure()

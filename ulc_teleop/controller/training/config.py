@@ -264,7 +264,14 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     ‖0.25·a_arms‖ averaged 1.41 rad over the 14 joints, and the integrators
     sat at their ±0.5 rad limit 68–69 % of the time on those two joints (up
     to 26 % on six others), where they can no longer correct anything: the arm
-    kernel stood at 0.41–0.46 against T3's 0.5 gate.  A fifth of its goals only walk (``CommandsCfg.locomotion_fraction``, since
+    kernel stood at 0.41–0.46 against T3's 0.5 gate.
+    The torso rewards weigh twice the paper's, 0.5 / 0.5 / 1.0 for yaw, roll
+    and pitch (since 165.8 M steps, session 9).  Raising the velocity and
+    yaw-rate terms had cut the torso's share of the tracking weight from 19 %
+    to 12 %, and with T3's arm gate open (arm kernel 0.55 once re-centred,
+    ``recentre``) the torso kernel held α3: 0.73 / 0.73 / 0.78 against the
+    0.8 gate, the torso rolling 0.109 rad off a command whose mean size was
+    0.073 rad.  Doubled, the share is back at 21 %.  A fifth of its goals only walk (``CommandsCfg.locomotion_fraction``, since
     105.6 M steps): as α2 and α3 widened, goals near the default height and
     torso became rare and the policy lost exactly the plain walking the
     operator asks for most.  Every other threshold and weight is the paper's.
@@ -278,6 +285,9 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.rewards.track_yaw_rate = (2.5, cfg.rewards.track_yaw_rate[1])
         cfg.rewards.track_velocity_fine = (1.0, cfg.rewards.track_velocity_fine[1])
         cfg.rewards.arm_action = -0.01
+        for term in ("track_torso_yaw", "track_torso_roll", "track_torso_pitch"):
+            weight, sigma = getattr(cfg.rewards, term)
+            setattr(cfg.rewards, term, (2.0 * weight, sigma))
         cfg.rewards.com_while_walking = False
         cfg.commands.locomotion_fraction = 0.2
         cfg.curriculum.upper = 0.5
