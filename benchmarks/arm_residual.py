@@ -25,11 +25,12 @@ import torch
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.arm_integrator import ARM_INTEGRAL_LIMIT
 from ulc_teleop.controller.training.env import DT
+from ulc_teleop.controller.training.recentre import SETTLE_STEPS
 from ulc_teleop.controller.training.trainer import Trainer
 from ulc_teleop.controller.ulc_policy import ACTION_SCALE
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
 
-SECONDS, SETTLE_SECONDS, ENVS = 10.0, 2.0, 64
+SECONDS, ENVS = 10.0, 64
 
 
 def main() -> None:
@@ -51,7 +52,7 @@ def main() -> None:
         with torch.no_grad():
             for step in range(int(SECONDS / DT)):
                 obs, _, _, _ = env.step(trainer.actor(obs))
-                if step * DT < SETTLE_SECONDS:
+                if step < SETTLE_STEPS:  # the same settling the re-centring measures after
                     continue
                 arms = env._joint_pos()[:, ARM_JOINTS]
                 intended = C.commanded_joint_angles(env.commands.intended, ARM_JOINTS)

@@ -239,6 +239,7 @@ def run_seed(env: VectorEnv, scenario: Scenario, steps: int, episode_steps: int,
                                  rng=np.random.default_rng(delay_seed), delay_enabled=scenario.delay)
     acc = TrackingAccumulator(tuple(controller.capabilities))
     still = TrackingAccumulator(tuple(controller.capabilities))  # the same commands, a robot that never moves
+    still_pose = standing_still(n)
     resample_every = int(round(RESAMPLE_SECONDS / CONTROL_DT))
     episode_steps = max(1, min(int(episode_steps), int(steps)))
     episode_step = np.zeros(n, dtype=np.int64)
@@ -255,7 +256,7 @@ def run_seed(env: VectorEnv, scenario: Scenario, steps: int, episode_steps: int,
         measurement = env.step(effective)
         fell = fallen(measurement)
         acc.add(step_errors(measurement, intended), ~fell)
-        still.add(step_errors(standing_still(n), intended), ~fell)
+        still.add(step_errors(still_pose, intended), ~fell)
         episode_step += 1
         timeout = (episode_step >= episode_steps) & ~fell
         for i in np.flatnonzero(fell & counted):
