@@ -271,7 +271,13 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     to 12 %, and with T3's arm gate open (arm kernel 0.55 once re-centred,
     ``recentre``) the torso kernel held α3: 0.73 / 0.73 / 0.78 against the
     0.8 gate, the torso rolling 0.109 rad off a command whose mean size was
-    0.073 rad.  Doubled, the share is back at 21 %.  A fifth of its goals only walk (``CommandsCfg.locomotion_fraction``, since
+    0.073 rad.  Doubled, the share is back at 21 %.  T2's height gate is
+    R_height ≥ 0.8 with the σ = 0.15 kernel, not 0.85 (since 175.5 M steps,
+    session 10): 0.8 still means |Δh| ≲ 7 cm, inside the outside check's
+    E_h ≤ 0.08, and the whole-space E_h was already 0.055, but over the last
+    12 M steps the kernel stayed at 0.81–0.84 (the squats below about 0.55 m
+    that the policy does not reach) and held α3, and with it every torso
+    and arm range, at 0.35.  A fifth of its goals only walk (``CommandsCfg.locomotion_fraction``, since
     105.6 M steps): as α2 and α3 widened, goals near the default height and
     torso became rare and the policy lost exactly the plain walking the
     operator asks for most.  Every other threshold and weight is the paper's.
@@ -279,6 +285,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
     if profile == "cpu":
         cfg.curriculum.velocity = 0.66
+        cfg.curriculum.height = 0.8
         cfg.curriculum.every_updates = 20
         cfg.rewards.track_height = (1.0, 0.15)
         cfg.rewards.track_velocity = (2.0, cfg.rewards.track_velocity[1])
