@@ -277,7 +277,13 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     E_h ≤ 0.08, and the whole-space E_h was already 0.055, but over the last
     12 M steps the kernel stayed at 0.81–0.84 (the squats below about 0.55 m
     that the policy does not reach) and held α3, and with it every torso
-    and arm range, at 0.35.  A fifth of its goals only walk (``CommandsCfg.locomotion_fraction``, since
+    and arm range, at 0.35.  And the height reward weighs 2.0, not 1.0
+    (since 177.9 M steps, session 10), for the same reason as the torso's:
+    the raised velocity, yaw-rate and torso terms had cut its share of the
+    tracking weight from the paper's 19 % to 10 %, and the policy stood
+    6 cm under a 0.75 m command (0.692 m held; 0.66–0.68 m walking) and
+    compressed its squats (0.528 m for 0.45), a steady error the kernel
+    charged only 0.15 of a 1.0 weight for.  A fifth of its goals only walk (``CommandsCfg.locomotion_fraction``, since
     105.6 M steps): as α2 and α3 widened, goals near the default height and
     torso became rare and the policy lost exactly the plain walking the
     operator asks for most.  Every other threshold and weight is the paper's.
@@ -287,7 +293,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.curriculum.velocity = 0.66
         cfg.curriculum.height = 0.8
         cfg.curriculum.every_updates = 20
-        cfg.rewards.track_height = (1.0, 0.15)
+        cfg.rewards.track_height = (2.0, 0.15)
         cfg.rewards.track_velocity = (2.0, cfg.rewards.track_velocity[1])
         cfg.rewards.track_yaw_rate = (2.5, cfg.rewards.track_yaw_rate[1])
         cfg.rewards.track_velocity_fine = (1.0, cfg.rewards.track_velocity_fine[1])
