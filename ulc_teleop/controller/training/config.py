@@ -264,7 +264,11 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     ‖0.25·a_arms‖ averaged 1.41 rad over the 14 joints, and the integrators
     sat at their ±0.5 rad limit 68–69 % of the time on those two joints (up
     to 26 % on six others), where they can no longer correct anything: the arm
-    kernel stood at 0.41–0.46 against T3's 0.5 gate.
+    kernel stood at 0.41–0.46 against T3's 0.5 gate.  The charge is 0.05, not
+    0.01, since 181.5 M steps (session 10): 16 M steps after the re-centring
+    the right wrist roll and yaw had drifted back to −1.95 and −2.15, their
+    integrators saturated 29 % and 50 % of the time, and the training arm
+    kernel fell from 0.48 to 0.43.
     The torso rewards weigh twice the paper's, 0.5 / 0.5 / 1.0 for yaw, roll
     and pitch (since 165.8 M steps, session 9).  Raising the velocity and
     yaw-rate terms had cut the torso's share of the tracking weight from 19 %
@@ -297,7 +301,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.rewards.track_velocity = (2.0, cfg.rewards.track_velocity[1])
         cfg.rewards.track_yaw_rate = (2.5, cfg.rewards.track_yaw_rate[1])
         cfg.rewards.track_velocity_fine = (1.0, cfg.rewards.track_velocity_fine[1])
-        cfg.rewards.arm_action = -0.01
+        cfg.rewards.arm_action = -0.05
         for term in ("track_torso_yaw", "track_torso_roll", "track_torso_pitch"):
             weight, sigma = getattr(cfg.rewards, term)
             setattr(cfg.rewards, term, (2.0 * weight, sigma))
