@@ -276,7 +276,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     ``recentre``) the torso kernel held α3: 0.73 / 0.73 / 0.78 against the
     0.8 gate, the torso rolling 0.109 rad off a command whose mean size was
     0.073 rad.  Doubled, the share is back at 21 %.  T2's height gate is
-    R_height ≥ 0.8 with the σ = 0.15 kernel, not 0.85 (since 175.5 M steps,
+    R_height ≥ 0.8 with the σ = 0.15 kernel, not 0.85 (since 175.6 M steps,
     session 10): 0.8 still means |Δh| ≲ 7 cm, inside the outside check's
     E_h ≤ 0.08, and the whole-space E_h was already 0.055, but over the last
     12 M steps the kernel stayed at 0.81–0.84 (the squats below about 0.55 m
