@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.training.config import CurriculumCfg, TaskCfg, task_cfg
+from ulc_teleop.controller.training.config import CPU_RESIDUAL_STD_MAX, CurriculumCfg, TaskCfg, task_cfg
 from ulc_teleop.controller.training.env import Curriculum, UlcEnv, sample_goals
 from ulc_teleop.controller.training.posture import pelvis_pitch
 from ulc_teleop.controller.ulc_policy import OBS_DIM
@@ -415,7 +415,8 @@ def test_train_command_saves_a_checkpoint_on_sigterm(tmp_path):
     assert restarted.runner.alg.kickstart_iterations == 0 and restarted.runner.alg.kickstart.min_speed == 0.2
     std = torch.exp(restarted.actor.distribution.log_std_param.detach()).numpy()
     np.testing.assert_allclose(std[ARM_JOINTS], 0.1, rtol=1e-5)
-    np.testing.assert_allclose(np.delete(std, ARM_JOINTS), 0.3, rtol=1e-5)
+    np.testing.assert_allclose(std[WAIST_JOINTS], CPU_RESIDUAL_STD_MAX, rtol=1e-5)  # asked for 0.3: over the ceiling
+    np.testing.assert_allclose(np.delete(std, [*ARM_JOINTS, *WAIST_JOINTS]), 0.3, rtol=1e-5)
     last = json.loads((run_dir / "train_log.jsonl").read_text().splitlines()[-1])
     assert last["intervention"] == "anneal restarted" and last["ppo_iterations"] == resumed.state.ppo_iterations
 
@@ -429,6 +430,29 @@ def test_ppo_starts_with_less_exploration_noise_on_the_residual_arms(tmp_path):
     std = torch.exp(trainer.actor.distribution.log_std_param.detach()).numpy()
     np.testing.assert_allclose(std[ARM_JOINTS], 0.1, rtol=1e-6)
     np.testing.assert_allclose(std[LEG_JOINTS], 0.25, rtol=1e-6)
+
+
+def test_the_cpu_profile_holds_the_residual_joints_noise_under_its_ceiling_through_updates_and_loads(tmp_path):
+    from ulc_teleop.controller.training.trainer import Trainer
+    from ulc_teleop.robots.g1.joints import LEG_JOINTS
+
+    trainer = Trainer(tmp_path, num_envs=4, nthread=1)
+    trainer.start_ppo(initial_std=0.25, arm_std=0.1)
+    log_std = trainer.actor.distribution.log_std_param
+    with torch.no_grad():
+        log_std.fill_(np.log(0.5))  # as if the entropy bonus had grown it
+    trainer.save()  # a checkpoint from before the ceiling
+    trainer.ppo(1, critic_warmup=0)
+    std = torch.exp(log_std.detach()).numpy()
+    np.testing.assert_allclose(std[[*ARM_JOINTS, *WAIST_JOINTS]], CPU_RESIDUAL_STD_MAX, rtol=1e-5)
+    assert np.all(std[LEG_JOINTS] > 0.45)  # the legs' exploration is PPO's to set
+    loaded = Trainer(tmp_path, num_envs=4, nthread=1)
+    loaded.load()
+    std = torch.exp(loaded.actor.distribution.log_std_param.detach()).numpy()
+    np.testing.assert_allclose(std[[*ARM_JOINTS, *WAIST_JOINTS]], CPU_RESIDUAL_STD_MAX, rtol=1e-5)
+    np.testing.assert_allclose(std[LEG_JOINTS], 0.5, rtol=1e-5)
+    paper = Trainer(tmp_path / "paper", profile="paper", num_envs=4, nthread=1)
+    assert paper.runner.alg.residual_std_max is None  # the paper's PPO has no ceiling
 
 
 def test_holosoma_targets_step_with_the_env_and_feed_the_kickstart(tmp_path):

@@ -171,6 +171,17 @@ class SymmetryCfg:
 NO_SYMMETRY = SymmetryCfg()
 
 
+# Ceiling on the action noise of the joints whose actions are residual on commanded angles (arms
+# and waist), applied after every update (our choice; the cpu profile's, since 199.5 M steps).  The
+# entropy bonus grows every joint's noise, and a one-off reset (0.25, arms 0.1, at 99.2 M steps)
+# had grown back to 0.44 by 199.5 M: 0.11 rad of white noise on each arm and waist target.  The
+# curriculum gates read the kernels of this noisy policy.  Measured on that checkpoint in the
+# training env (128 envs, 10 s), deterministic / with its noise / with arm and waist noise ≤ 0.2:
+# arm kernel 0.69 / 0.52 / 0.63, torso 0.816 / 0.780 / 0.803, velocity 0.81 / 0.75 / 0.77; the
+# noise alone held α3 at T3's 0.8 torso gate.
+CPU_RESIDUAL_STD_MAX = 0.2
+
+
 def ppo_cfg(profile: str, symmetry: SymmetryCfg = NO_SYMMETRY) -> dict:
     """rsl-rl runner config: the paper's hyperparameters, or what 2 CPU cores afford (symmetry: see ``SymmetryCfg``)."""
     paper = profile == "paper"
@@ -181,6 +192,8 @@ def ppo_cfg(profile: str, symmetry: SymmetryCfg = NO_SYMMETRY) -> dict:
         "num_learning_epochs": 5, "num_mini_batches": 4, "clip_param": 0.2, "gamma": 0.99, "lam": 0.95, "entropy_coef": 0.006, "learning_rate": 1e-3, "schedule": "adaptive",
         "desired_kl": 0.01, "max_grad_norm": 1.0, "value_loss_coef": 1.0,
     }
+    if not paper:
+        algorithm["residual_std_max"] = CPU_RESIDUAL_STD_MAX
     if symmetry.mode != "off":
         algorithm["symmetry_cfg"] = {"data_augmentation_func": "ulc_teleop.controller.training.symmetry:augment",
                                      "use_data_augmentation": symmetry.mode == "augment",

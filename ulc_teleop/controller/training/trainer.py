@@ -105,6 +105,7 @@ class Trainer:
         self._student_opt.load_state_dict(payload["student_optimizer"])
         self.env.curriculum.load_state_dict(payload["curriculum"])
         self.runner.alg.load_kickstart_state(payload.get("kickstart"))
+        self.runner.alg.cap_exploration()  # a checkpoint saved under a higher ceiling, or none, rolls out under this one
         self.state = RunState(**payload["run"])
         self.env.rng.bit_generator.state = payload["env_rng"]
         torch.set_rng_state(payload["torch_rng"])
@@ -188,6 +189,7 @@ class Trainer:
         std_per_joint[ARM_JOINTS] = arm_std
         with torch.no_grad():
             self.actor.distribution.log_std_param.copy_(torch.as_tensor(np.log(std_per_joint), dtype=torch.float32))
+        self.runner.alg.cap_exploration()
 
     # ---- PPO ---------------------------------------------------------------------------------
     def ppo(self, iterations: int, critic_warmup: int = 20) -> None:
