@@ -6,7 +6,7 @@
 Every probe starts from the standing pose and holds one command for 5 s in
 the evaluation's MuJoCo G1 (full collision model), one env per probe.
 Printed: the mean pelvis velocity and yaw rate over the last 3 s (walking
-probes), the pelvis height after 1, 2, 3 and 5 s, and the torso yaw, roll
+probes; on the others, the drift), the pelvis height after 1, 2, 3 and 5 s, and the torso yaw, roll
 and pitch at 5 s.  A ULC policy sees its commands clamped into the ranges
 it was trained on, as at run time.
 """
@@ -28,6 +28,12 @@ PROBES: dict[str, dict[str, float]] = {
     "height 0.70": {"height": 0.70}, "height 0.62": {"height": 0.62},
     "height 0.55": {"height": 0.55}, "height 0.45": {"height": 0.45},
     "torso yaw +0.3": {"torso_yaw": 0.3}, "torso pitch +0.3": {"torso_pitch": 0.3},
+    # Both arms raised forward, standing still: push_box's reach (a policy that steps back here
+    # walks away from the table; the drift is the vx column).
+    "arms fwd -0.6": {f"{side}_{joint}": value for side in ("left", "right")
+                      for joint, value in (("shoulder_pitch_joint", -0.6), ("elbow_joint", 0.6))},
+    "arms fwd -1.0": {f"{side}_{joint}": value for side in ("left", "right")
+                      for joint, value in (("shoulder_pitch_joint", -1.0), ("elbow_joint", 0.9))},
 }
 SECONDS = 5.0
 HEIGHT_SAMPLES = (1.0, 2.0, 3.0, 5.0)
