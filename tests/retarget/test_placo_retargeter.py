@@ -325,6 +325,21 @@ def test_palm_feedback_brings_the_real_palm_onto_the_target(retargeter):
     np.testing.assert_array_equal(result.correction, np.zeros((2, 3)))  # engage starts with no correction
 
 
+def test_palm_feedback_holds_its_offsets_while_the_robot_walks(retargeter):
+    left, right = retargeter.engage()
+    off = left.copy()
+    off[:3, 3] += (0.0, 0.0, -0.05)  # the real left palm sags 5 cm
+    for _ in range(50):  # walking: the feet step under the frame the measurement is placed in
+        result = retargeter.solve(left, right, measured=(off, right), walking=True)
+    np.testing.assert_array_equal(result.correction, np.zeros((2, 3)))
+    for _ in range(50):  # standing again: the sag is learnt
+        result = retargeter.solve(left, right, measured=(off, right))
+    assert result.correction[0, 2] > 0.03
+    held = result.correction.copy()
+    result = retargeter.solve(left, right, measured=(left, right), walking=True)
+    np.testing.assert_array_equal(result.correction, held)
+
+
 def test_palm_feedback_is_bounded_and_ignores_bad_measurements(retargeter):
     left, right = retargeter.engage()
     far = left.copy()

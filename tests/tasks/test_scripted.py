@@ -102,6 +102,29 @@ def test_command_pipeline_palm_feedback_takes_the_twist_out():
     assert np.linalg.norm(run(twists=False), axis=1).min() > 0.05  # the twist it left out: the IK makes up for it
 
 
+def test_command_pipeline_holds_the_palm_feedback_while_walking():
+    from scipy.spatial.transform import Rotation
+
+    from ulc_teleop.retarget import Retargeter
+    from ulc_teleop.robots.g1.joints import G1_JOINTS
+    from ulc_teleop.tasks.scripted import CommandPipeline, Intent, Observation
+
+    pipeline = CommandPipeline(Retargeter())
+    pipeline.enable_palm_feedback({})
+    q = np.array(G1_JOINTS.default)
+    q[G1_JOINTS.index["left_elbow_joint"]] += 0.3  # the real arm is not where the IK puts it
+    quat = np.roll(Rotation.from_matrix(np.eye(3)).as_quat(), 1)
+    obs = Observation(t=0.0, q=q, torso=np.zeros(3), base_pos=np.zeros(3), base_yaw=0.0, objects={}, pelvis_quat=quat)
+    left, right = pipeline.engage(Observation(t=0.0, q=np.array(G1_JOINTS.default), torso=np.zeros(3),
+                                              base_pos=np.zeros(3), base_yaw=0.0, objects={}))
+    for _ in range(30):
+        pipeline.command(Intent(np.array([0.3, 0.0, 0.0]), left, right, 0.0, "walk"), obs)
+    np.testing.assert_array_equal(pipeline.last_result.correction, np.zeros((2, 3)))
+    for _ in range(30):
+        pipeline.command(Intent(np.zeros(3), left, right, 0.0, "stand"), obs)
+    assert np.linalg.norm(pipeline.last_result.correction[0]) > 0.01
+
+
 def _labels(root):
     from ulc_teleop.recording.recorder import read_sidecar
     from ulc_teleop.tasks.runner import read_task_sidecar

@@ -66,3 +66,26 @@ def test_hands_use_measured_palms_when_fresh_and_enabled(feedback):
     finally:
         operator.stop()
         bus.close()
+
+
+def test_hands_hold_the_palm_feedback_while_the_operator_walks():
+    bus = Bus()
+    operator = Operator(bus, retargeter_factory=Retargeter, palm_feedback=True)
+    try:
+        operator.load_retargeter()
+        bus.publish("state", _standing_state())
+        assert _wait(lambda: operator.state is not None)
+        left, _ = operator.engage_hands()
+        moved = left.copy()
+        moved[:3, 3] += (0.05, 0.0, 0.0)
+        operator.set_hand_target("left", moved)
+        for _ in range(25):
+            operator.hold("forward")  # walking: the measured palms step with the feet
+            bus.publish("state", _standing_state())
+            time.sleep(0.005)
+            operator.tick()
+        assert operator.last_command[C.index("vx")] > 0.0
+        np.testing.assert_array_equal(operator.retarget_result.correction, np.zeros((2, 3)))
+    finally:
+        operator.stop()
+        bus.close()

@@ -566,17 +566,21 @@ class Retargeter:
 
     # ------------------------------------------------------------------ solving
 
-    def solve(self, left: np.ndarray, right: np.ndarray, measured: tuple[np.ndarray, np.ndarray] | None = None
-              ) -> RetargetResult:
+    def solve(self, left: np.ndarray, right: np.ndarray, measured: tuple[np.ndarray, np.ndarray] | None = None,
+              walking: bool = False) -> RetargetResult:
         """One tick: move the IK state toward the two palm target poses (4x4, robot frame); returns ULC command fields.
 
         ``measured`` is the real robot's (left, right) palm poses this tick
         (:meth:`measured_palms`); with it the palm feedback updates its offsets,
-        without it (no fresh robot state) they are held.
+        without it (no fresh robot state) they are held.  They are held too
+        while the robot is commanded to ``walk``: the measured palms are placed
+        relative to the feet, which then step under the robot frame, and taking
+        the steps for palm offsets swung the arms (push_box: the left shoulder's
+        command moved over 0.7 rad while the robot walked with its hands held up).
         """
         start = time.perf_counter()
         goals = {side: self._sanitize(side, pose) for side, pose in zip(SIDES, (left, right))}
-        if measured is not None:
+        if measured is not None and not walking:
             self._update_correction(measured)
         max_translation = self.MAX_PALM_SPEED * self.dt
         max_rotation = self.MAX_PALM_ANGULAR_SPEED * self.dt

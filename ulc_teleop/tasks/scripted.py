@@ -324,7 +324,8 @@ class CommandPipeline:
             # The twist turns the torso about the waist, which sits on the pelvis: pivot at the IK's pelvis.
             pivot = np.array(self.retargeter.robot.get_T_world_frame("pelvis"))[:2, 3] if intent.twist else (0.0, 0.0)
             result = self.retargeter.solve(twisted(intent.left, intent.twist, pivot), twisted(intent.right, intent.twist, pivot),
-                                           measured=self._measured_palms(obs, intent.twist, pivot))
+                                           measured=self._measured_palms(obs, intent.twist, pivot),
+                                           walking=bool(np.any(intent.velocity != 0.0)))
             target = result.apply_to(target)
             target[C.index("torso_yaw")] += intent.twist
             self.last_result = result

@@ -346,7 +346,8 @@ class Operator:
                 measured = self._measured_palms(now)
                 if measured is not None:
                     self.hand_error = np.array([np.linalg.norm(m[:3, 3] - t[:3, 3]) for m, t in zip(measured, self.hand_targets)])
-                result = self.retargeter.solve(*self.hand_targets, measured=measured if self.palm_feedback else None)
+                result = self.retargeter.solve(*self.hand_targets, measured=measured if self.palm_feedback else None,
+                                               walking=bool(np.any(target[C.VELOCITY] != 0.0)))
                 solved_at = time.time()
                 target = result.apply_to(target)
                 self.retarget_result = result
