@@ -27,11 +27,12 @@ Tasks (``TASKS``):
 
 ``push_box``
     The robot starts 0.85-1.15 m from the table edge, up to 15 cm off-centre
-    and turned up to 0.25 rad; it walks up to the table (velocity commands,
-    closed loop on the measured base pose), stops, raises both hands close to
-    the body (clear of the table edge), puts the fingertips on the medium
-    box's back face and pushes it 15 cm across the table.  Success: the box
-    moved >= 6 cm and still rests on the table, the robot standing.
+    and turned up to 0.25 rad; it raises both hands above the tabletop's
+    height (hanging, they would end under the tabletop's edge and catch it),
+    walks up to the table with them raised (velocity commands, closed loop on
+    the measured base pose), stops, puts the fingertips on the medium box's
+    back face and pushes it 15 cm across the table.  Success: the box moved
+    >= 6 cm and still rests on the table, the robot standing.
 ``floor_lift``
     A 1 kg box (20 x 30 x 20 cm) lies on the floor 0.39-0.43 m in front of
     the pelvis (closer, the squatting shins hit it).  The hands go to either
@@ -406,21 +407,30 @@ class ScriptContext:
     def hold(self, duration: float, phase: str) -> Iterator[Intent]:
         yield from self.move(duration, phase)
 
+    FACE_DISTANCE = 0.15  # m: ``walk_to`` faces a goal ahead that is further than this
+
     def walk_to(self, goal: Frame2D, timeout: float, phase: str = "walk", tolerance: float = 0.03,
                 yaw_tolerance: float = 0.05) -> Iterator[Intent]:
         """Walk (hands held) until the pelvis is at ``goal`` (world ground frame); closed loop on the base pose.
 
         Proportional control in the heading frame, bounded to a calm walking
-        speed; the rate limiter ramps the command.  Ends within tolerance or at
-        ``timeout`` seconds (the script goes on from wherever the robot is).
+        speed; the rate limiter ramps the command.  Further than
+        ``FACE_DISTANCE`` from a goal ahead the robot turns to face it, as a
+        person walks, rather than side-stepping: small sideways commands are
+        the ones a policy follows least (ULC v6 did not close 0.13 m sideways
+        in 9 s with its hands raised).  Ends within tolerance or at ``timeout``
+        seconds (the script goes on from wherever the robot is).
         """
         start = self.obs.t
         while self.obs.t - start < timeout:
             frame = self.obs.base_frame
             error = frame.to_local([goal.x, goal.y, 0.0])
+            distance = float(np.hypot(error[0], error[1]))
             yaw_error = wrap(goal.yaw - frame.yaw)
-            if np.hypot(error[0], error[1]) < tolerance and abs(yaw_error) < yaw_tolerance:
+            if distance < tolerance and abs(yaw_error) < yaw_tolerance:
                 break
+            if distance > self.FACE_DISTANCE and error[0] > 0.0:
+                yaw_error = float(np.arctan2(error[1], error[0]))
             self.velocity = np.array([
                 np.clip(1.5 * error[0], -0.2, 0.4),
                 np.clip(0.8 * error[1], -0.15, 0.15),  # gentle: the pelvis sways ~5 cm sideways per step
@@ -484,6 +494,10 @@ class PushBox(Task):
     SUCCESS_DISPLACEMENT = 0.06
     REACH = 0.30  # box back face this far ahead of the pelvis when pushing starts
     CLEARANCE = 0.20  # pelvis kept at least this far behind the table edge
+    RAISED_HEIGHT = 0.86  # m, the palms walked up to the table: clear of the tabletop (0.75 m) with the arms' sag
+    # Fingertips this share of the box's half height above the centre of its back face: the real
+    # palms sag ~6 cm under the IK's, and aimed at the centre they dragged on the tabletop.
+    CONTACT_HEIGHT = 0.25
 
     def sample(self, rng):
         half = box_half(self.box)
@@ -497,11 +511,18 @@ class PushBox(Task):
     def script(self, ctx):
         ctx.engage()
         yield from ctx.hold(0.6, "stand")
+        # Hands up first, far from the table, and walked up to it raised: the hanging hands sit
+        # ~0.2 m ahead of the pelvis, under the tabletop's near edge once the robot stands at the
+        # table, and raised there they caught its underside (the policy, shoved by the table,
+        # stepped 0.3 m back from it).
+        raised = [make_pose([pose[0, 3], pose[1, 3], self.RAISED_HEIGHT], hand_rotation(0.0, 0.35)) for pose in ctx.home]
+        yield from ctx.move(1.2, "raise", left=raised[0], right=raised[1])
         box = ctx.object(self.box)
         half = box_half(self.box)
         back_x = box.position[0] - half[0] * abs(np.cos(box.yaw)) - half[1] * abs(np.sin(box.yaw))
         goal = Frame2D(min(back_x - self.REACH, TABLE_EDGE_X - self.CLEARANCE), float(box.position[1]), 0.0)
-        yield from ctx.walk_to(goal, timeout=9.0)
+        # 5 cm, 0.1 rad: ULC does not step for the smaller commands closer in (it stalled 4 cm off for 5 s).
+        yield from ctx.walk_to(goal, timeout=9.0, tolerance=0.05, yaw_tolerance=0.1)
         yield from ctx.hold(1.2, "settle")
         ctx.engage()
         # Aim at the box where it is now, from where the robot stopped.
@@ -512,19 +533,14 @@ class PushBox(Task):
         tip = rotation[:, 0] * FINGERTIP
         palms = {}
         for side, y in (("left", 0.06), ("right", -0.06)):
-            contact = to_local([-half[0], y, 0.0])
+            contact = to_local([-half[0], y, self.CONTACT_HEIGHT * half[2]])
             palms[side] = (make_pose(contact - tip - rot_z(yaw) @ [0.05, 0, 0], rotation),
                            make_pose(contact - tip + rot_z(yaw) @ [self.PUSH, 0, 0], rotation))
-        # Hands up close to the body first (clear of the table edge), then out to the box's back face.
-        up = [make_pose([pose[0, 3], goal[1], goal[2] + 0.04], rotation) for pose, goal in
-              ((ctx.home[0], palms["left"][0][:3, 3]), (ctx.home[1], palms["right"][0][:3, 3]))]
-        yield from ctx.move(1.2, "reach", left=up[0], right=up[1])
         yield from ctx.move(1.4, "reach", left=palms["left"][0], right=palms["right"][0])
         yield from ctx.move(2.2, "push", left=palms["left"][1], right=palms["right"][1])
         yield from ctx.hold(0.4, "push")
         yield from ctx.move(1.2, "retract", left=palms["left"][0], right=palms["right"][0])
-        yield from ctx.move(1.0, "retract", left=up[0], right=up[1])
-        yield from ctx.move(1.0, "retract", left=ctx.home[0], right=ctx.home[1])
+        yield from ctx.move(1.0, "retract", left=ctx.home[0], right=ctx.home[1])  # raised, clear of the table
         yield from ctx.hold(0.6, "done")
 
     def evaluate(self, init, obs):
