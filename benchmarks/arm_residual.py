@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.arm_integrator import ARM_INTEGRAL_LIMIT
+from ulc_teleop.controller.integral_action import ARM_INTEGRAL_LIMIT
 from ulc_teleop.controller.training.env import DT
 from ulc_teleop.controller.training.recentre import SETTLE_STEPS
 from ulc_teleop.controller.training.trainer import Trainer

@@ -27,7 +27,7 @@ PROBES: dict[str, dict[str, float]] = {
     "vy +0.4": {"vy": 0.4}, "vy -0.4": {"vy": -0.4}, "wz +1.0": {"wz": 1.0}, "wz -1.0": {"wz": -1.0},
     "height 0.70": {"height": 0.70}, "height 0.62": {"height": 0.62},
     "height 0.55": {"height": 0.55}, "height 0.45": {"height": 0.45},
-    "torso yaw +0.3": {"torso_yaw": 0.3}, "torso pitch +0.3": {"torso_pitch": 0.3},
+    "torso yaw +0.3": {"torso_yaw": 0.3}, "torso pitch +0.3": {"torso_pitch": 0.3}, "torso roll +0.2": {"torso_roll": 0.2},
     # Both arms raised forward, standing still: push_box's reach (a policy that steps back here
     # walks away from the table; the drift is the vx column).
     "arms fwd -0.6": {f"{side}_{joint}": value for side in ("left", "right")

@@ -201,3 +201,27 @@ def test_the_runtime_integrates_the_arm_error_only_for_policies_trained_with_it(
                                3 * step * (command[C.index("left_elbow_joint")] - state.q[elbow]), rtol=1e-9)
     legs = list(LEG_JOINTS)
     np.testing.assert_allclose(runs["with"][2][legs], runs["without"][2][legs])
+
+
+def test_the_runtime_integrates_the_torso_error_into_the_waist_only_for_policies_trained_with_it(exported, tmp_path, robot):
+    meta = json.loads(exported.with_suffix(".json").read_text())
+    assert meta["torso_integral_gain"] > 0  # the task config's, written at export
+    without = tmp_path / "without.onnx"
+    without.write_bytes(exported.read_bytes())
+    del meta["torso_integral_gain"]
+    without.with_suffix(".json").write_text(json.dumps(meta))
+    state = robot.read_state()
+    pitch = 0.1  # the torso pitched 0.1 rad forward of its commanded (upright) pose, the pelvis level
+    bowed = dataclasses.replace(state.torso_imu, quaternion=np.array([np.cos(pitch / 2), 0.0, np.sin(pitch / 2), 0.0]))
+    state = dataclasses.replace(state, pelvis_imu=dataclasses.replace(state.pelvis_imu, quaternion=np.array([1.0, 0, 0, 0])),
+                                torso_imu=bowed)
+    runs = {}
+    for name, path in (("with", exported), ("without", without)):
+        controller = UlcController(path)
+        controller.reset(state)
+        runs[name] = [controller.compute(state, C.default_command()) for _ in range(3)]
+    step = controller.torso_integrator.dt * json.loads(exported.with_suffix(".json").read_text())["torso_integral_gain"]
+    waist = list(WAIST_JOINTS)
+    np.testing.assert_allclose(runs["with"][2][waist] - runs["without"][2][waist], 3 * step * np.array([0.0, 0.0, -pitch]), atol=1e-9)
+    legs = list(LEG_JOINTS)
+    np.testing.assert_allclose(runs["with"][2][legs], runs["without"][2][legs])

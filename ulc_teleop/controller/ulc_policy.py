@@ -39,12 +39,12 @@ from pathlib import Path
 import numpy as np
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.arm_integrator import ArmIntegrator
+from ulc_teleop.controller.integral_action import ArmIntegrator, TorsoIntegrator
 from ulc_teleop.controller.base import Controller
-from ulc_teleop.controller.frames import projected_gravity
+from ulc_teleop.controller.frames import projected_gravity, torso_yaw_roll_pitch
 from ulc_teleop.controller.gait import GaitClock
 from ulc_teleop.robots.base import LowState
-from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
+from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 
 POLICY_DIR = Path(__file__).parent / "policies"
 HISTORY = 6
@@ -202,6 +202,7 @@ class UlcController(Controller):
         self._last_action = np.zeros(NUM_ACTIONS)
         self._clock = GaitClock(1)
         self.arm_integrator = ArmIntegrator(1, float(self.metadata.get("arm_integral_gain", 0.0)))
+        self.torso_integrator = TorsoIntegrator(1, float(self.metadata.get("torso_integral_gain", 0.0)))
 
     @classmethod
     def load_default(cls) -> UlcController:
@@ -212,6 +213,7 @@ class UlcController(Controller):
         self._history[:] = 0.0
         self._clock.reset()
         self.arm_integrator.reset()
+        self.torso_integrator.reset()
         self._fresh = True
 
     def observation(self, state: LowState, command: np.ndarray) -> np.ndarray:
@@ -234,4 +236,6 @@ class UlcController(Controller):
         self._last_action = action
         targets = joint_targets(action, command, self.residual_joints)
         targets[ARM_JOINTS] += self.arm_integrator(state.q[ARM_JOINTS][None], C.commanded_joint_angles(command, ARM_JOINTS)[None])[0]
+        torso = torso_yaw_roll_pitch(state.pelvis_imu.quaternion, state.torso_imu.quaternion)
+        targets[WAIST_JOINTS] += self.torso_integrator(torso[None], command[None, C.TORSO])[0]
         return targets

@@ -253,6 +253,27 @@ def test_the_env_adds_the_arm_integrators_offsets_to_the_arm_targets():
     env.close()
 
 
+def test_the_env_adds_the_torso_integrators_offsets_to_the_waist_targets():
+    from ulc_teleop.controller.frames import wrap_angle
+
+    cfg = TaskCfg(num_envs=2)
+    cfg.actions.torso_integral_gain = 2.0
+    env = UlcEnv(cfg, seed=0, nthread=1)
+    offsets = np.zeros((2, len(WAIST_JOINTS)))
+    for _ in range(3):
+        torso = env._torso_angles().copy()
+        env.step(torch.zeros(2, 29))
+        command = env.commands.effective[:, C.TORSO]
+        offsets = offsets + 2.0 * 0.02 * wrap_angle(command - torso)
+        sent = env.physics._ctrl[:, 0, env.physics.actuator_of_joint] / G1_JOINTS.kp
+        np.testing.assert_allclose(sent[:, WAIST_JOINTS], C.commanded_joint_angles(env.commands.effective, WAIST_JOINTS) + offsets,
+                                   atol=1e-12)
+    assert np.abs(offsets).max() > 1e-4
+    env._reset_envs(np.array([1]))
+    assert not env.torso_integrator.offset[1].any() and env.torso_integrator.offset[0].any()
+    env.close()
+
+
 def _rollout(seed: int, steps: int = 20) -> np.ndarray:
     env = UlcEnv(TaskCfg(num_envs=4), seed=seed, nthread=1)
     actions = torch.as_tensor(np.random.default_rng(1).normal(size=(steps, 4, 29)) * 0.3, dtype=torch.float32)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from ulc_teleop.controller.arm_integrator import DEFAULT_GAIN
+from ulc_teleop.controller.integral_action import DEFAULT_GAIN
 
 
 @dataclass
@@ -31,9 +31,13 @@ class CommandsCfg:
 
 @dataclass
 class ActionsCfg:
-    # Integral action on the arm targets, 1/s (our choice; ``arm_integrator.ArmIntegrator``): the
+    # Integral action on the arm targets, 1/s (our choice; ``integral_action.ArmIntegrator``): the
     # policy's arms stood 0.077 rad off target, the arm kernel 0.41 under T3's 0.5 gate.
     arm_integral_gain: float = DEFAULT_GAIN
+    # Integral action on the waist targets from the torso orientation error, 1/s (our choice, since
+    # 205 M steps; ``integral_action.TorsoIntegrator``): held, the policy twisted, pitched and rolled
+    # its torso 0.04-0.1 rad short of the command, and T3's torso kernel held α3 at its 0.8 gate.
+    torso_integral_gain: float = DEFAULT_GAIN
 
 
 @dataclass
@@ -271,7 +275,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     and the sharper kernel scores those two walks 0.23 and 0.86.  The gates
     still read the σ = 0.5 kernel, so they mean what they meant.
     The residual arm actions cost 0.01·‖a_arms‖² (since 164 M steps, session
-    9).  The arm integrator (``arm_integrator``) cancels a steady residual, so
+    9).  The arm integrator (``integral_action.ArmIntegrator``) cancels a steady residual, so
     nothing held the residual's bias down: at 162.9 M steps the actor's mean
     arm actions reached −2.2 (−0.55 rad) on the right wrist roll and yaw,
     ‖0.25·a_arms‖ averaged 1.41 rad over the 14 joints, and the integrators

@@ -13,7 +13,7 @@ import torch
 from tensordict import TensorDict
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.arm_integrator import ArmIntegrator
+from ulc_teleop.controller.integral_action import ArmIntegrator, TorsoIntegrator
 from ulc_teleop.controller.frames import projected_gravity, torso_yaw_roll_pitch, world_to_heading, wrap_angle
 from ulc_teleop.controller.gait import GaitClock
 from ulc_teleop.controller.processing import CommandProcessor
@@ -169,6 +169,7 @@ class UlcEnv:
         self.payload = np.zeros((self.num_envs, 2))
         self.gait = GaitClock(self.num_envs)
         self.arm_integrator = ArmIntegrator(self.num_envs, self.cfg.actions.arm_integral_gain)
+        self.torso_integrator = TorsoIntegrator(self.num_envs, self.cfg.actions.torso_integral_gain)
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
         self._steps_to_resample = np.zeros(self.num_envs, dtype=np.int64)
         self.action = np.zeros((self.num_envs, NUM_ACTIONS))
@@ -194,6 +195,9 @@ class UlcEnv:
     def _joint_vel(self):
         return self.physics.qvel[:, self.physics.joint_qvel]
 
+    def _torso_angles(self):
+        return torso_yaw_roll_pitch(self.physics.qpos[:, 3:7], self.physics.sensor("torso_quat"))
+
     def _measure(self) -> dict[str, np.ndarray]:
         p = self.physics
         pelvis_quat = p.qpos[:, 3:7]
@@ -206,7 +210,7 @@ class UlcEnv:
             "gravity": projected_gravity(pelvis_quat),
             "v_heading": world_to_heading(p.qvel[:, 0:3], pelvis_quat),
             "height": p.qpos[:, 2],
-            "torso": torso_yaw_roll_pitch(pelvis_quat, p.sensor("torso_quat")),
+            "torso": self._torso_angles(),
             "com": p.sensor("com"),
             "feet_pos": np.stack([p.sensor(f"{f}_pos") for f in FEET], axis=1),
             "feet_vel": np.stack([p.sensor(f"{f}_linvel") for f in FEET], axis=1),
@@ -287,6 +291,7 @@ class UlcEnv:
         self.commands.reset(C.DEFAULT, env_ids)
         self.gait.reset(env_ids)
         self.arm_integrator.reset(env_ids)
+        self.torso_integrator.reset(env_ids)
         self._resample(env_ids)
         self.action[env_ids] = 0.0
         self.previous_action[env_ids] = 0.0
@@ -309,6 +314,7 @@ class UlcEnv:
         self.gait.step(effective[:, C.VELOCITY])
         targets = joint_targets(self.action, effective)
         targets[:, ARM_JOINTS] += self.arm_integrator(self._joint_pos()[:, ARM_JOINTS], C.commanded_joint_angles(effective, ARM_JOINTS))
+        targets[:, WAIST_JOINTS] += self.torso_integrator(self._torso_angles(), effective[:, C.TORSO])
         self.physics.step(targets)
         self.episode_length_buf += 1
         m = self._measure()

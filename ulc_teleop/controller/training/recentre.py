@@ -1,6 +1,6 @@
 """Re-centring the residual arm actions: moving their steady bias out of the actor, keeping what it computes.
 
-The arm integrator (``arm_integrator``) cancels any steady residual arm
+The arm integrator (``integral_action.ArmIntegrator``) cancels any steady residual arm
 action, so the reward has no gradient against one and the residual's bias
 drifts until the integrator runs out of range.  At 162.9 M steps the actor's
 mean arm actions reached −2.2 (−0.55 rad) on the right wrist roll and yaw,

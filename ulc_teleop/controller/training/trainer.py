@@ -222,7 +222,7 @@ class Trainer:
             alpha2=alpha2, alpha3=alpha3, steps_trained=self.state.env_steps, wall_time_seconds=self.state.wall_seconds,
             distill_iterations=self.state.distill_iterations, ppo_iterations=self.state.ppo_iterations,
             git_commit=_git_commit(), command_ranges_reached=ranges_reached(alpha2, alpha3),
-            arm_integral_gain=self.env.cfg.actions.arm_integral_gain,
+            arm_integral_gain=self.env.cfg.actions.arm_integral_gain, torso_integral_gain=self.env.cfg.actions.torso_integral_gain,
         )
         (directory / f"{name}.json").write_text(json.dumps(meta, indent=1))
         return directory / f"{name}.onnx"
