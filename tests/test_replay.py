@@ -12,14 +12,18 @@ from ulc_teleop.cli import main
 REPO_ID = "local/test_replay"
 
 
-@pytest.fixture(scope="module")
-def recorded(tmp_path_factory):
-    """One short baseline push_box episode (walking toward the table), 64x48 images."""
+def _record(root, fps: int | None = None):
+    """One short baseline push_box episode (hands raised, walking toward the table), 64x48 images."""
     from ulc_teleop.tasks.runner import run_task
 
-    root = tmp_path_factory.mktemp("replay") / "ds"
-    run_task("push_box", 1, root, REPO_ID, seed=0, controller="baseline", image_size=(64, 48), max_seconds=4.0, log=lambda _: None)
+    run_task("push_box", 1, root, REPO_ID, seed=0, controller="baseline", image_size=(64, 48), fps=fps, max_seconds=4.0,
+             log=lambda _: None)
     return root
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    return _record(tmp_path_factory.mktemp("replay") / "ds")
 
 
 @pytest.mark.timeout(120)
@@ -30,10 +34,24 @@ def test_replay_with_the_recording_controller_has_small_drift(recorded, tmp_path
     assert "result: PASS" in out and "from the recorded scene" in out
     report = json.loads(report_path.read_text())
     assert report["compared"] == report["frames"] == 120
-    # Same start, same controller, deterministic sim: only float32 commands and 30 -> 50 Hz interpolation differ.
-    assert report["joint_q_rms"] < 2e-3
-    assert report["root_height_max"] < 2e-3
-    assert report["base_xy_max"] is not None and report["base_xy_max"] < 5e-3
+    # Same start, same controller, deterministic sim: only float32 commands and their 30 -> 50 Hz
+    # interpolation differ.  While the arms rise (0.2 m in 1.2 s) the interpolated arm commands differ
+    # from the 50 Hz ones, and the baseline's legs answer the difference: measured 0.011 rad joint RMS,
+    # 7 mm of height and 2.9 cm of drift in 4 s (the exact-rate replay below: 3e-7).
+    assert report["joint_q_rms"] < 0.02
+    assert report["root_height_max"] < 0.015
+    assert report["base_xy_max"] is not None and report["base_xy_max"] < 0.06
+
+
+@pytest.mark.timeout(120)
+def test_replay_at_the_control_rate_reproduces_the_episode(tmp_path, capsys):
+    """Recorded at the control rate (50 fps) nothing is interpolated: only the float32 commands differ."""
+    root = _record(tmp_path / "ds", fps=50)
+    report_path = tmp_path / "replay.json"
+    assert main(["replay", str(root), "--repo-id", REPO_ID, "--episode", "0", "--json", str(report_path)]) == 0
+    report = json.loads(report_path.read_text())
+    assert report["compared"] == report["frames"] == 200
+    assert report["joint_q_rms"] < 1e-5 and report["root_height_max"] < 1e-5 and report["base_xy_max"] < 1e-4
 
 
 def test_replay_exits_1_when_drift_exceeds_the_threshold(recorded, capsys):

@@ -39,10 +39,10 @@ from pathlib import Path
 import numpy as np
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.integral_action import ArmIntegrator, TorsoIntegrator
 from ulc_teleop.controller.base import Controller
 from ulc_teleop.controller.frames import projected_gravity, torso_yaw_roll_pitch
 from ulc_teleop.controller.gait import GaitClock
+from ulc_teleop.controller.integral_action import ArmIntegrator, TorsoIntegrator
 from ulc_teleop.robots.base import LowState
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 

@@ -13,9 +13,9 @@ import torch
 from tensordict import TensorDict
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.integral_action import ArmIntegrator, TorsoIntegrator
 from ulc_teleop.controller.frames import projected_gravity, torso_yaw_roll_pitch, world_to_heading, wrap_angle
 from ulc_teleop.controller.gait import GaitClock
+from ulc_teleop.controller.integral_action import ArmIntegrator, TorsoIntegrator
 from ulc_teleop.controller.processing import CommandProcessor
 from ulc_teleop.controller.training import rewards as R
 from ulc_teleop.controller.training.config import TaskCfg
