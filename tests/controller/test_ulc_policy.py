@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.gait import CONTROL_HZ
 from ulc_teleop.controller.ulc_policy import (
     ACTION_SCALE,
     ARM_EXCURSION_LIMIT,
@@ -178,50 +179,43 @@ def test_commands_are_clamped_into_the_trained_ranges(exported, robot):
     assert controller.trained_low[C.index("height")] == controller.trained_high[C.index("height")] == C.DEFAULT[C.index("height")]
 
 
-def test_the_runtime_integrates_the_arm_error_only_for_policies_trained_with_it(exported, tmp_path, robot):
+def _targets_with_and_without(exported, tmp_path, gain_key: str, state, command, ticks: int = 3):
+    """Joint targets after ``ticks`` steps of the exported policy and of a copy whose metadata lacks
+    ``gain_key`` (a policy trained without that integrator), and the integrator's step per tick."""
     meta = json.loads(exported.with_suffix(".json").read_text())
-    assert meta["arm_integral_gain"] > 0  # the task config's, written at export
+    gain = meta.pop(gain_key)
+    assert gain > 0  # the task config's, written at export
     without = tmp_path / "without.onnx"
     without.write_bytes(exported.read_bytes())
-    del meta["arm_integral_gain"]
     without.with_suffix(".json").write_text(json.dumps(meta))
+    targets = {}
+    for name, path in (("with", exported), ("without", without)):
+        controller = UlcController(path)
+        controller.reset(state)
+        targets[name] = [controller.compute(state, command) for _ in range(ticks)][-1]
+    legs = list(LEG_JOINTS)
+    np.testing.assert_allclose(targets["with"][legs], targets["without"][legs])  # the integrators touch no leg
+    return targets["with"], targets["without"], gain / CONTROL_HZ
+
+
+def test_the_runtime_integrates_the_arm_error_only_for_policies_trained_with_it(exported, tmp_path, robot):
     elbow = G1_JOINTS.index["left_elbow_joint"]
     state = robot.read_state()
     sagged = state.q.copy()
     sagged[elbow] -= 0.2  # the arm 0.2 rad below its commanded (default) angle
     state = dataclasses.replace(state, q=sagged)
     command = C.default_command()
-    runs = {}
-    for name, path in (("with", exported), ("without", without)):
-        controller = UlcController(path)
-        controller.reset(state)
-        runs[name] = [controller.compute(state, command) for _ in range(3)]
-    step = controller.arm_integrator.dt * json.loads(exported.with_suffix(".json").read_text())["arm_integral_gain"]
-    np.testing.assert_allclose(runs["with"][2][elbow] - runs["without"][2][elbow],
-                               3 * step * (command[C.index("left_elbow_joint")] - state.q[elbow]), rtol=1e-9)
-    legs = list(LEG_JOINTS)
-    np.testing.assert_allclose(runs["with"][2][legs], runs["without"][2][legs])
+    with_, without, step = _targets_with_and_without(exported, tmp_path, "arm_integral_gain", state, command)
+    np.testing.assert_allclose(with_[elbow] - without[elbow], 3 * step * (command[C.index("left_elbow_joint")] - state.q[elbow]),
+                               rtol=1e-9)
 
 
 def test_the_runtime_integrates_the_torso_error_into_the_waist_only_for_policies_trained_with_it(exported, tmp_path, robot):
-    meta = json.loads(exported.with_suffix(".json").read_text())
-    assert meta["torso_integral_gain"] > 0  # the task config's, written at export
-    without = tmp_path / "without.onnx"
-    without.write_bytes(exported.read_bytes())
-    del meta["torso_integral_gain"]
-    without.with_suffix(".json").write_text(json.dumps(meta))
     state = robot.read_state()
     pitch = 0.1  # the torso pitched 0.1 rad forward of its commanded (upright) pose, the pelvis level
     bowed = dataclasses.replace(state.torso_imu, quaternion=np.array([np.cos(pitch / 2), 0.0, np.sin(pitch / 2), 0.0]))
     state = dataclasses.replace(state, pelvis_imu=dataclasses.replace(state.pelvis_imu, quaternion=np.array([1.0, 0, 0, 0])),
                                 torso_imu=bowed)
-    runs = {}
-    for name, path in (("with", exported), ("without", without)):
-        controller = UlcController(path)
-        controller.reset(state)
-        runs[name] = [controller.compute(state, C.default_command()) for _ in range(3)]
-    step = controller.torso_integrator.dt * json.loads(exported.with_suffix(".json").read_text())["torso_integral_gain"]
+    with_, without, step = _targets_with_and_without(exported, tmp_path, "torso_integral_gain", state, C.default_command())
     waist = list(WAIST_JOINTS)
-    np.testing.assert_allclose(runs["with"][2][waist] - runs["without"][2][waist], 3 * step * np.array([0.0, 0.0, -pitch]), atol=1e-9)
-    legs = list(LEG_JOINTS)
-    np.testing.assert_allclose(runs["with"][2][legs], runs["without"][2][legs])
+    np.testing.assert_allclose(with_[waist] - without[waist], 3 * step * np.array([0.0, 0.0, -pitch]), atol=1e-9)

@@ -234,43 +234,29 @@ def test_a_share_of_resets_loads_both_wrists_with_the_heaviest_payload():
     assert np.ptp(payloads[~heavy]) > 0.8 * (high - low)  # the rest stays uniform over the range
 
 
-def test_the_env_adds_the_arm_integrators_offsets_to_the_arm_targets():
-    cfg = TaskCfg(num_envs=2)
-    cfg.actions.arm_integral_gain = 2.0
-    env = UlcEnv(cfg, seed=0, nthread=1)
-    offsets = np.zeros((2, len(ARM_JOINTS)))
-    for _ in range(3):
-        q_arms = env._joint_pos()[:, ARM_JOINTS].copy()
-        action = torch.zeros(2, 29)
-        env.step(action)
-        target_arms = C.commanded_joint_angles(env.commands.effective, ARM_JOINTS)
-        offsets = offsets + 2.0 * 0.02 * (target_arms - q_arms)
-        sent = env.physics._ctrl[:, 0, env.physics.actuator_of_joint] / G1_JOINTS.kp
-        np.testing.assert_allclose(sent[:, ARM_JOINTS], target_arms + offsets, atol=1e-12)
-    assert np.abs(offsets).max() > 1e-4
-    env._reset_envs(np.array([1]))
-    assert not env.arm_integrator.offset[1].any() and env.arm_integrator.offset[0].any()
-    env.close()
-
-
-def test_the_env_adds_the_torso_integrators_offsets_to_the_waist_targets():
+@pytest.mark.parametrize("part", ["arm", "torso"])
+def test_the_env_adds_the_integrators_offsets_to_the_targets(part):
+    """Arms: ∫(commanded − measured joint angle); waist: ∫(torso command − measured torso angle)."""
     from ulc_teleop.controller.frames import wrap_angle
 
     cfg = TaskCfg(num_envs=2)
-    cfg.actions.torso_integral_gain = 2.0
+    setattr(cfg.actions, f"{part}_integral_gain", 2.0)
     env = UlcEnv(cfg, seed=0, nthread=1)
-    offsets = np.zeros((2, len(WAIST_JOINTS)))
+    integrator = getattr(env, f"{part}_integrator")
+    joints = ARM_JOINTS if part == "arm" else WAIST_JOINTS
+    measure = (lambda: env._joint_pos()[:, ARM_JOINTS]) if part == "arm" else env._torso_angles
+    wanted = (lambda: C.commanded_joint_angles(env.commands.effective, ARM_JOINTS)) if part == "arm" else (
+        lambda: env.commands.effective[:, C.TORSO])
+    offsets = np.zeros((2, len(joints)))
     for _ in range(3):
-        torso = env._torso_angles().copy()
+        measured = measure().copy()
         env.step(torch.zeros(2, 29))
-        command = env.commands.effective[:, C.TORSO]
-        offsets = offsets + 2.0 * 0.02 * wrap_angle(command - torso)
+        offsets = offsets + 2.0 * 0.02 * wrap_angle(wanted() - measured)
         sent = env.physics._ctrl[:, 0, env.physics.actuator_of_joint] / G1_JOINTS.kp
-        np.testing.assert_allclose(sent[:, WAIST_JOINTS], C.commanded_joint_angles(env.commands.effective, WAIST_JOINTS) + offsets,
-                                   atol=1e-12)
+        np.testing.assert_allclose(sent[:, joints], C.commanded_joint_angles(env.commands.effective, joints) + offsets, atol=1e-12)
     assert np.abs(offsets).max() > 1e-4
     env._reset_envs(np.array([1]))
-    assert not env.torso_integrator.offset[1].any() and env.torso_integrator.offset[0].any()
+    assert not integrator.offset[1].any() and integrator.offset[0].any()
     env.close()
 
 
