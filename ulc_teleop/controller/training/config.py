@@ -35,7 +35,7 @@ class ActionsCfg:
     # policy's arms stood 0.077 rad off target, the arm kernel 0.41 under T3's 0.5 gate.
     arm_integral_gain: float = DEFAULT_GAIN
     # Integral action on the waist targets from the torso orientation error, 1/s (our choice, since
-    # 205 M steps; ``integral_action.TorsoIntegrator``): held, the policy twisted, pitched and rolled
+    # 205.5 M steps; ``integral_action.TorsoIntegrator``): held, the policy twisted, pitched and rolled
     # its torso 0.04-0.1 rad short of the command, and T3's torso kernel held α3 at its 0.8 gate.
     torso_integral_gain: float = DEFAULT_GAIN
 
@@ -176,7 +176,7 @@ NO_SYMMETRY = SymmetryCfg()
 
 
 # Ceiling on the action noise of the joints whose actions are residual on commanded angles (arms
-# and waist), applied after every update (our choice; the cpu profile's, since 199.5 M steps).  The
+# and waist), applied after every update (our choice; the cpu profile's, since 200.1 M steps).  The
 # entropy bonus grows every joint's noise, and a one-off reset (0.25, arms 0.1, at 99.2 M steps)
 # had grown back to 0.44 by 199.5 M: 0.11 rad of white noise on each arm and waist target.  The
 # curriculum gates read the kernels of this noisy policy.  Measured on that checkpoint in the
