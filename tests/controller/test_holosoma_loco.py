@@ -9,6 +9,7 @@ import pytest
 
 from ulc_teleop.controller.frames import projected_gravity
 from ulc_teleop.controller.gait import PHASE_DT
+from ulc_teleop.robots.g1.description import ARM_DAMPED_JOINTS
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 
 pytest.importorskip("onnxruntime")
@@ -55,7 +56,9 @@ def test_model_signature_and_metadata(policy):
     assert inp.name == "actor_obs" and list(inp.shape) == [1, 100]
     assert policy.policy_joint_names == G1_JOINTS.names  # policy order is DDS order
     np.testing.assert_allclose(policy.kp, G1_JOINTS.kp, rtol=1e-6)
-    np.testing.assert_allclose(policy.kd, G1_JOINTS.kd, rtol=1e-6)
+    rule = np.array([not any(k in n for k in ARM_DAMPED_JOINTS) for n in G1_JOINTS.names])  # the arms' kd is ours
+    np.testing.assert_allclose(policy.kd[rule], G1_JOINTS.kd[rule], rtol=1e-6)
+    assert np.all(policy.kd[~rule] < G1_JOINTS.kd[~rule])
     assert policy.kp[G1_JOINTS.index["left_knee_joint"]] == pytest.approx(99.098427777)
     assert policy.kd[G1_JOINTS.index["right_wrist_yaw_joint"]] == pytest.approx(1.068141502)
     np.testing.assert_allclose(policy.default_pose, G1_JOINTS.default)

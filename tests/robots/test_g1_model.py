@@ -39,7 +39,10 @@ def test_joint_ranges_limits_and_gains_match_published(model, published_facts):
         np.testing.assert_allclose(mj.range, joint["range"], atol=1e-9)
         assert mj.armature[0] == pytest.approx(joint["armature"], rel=1e-6)
         assert G1_JOINTS.kp[i] == pytest.approx(joint["kp"], rel=1e-5)
-        assert G1_JOINTS.kd[i] == pytest.approx(joint["kd"], rel=1e-5)
+        if any(k in joint["name"] for k in d.ARM_DAMPED_JOINTS):  # damped for the link, not the rotor
+            assert G1_JOINTS.kd[i] == d.ARM_DAMPING > joint["kd"]
+        else:
+            assert G1_JOINTS.kd[i] == pytest.approx(joint["kd"], rel=1e-5)
         assert G1_JOINTS.effort[i] == joint["effort_limit"]
         assert G1_JOINTS.velocity[i] == joint["velocity_limit"]
         np.testing.assert_allclose(model.actuator_forcerange[i], [-joint["effort_limit"], joint["effort_limit"]])

@@ -62,7 +62,8 @@ Action
     the package are only for the WBT policies).  No clipping to joint limits;
     sent with dq_target = 0, tau_ff = 0.
 
-PD gains (ONNX metadata, DDS order; equal to ``G1_JOINTS.kp``/``kd``)
+PD gains (ONNX metadata, DDS order; equal to ``G1_JOINTS.kp``/``kd`` but for the shoulders'
+and elbows' kd, which this project raises to ``description.ARM_DAMPING``)
     kp: hip_pitch/hip_yaw/waist_yaw 40.179238471, hip_roll/knee 99.098427777,
     ankles/waist_roll/waist_pitch 28.501246196, shoulders/elbow/wrist_roll
     14.250623098, wrist_pitch/wrist_yaw 16.778327481.

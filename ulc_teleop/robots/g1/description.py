@@ -210,6 +210,17 @@ DDS_JOINTS: tuple[tuple[str, str], ...] = (
 PD_NATURAL_FREQUENCY_HZ = 10.0
 PD_DAMPING_RATIO = 2.0
 
+# Except the damping of the shoulders and elbows, which the link sets, not the rotor (our
+# choice).  The rule gives them kd 0.91 N·m·s/rad, but the arm's inertia about the shoulder
+# pitch is 0.13 kg·m² (0.36 with 2 kg on the wrist), 37-100x the rotor's, so with kp 14.3
+# N·m/rad the arm is a 1.0-1.6 Hz pendulum with damping ratio 0.20-0.33, rung by every step of
+# a gait of about that frequency.  3.2 gives a damping ratio of 0.70 with 2 kg on the wrist and
+# 1.16 without.  Run on the ULC run's 218.1 M checkpoint without retraining (training env, 128
+# envs, 10 s): arm kernel 0.570 -> 0.614, velocity 0.765 -> 0.779 (kd 2.0: 0.619 / 0.764; 5.0:
+# 0.582 / 0.783); docs/results.md, item 35.
+ARM_DAMPING = 3.2
+ARM_DAMPED_JOINTS = ("shoulder", "elbow")  # name fragments
+
 # The policy's standing pose (knees bent), DDS order, and the pelvis height it
 # stands at on flat ground.
 DEFAULT_POSE_DDS: tuple[float, ...] = (

@@ -62,7 +62,8 @@ def _build() -> JointTable:
         velocity=_frozen([m.velocity for m in motors]),
         armature=_frozen(armature),
         kp=_frozen(armature * omega**2),
-        kd=_frozen(2.0 * d.PD_DAMPING_RATIO * armature * omega),
+        kd=_frozen([d.ARM_DAMPING if any(k in n for k in d.ARM_DAMPED_JOINTS) else 2.0 * d.PD_DAMPING_RATIO * a * omega
+                    for n, a in zip(names, armature, strict=True)]),
         default=_frozen(d.DEFAULT_POSE_DDS),
         index={n: i for i, n in enumerate(names)},
     )
