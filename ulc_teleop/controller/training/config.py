@@ -37,7 +37,7 @@ class ActionsCfg:
     # Integral action on the waist targets from the torso orientation error, 1/s (our choice, since
     # 205.5 M steps; ``integral_action.TorsoIntegrator``): held, the policy twisted, pitched and rolled
     # its torso 0.04-0.1 rad short of the command, and T3's torso kernel held α3 at its 0.8 gate.
-    # 0.5, not 2.0, since 218.1 M steps (session 12): trained 12.6 M steps with 2.0 the policy walked
+    # 0.5, not 2.0, since 221.7 M steps (session 12): trained 12.6 M steps with 2.0 the policy walked
     # worse (velocity kernel 0.76 -> 0.70, arm kernel 0.55 -> 0.47, whole-space E_v 0.314, E_w 0.349);
     # run at 0.5 without retraining, the same checkpoint scored E_v 0.284, E_w 0.282 and E_y 0.38
     # (0.33 at 2.0, 0.46 for v7 without one), and in the training env its deterministic torso kernel
