@@ -9,8 +9,7 @@ import pytest
 
 from ulc_teleop.controller.frames import projected_gravity
 from ulc_teleop.controller.gait import PHASE_DT
-from ulc_teleop.robots.g1.description import ARM_DAMPED_JOINTS
-from ulc_teleop.robots.g1.joints import G1_JOINTS
+from ulc_teleop.robots.g1.joints import DAMPED_ARM_JOINTS, G1_JOINTS
 
 pytest.importorskip("onnxruntime")
 pytest.importorskip("holosoma_inference")
@@ -56,7 +55,8 @@ def test_model_signature_and_metadata(policy):
     assert inp.name == "actor_obs" and list(inp.shape) == [1, 100]
     assert policy.policy_joint_names == G1_JOINTS.names  # policy order is DDS order
     np.testing.assert_allclose(policy.kp, G1_JOINTS.kp, rtol=1e-6)
-    rule = np.array([not any(k in n for k in ARM_DAMPED_JOINTS) for n in G1_JOINTS.names])  # the arms' kd is ours
+    rule = np.ones(len(G1_JOINTS.names), dtype=bool)
+    rule[DAMPED_ARM_JOINTS] = False  # the arms' kd is ours
     np.testing.assert_allclose(policy.kd[rule], G1_JOINTS.kd[rule], rtol=1e-6)
     assert np.all(policy.kd[~rule] < G1_JOINTS.kd[~rule])
     assert policy.kp[G1_JOINTS.index["left_knee_joint"]] == pytest.approx(99.098427777)

@@ -9,7 +9,7 @@ import pytest
 
 from ulc_teleop.robots.g1 import description as d
 from ulc_teleop.robots.g1.export import export_model
-from ulc_teleop.robots.g1.joints import G1_JOINTS
+from ulc_teleop.robots.g1.joints import DAMPED_ARM_JOINTS, G1_JOINTS
 from ulc_teleop.robots.g1.mjcf import HEAD_CAMERAS, build_model, head_camera_fovy
 from ulc_teleop.robots.g1.urdf import build_urdf
 
@@ -39,7 +39,7 @@ def test_joint_ranges_limits_and_gains_match_published(model, published_facts):
         np.testing.assert_allclose(mj.range, joint["range"], atol=1e-9)
         assert mj.armature[0] == pytest.approx(joint["armature"], rel=1e-6)
         assert G1_JOINTS.kp[i] == pytest.approx(joint["kp"], rel=1e-5)
-        if any(k in joint["name"] for k in d.ARM_DAMPED_JOINTS):  # damped for the link, not the rotor
+        if i in DAMPED_ARM_JOINTS:  # damped for the link, not the rotor
             assert G1_JOINTS.kd[i] == d.ARM_DAMPING > joint["kd"]
         else:
             assert G1_JOINTS.kd[i] == pytest.approx(joint["kd"], rel=1e-5)

@@ -74,3 +74,4 @@ G1_JOINTS: JointTable = _build()
 LEG_JOINTS = G1_JOINTS.select(lambda n: any(k in n for k in ("hip", "knee", "ankle")))
 WAIST_JOINTS = G1_JOINTS.select(lambda n: n.startswith("waist"))
 ARM_JOINTS = G1_JOINTS.select(lambda n: any(k in n for k in ("shoulder", "elbow", "wrist")))
+DAMPED_ARM_JOINTS = G1_JOINTS.select(lambda n: any(k in n for k in d.ARM_DAMPED_JOINTS))  # kd = d.ARM_DAMPING
