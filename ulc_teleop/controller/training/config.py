@@ -253,8 +253,8 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     kernel stayed at what an ignored command scores (0.77), within 500
     updates of α3 reaching 0.1 the velocity kernel fell from 0.63 to 0.55 and
     the episodes from 850 to 680 steps.  The waist is now residual on the
-    torso command (``ulc_policy.RESIDUAL_JOINTS``).  T3's arm gate is R_upper ≥ 0.5, not
-    0.8: with the arms at their default the policy held R_upper at 0.70–0.74
+    torso command (``ulc_policy.RESIDUAL_JOINTS``).  T3's arm gate was R_upper ≥ 0.5, not
+    0.8 (0.4 since session 13, below): with the arms at their default the policy held R_upper at 0.70–0.74
     for 2,500 updates, at 0.665–0.676 once α3 = 0.05 moved them, and at
     0.51–0.53 for 550 updates at α3 = 0.1 while the velocity and torso kernels
     recovered (the arms' 10 Hz PD gains let 0–2 kg wrist loads sag them), so
@@ -313,7 +313,21 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     charged only 0.15 of a 1.0 weight for.  A fifth of its goals only walk (``CommandsCfg.locomotion_fraction``, since
     105.6 M steps): as α2 and α3 widened, goals near the default height and
     torso became rare and the policy lost exactly the plain walking the
-    operator asks for most.  Every other threshold and weight is the paper's.
+    operator asks for most.  T3's torso gate is R_torso ≥ 0.7, not 0.8 (since
+    234.6 M steps, session 13): from α3 = 0.3 to 0.55 (120–235 M steps) the
+    kernel sat at 0.74–0.80 and each 0.05 step took 15–25 M steps, which puts
+    the full ranges 150 M steps (15 hours of these cores) away, and the
+    evaluation clamps commands beyond the trained ranges: at α3 = 0.55 that
+    clamping alone costs a uniform torso-yaw command 0.27 rad of E_y.  0.7
+    still means a torso error of about 0.12 rad on each axis, inside the
+    outside check's E_y, E_p, E_r ≤ 0.15.  For the same reason T3's arm gate
+    is R_upper ≥ 0.4 since 236.8 M steps (session 13): with the torso gate at
+    0.7, α3 went 0.55 → 0.65 in 0.6 M steps and the arm kernel then sat at
+    0.45–0.49 under the 0.5 gate, while the evaluation's arm goals (within 50 %
+    of the way to each joint limit) lie inside the trained range from α3 = 0.5
+    on.  0.4 means ‖Δq_arms‖ ≤ 0.34 rad, a joint error of about 0.09 rad (the
+    outside check allows 0.12).  Every other threshold and weight is the
+    paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
     if profile == "cpu":
@@ -330,6 +344,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
             setattr(cfg.rewards, term, (2.0 * weight, sigma))
         cfg.rewards.com_while_walking = False
         cfg.commands.locomotion_fraction = 0.2
-        cfg.curriculum.upper = 0.5
+        cfg.curriculum.upper = 0.4
+        cfg.curriculum.torso = 0.7
         cfg.curriculum.t3_after_alpha2 = 0.7
     return cfg
