@@ -219,7 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="on resume, imitate samples commanded S m off the default height less (exp(-dh^2/S^2))")
     train.add_argument("--exploration-std", type=float, nargs=2, default=None, metavar=("LEGS", "ARMS"),
                        help="on resume, set the action noise (std in action units) of legs and waist, and of the arms "
-                            "(the cpu profile holds arms and waist at or under config.CPU_RESIDUAL_STD_MAX)")
+                            "(the cpu profile holds arms and waist at or under config.CPU_RESIDUAL_STD_MAX, legs under CPU_LEG_STD_MAX)")
     train.add_argument("--recentre-arm-actions", action="store_true",
                        help="on resume, move the residual arm actions' steady bias out of the actor, keeping what it computes "
                             "(training/recentre.py; the shift is logged)")

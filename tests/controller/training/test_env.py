@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.training.config import CPU_RESIDUAL_STD_MAX, CurriculumCfg, TaskCfg, task_cfg
+from ulc_teleop.controller.training.config import CPU_LEG_STD_MAX, CPU_RESIDUAL_STD_MAX, CurriculumCfg, TaskCfg, task_cfg
 from ulc_teleop.controller.training.env import Curriculum, UlcEnv, sample_goals
 from ulc_teleop.controller.training.posture import pelvis_pitch
 from ulc_teleop.controller.ulc_policy import OBS_DIM
@@ -439,7 +439,7 @@ def test_ppo_starts_with_less_exploration_noise_on_the_residual_arms(tmp_path):
     np.testing.assert_allclose(std[LEG_JOINTS], 0.25, rtol=1e-6)
 
 
-def test_the_cpu_profile_holds_the_residual_joints_noise_under_its_ceiling_through_updates_and_loads(tmp_path):
+def test_the_cpu_profile_holds_the_residual_joints_and_legs_noise_under_their_ceilings_through_updates_and_loads(tmp_path):
     from ulc_teleop.controller.training.trainer import Trainer
     from ulc_teleop.robots.g1.joints import LEG_JOINTS
 
@@ -452,14 +452,14 @@ def test_the_cpu_profile_holds_the_residual_joints_noise_under_its_ceiling_throu
     trainer.ppo(1, critic_warmup=0)
     std = torch.exp(log_std.detach()).numpy()
     np.testing.assert_allclose(std[[*ARM_JOINTS, *WAIST_JOINTS]], CPU_RESIDUAL_STD_MAX, rtol=1e-5)
-    assert np.all(std[LEG_JOINTS] > 0.45)  # the legs' exploration is PPO's to set
+    np.testing.assert_allclose(std[LEG_JOINTS], CPU_LEG_STD_MAX, rtol=1e-5)
     loaded = Trainer(tmp_path, num_envs=4, nthread=1)
     loaded.load()
     std = torch.exp(loaded.actor.distribution.log_std_param.detach()).numpy()
     np.testing.assert_allclose(std[[*ARM_JOINTS, *WAIST_JOINTS]], CPU_RESIDUAL_STD_MAX, rtol=1e-5)
-    np.testing.assert_allclose(std[LEG_JOINTS], 0.5, rtol=1e-5)
+    np.testing.assert_allclose(std[LEG_JOINTS], CPU_LEG_STD_MAX, rtol=1e-5)
     paper = Trainer(tmp_path / "paper", profile="paper", num_envs=4, nthread=1)
-    assert paper.runner.alg.residual_std_max is None  # the paper's PPO has no ceiling
+    assert paper.runner.alg.residual_std_max is None and paper.runner.alg.leg_std_max is None  # the paper's PPO has no ceiling
 
 
 def test_holosoma_targets_step_with_the_env_and_feed_the_kickstart(tmp_path):

@@ -191,6 +191,13 @@ NO_SYMMETRY = SymmetryCfg()
 # noise alone held α3 at T3's 0.8 torso gate.
 CPU_RESIDUAL_STD_MAX = 0.2
 
+# Ceiling on the legs' action noise (the cpu profile's, since 254.6 M steps).  By then the entropy
+# bonus had grown it to 0.42–0.57, and on the 237.3 M checkpoint (training env, 128 envs, same seeds)
+# the yaw-rate kernel read 0.742 deterministic, 0.608 with the legs' noise capped at 0.3 and 0.579
+# with it (torso 0.721 / 0.720 / 0.718): the noise drowns the turning signal PPO learns from,
+# while the run's deterministic policy turned worse (E_ω 0.265 at 251.2 M) than v7 (0.226).
+CPU_LEG_STD_MAX = 0.3
+
 
 def ppo_cfg(profile: str, symmetry: SymmetryCfg = NO_SYMMETRY) -> dict:
     """rsl-rl runner config: the paper's hyperparameters, or what 2 CPU cores afford (symmetry: see ``SymmetryCfg``)."""
@@ -204,6 +211,7 @@ def ppo_cfg(profile: str, symmetry: SymmetryCfg = NO_SYMMETRY) -> dict:
     }
     if not paper:
         algorithm["residual_std_max"] = CPU_RESIDUAL_STD_MAX
+        algorithm["leg_std_max"] = CPU_LEG_STD_MAX
     if symmetry.mode != "off":
         algorithm["symmetry_cfg"] = {"data_augmentation_func": "ulc_teleop.controller.training.symmetry:augment",
                                      "use_data_augmentation": symmetry.mode == "augment",

@@ -38,7 +38,7 @@ from ulc_teleop.controller.training.config import KickstartCfg
 from ulc_teleop.controller.training.posture import posture
 from ulc_teleop.controller.training.symmetry import SampledMirrorLoss
 from ulc_teleop.controller.ulc_policy import ACTION_SCALE, FRAME_DIM, HISTORY, OBSERVATION, RESIDUAL_JOINTS, joint_targets
-from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
+from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, LEG_JOINTS
 
 _COMMAND_OFFSET = sum(t.size for t in OBSERVATION[: [t.name for t in OBSERVATION].index("command")])
 # Height and torso commands (minus their defaults) in the newest frame of the policy observation.
@@ -46,6 +46,7 @@ HEIGHT_INDEX = (HISTORY - 1) * FRAME_DIM + _COMMAND_OFFSET + C.HEIGHT
 TORSO_INDICES = (HISTORY - 1) * FRAME_DIM + _COMMAND_OFFSET + np.arange(C.TORSO.start, C.TORSO.stop)
 PLANAR_VELOCITY_INDICES = (HISTORY - 1) * FRAME_DIM + _COMMAND_OFFSET + np.arange(C.VELOCITY.start, C.VELOCITY.start + 2)
 RESIDUAL_INDICES = torch.as_tensor(RESIDUAL_JOINTS)
+LEG_INDICES = torch.as_tensor(LEG_JOINTS)
 IMITATED_JOINTS = torch.as_tensor([i for i in range(G1_JOINTS.count) if i not in set(ARM_JOINTS)])
 
 
@@ -98,11 +99,13 @@ class KickstartPPO(PPO):
     kickstart_iterations = 0  # PPO updates (with a trainable actor) since the teacher was set
     _imitation_optimizer: torch.optim.Optimizer | None = None
 
-    def __init__(self, *args, symmetry_cfg: dict | None = None, residual_std_max: float | None = None, **kwargs):
+    def __init__(self, *args, symmetry_cfg: dict | None = None, residual_std_max: float | None = None,
+                 leg_std_max: float | None = None, **kwargs):
         """rsl-rl's PPO; a mirror loss is the sampled one (``symmetry.SampledMirrorLoss``, its share in
-        ``mirror_loss_fraction``); ``residual_std_max`` caps the action noise of the residual joints
-        (``cap_exploration``; None: no ceiling)."""
+        ``mirror_loss_fraction``); ``residual_std_max`` and ``leg_std_max`` cap the action noise of the
+        residual joints and of the legs (``cap_exploration``; None: no ceiling)."""
         self.residual_std_max = residual_std_max
+        self.leg_std_max = leg_std_max
         symmetry_cfg = dict(symmetry_cfg) if symmetry_cfg else None
         fraction = symmetry_cfg.pop("mirror_loss_fraction", 1.0) if symmetry_cfg else 1.0
         super().__init__(*args, symmetry_cfg=symmetry_cfg, **kwargs)
@@ -132,17 +135,19 @@ class KickstartPPO(PPO):
         return losses
 
     def cap_exploration(self) -> None:
-        """Hold the residual joints' (arms', waist's) action noise at or under ``residual_std_max``.
+        """Hold the residual joints' (arms', waist's) action noise at or under ``residual_std_max``
+        and the legs' at or under ``leg_std_max``.
 
-        The entropy bonus pushes every joint's noise up, and on joints whose
+        The entropy bonus pushes every joint's noise up.  On joints whose
         actions are residual on a commanded angle the noise is tracking error
-        that the curriculum gates read (``config.CPU_RESIDUAL_STD_MAX``).
+        that the curriculum gates read (``config.CPU_RESIDUAL_STD_MAX``); on
+        the legs it drowns the turning signal (``config.CPU_LEG_STD_MAX``).
         """
-        if self.residual_std_max is None:
-            return
         log_std = self.actor.distribution.log_std_param
-        with torch.no_grad():
-            log_std[RESIDUAL_INDICES] = log_std[RESIDUAL_INDICES].clamp(max=float(np.log(self.residual_std_max)))
+        for indices, ceiling in ((RESIDUAL_INDICES, self.residual_std_max), (LEG_INDICES, self.leg_std_max)):
+            if ceiling is not None:
+                with torch.no_grad():
+                    log_std[indices] = log_std[indices].clamp(max=float(np.log(ceiling)))
 
     def _imitate(self, obs: TensorDict, weight: float) -> float:
         with torch.no_grad():
