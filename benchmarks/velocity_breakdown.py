@@ -1,12 +1,12 @@
-"""Where the evaluation's E_v comes from: which other commands spoil walking, and how much.
+"""Where the evaluation's E_v and E_ω come from: which other commands spoil walking and turning, and how much.
 
     python benchmarks/velocity_breakdown.py --controller ulc [--policy PATH]
 
 Part 1 runs the quick evaluation's whole-space goals (a new goal every 2 s,
 quintic-interpolated over 1 s, 4 envs × 1000 steps) five ways: velocity goals
 with every other field at its default, then with the height, the torso or the
-arm goals added, then all of them (the ``whole`` scenario).  Beside each E_v:
-what a robot standing still scores under the same goals.
+arm goals added, then all of them (the ``whole`` scenario).  Beside each E_v
+and E_ω: what a robot standing still scores under the same goals.
 
 Part 2 settles at one height for 2 s, then holds a random velocity goal for 3 s
 (the last 2 s measured), six goals per height: E_v against height, and the
@@ -23,7 +23,7 @@ import numpy as np
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.processing import CommandProcessor
 from ulc_teleop.evaluation.harness import CONTROL_DT, INTERPOLATION_SECONDS, RESAMPLE_SECONDS, CommandSampler, VectorEnv
-from ulc_teleop.evaluation.metrics import fallen
+from ulc_teleop.evaluation.metrics import fallen, standing_still, step_errors
 from ulc_teleop.sim_runner import make_controller
 
 ENVS, STEPS = 4, 1000
@@ -46,12 +46,17 @@ def goals_with(sampler: CommandSampler, fields: tuple[int, ...]):
     return sample
 
 
-def velocity_error(env: VectorEnv, sample, seed: int) -> tuple[float, float]:
-    """(E_v, a standing robot's E_v) over the evaluation's goal schedule, without the delay."""
+PLANAR_METRICS = ("E_v", "E_w")
+
+
+def planar_errors(env: VectorEnv, sample, seed: int) -> dict[str, tuple[float, float]]:
+    """E_v and E_ω, each with a standing robot's, over the evaluation's goal schedule, without the delay."""
     processor = CommandProcessor(env.num_envs, C.DIM, interval=INTERPOLATION_SECONDS, dt=CONTROL_DT,
                                  rng=np.random.default_rng(seed), delay_enabled=False)
     every = int(round(RESAMPLE_SECONDS / CONTROL_DT))
-    errors, still = [], []
+    still_pose = standing_still(env.num_envs)
+    errors = {m: [] for m in PLANAR_METRICS}
+    still = {m: [] for m in PLANAR_METRICS}
     env.reset()
     for step in range(STEPS):
         if step % every == 0:
@@ -59,12 +64,14 @@ def velocity_error(env: VectorEnv, sample, seed: int) -> tuple[float, float]:
         intended, effective = processor.step()
         measurement = env.step(effective)
         upright = ~fallen(measurement)
-        errors.append(np.linalg.norm(measurement.velocity_xy - intended[:, 0:2], axis=-1)[upright])
-        still.append(np.linalg.norm(intended[:, 0:2], axis=-1)[upright])
+        achieved, standing = step_errors(measurement, intended), step_errors(still_pose, intended)
+        for m in PLANAR_METRICS:
+            errors[m].append(achieved[m][upright])
+            still[m].append(standing[m][upright])
         if not upright.all():
             env.reset(~upright)
             processor.reset(C.DEFAULT, ~upright)
-    return float(np.concatenate(errors).mean()), float(np.concatenate(still).mean())
+    return {m: (float(np.concatenate(errors[m]).mean()), float(np.concatenate(still[m]).mean())) for m in PLANAR_METRICS}
 
 
 def held_at_height(env: VectorEnv, height: float, rng: np.random.Generator) -> tuple[float, float, float]:
@@ -99,10 +106,10 @@ def main() -> None:
     try:
         sampler = CommandSampler(env.controllers[0], "whole", np.random.default_rng(0))
         print(f"controller {args.controller}{f' ({args.policy})' if args.policy else ''}")
-        print(f"{'goals':14s} {'E_v':>6s} {'still':>6s}")
+        print(f"{'goals':14s} {'E_v':>6s} {'still':>6s} {'E_w':>6s} {'still':>6s}")
         for name, fields in ADDED_FIELDS.items():
-            error, still = velocity_error(env, goals_with(sampler, fields), seed=1)
-            print(f"{name:14s} {error:6.3f} {still:6.3f}")
+            errors = planar_errors(env, goals_with(sampler, fields), seed=1)
+            print(f"{name:14s} " + " ".join(f"{error:6.3f} {still:6.3f}" for error, still in errors.values()))
         print(f"\n{'height (m)':14s} {'E_v':>6s} {'still':>6s} {'bias':>6s}")
         rng = np.random.default_rng(2)
         for height in HEIGHTS:
