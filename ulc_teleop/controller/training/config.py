@@ -195,7 +195,8 @@ CPU_RESIDUAL_STD_MAX = 0.2
 # bonus had grown it to 0.42–0.57, and on the 237.3 M checkpoint (training env, 128 envs, same seeds)
 # the yaw-rate kernel read 0.742 deterministic, 0.608 with the legs' noise capped at 0.3 and 0.579
 # with it (torso 0.721 / 0.720 / 0.718): the noise drowns the turning signal PPO learns from,
-# while the run's deterministic policy turned worse (E_ω 0.265 at 251.2 M) than v7 (0.226).
+# while the run's deterministic policy turned worse (E_ω 0.265 at 251.2 M) than v7 (0.226).  Under
+# the ceiling its whole-space E_ω was 0.229 at 273.4 M (v8; docs/results.md item 37).
 CPU_LEG_STD_MAX = 0.3
 
 
