@@ -516,3 +516,19 @@ def test_walking_guidance_imitates_only_walking_samples_at_the_teachers_height_a
     resumed.load()
     assert resumed.runner.alg.kickstart.min_speed == 0.2 and resumed.runner.alg.kickstart.height_sigma == 0.05
     assert Trainer(tmp_path / "fresh", num_envs=2, nthread=1).runner.alg.kickstart.min_speed == 0.0  # class default untouched
+
+
+def test_the_cpu_profile_pulls_a_torso_far_off_its_command_through_the_wide_kernel():
+    env = UlcEnv(task_cfg("cpu", 3), seed=0, nthread=1)
+    m = env._measure()
+    command = np.tile(C.DEFAULT, (3, 1))
+    command[:, C.TORSO] = m["torso"]
+    command[:, C.TORSO.start] += [0.0, 0.3, 0.5]  # on the command, 0.3 and 0.5 rad short of a twist
+    env._rewards(m, command)
+    weight, sigma = env.cfg.rewards.track_torso_coarse
+    wide = env.episode_sums["track_torso_coarse"] / 0.02 / weight
+    narrow = env.episode_sums["track_torso_yaw"] / 0.02 / env.cfg.rewards.track_torso_yaw[0]
+    env.close()
+    np.testing.assert_allclose(wide, np.exp(-np.array([0.0, 0.3, 0.5]) ** 2 / sigma**2), rtol=1e-9)
+    assert narrow[2] < 0.01 and wide[1] - wide[2] > 3 * (narrow[1] - narrow[2])  # closing 0.5 → 0.3 rad pays 3× more
+    assert TaskCfg().rewards.track_torso_coarse[0] == 0.0  # the paper's task has the σ = 0.2 kernels only

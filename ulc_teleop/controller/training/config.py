@@ -70,6 +70,10 @@ class RewardsCfg:
     track_torso_yaw: tuple[float, float] = (0.25, 0.2)
     track_torso_roll: tuple[float, float] = (0.25, 0.2)
     track_torso_pitch: tuple[float, float] = (0.5, 0.2)
+    # A wider kernel on the whole torso error ‖(e_yaw, e_roll, e_pitch)‖ (our choice; weight 0, off,
+    # in the paper's task).  At σ = 0.2 an error of 0.5 rad keeps 0.2 % of an axis's term, so
+    # nothing pulls a torso that stops well short of a large command (``task_cfg``).
+    track_torso_coarse: tuple[float, float] = (0.0, 0.5)
     com_over_feet: tuple[float, float] = (0.5, 0.2)
     com_while_walking: bool = True  # False: commands to walk (|cmd| > 0.1) score the CoM term's full value
     termination: float = -200.0
@@ -335,8 +339,14 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     0.45–0.49 under the 0.5 gate, while the evaluation's arm goals (within 50 %
     of the way to each joint limit) lie inside the trained range from α3 = 0.5
     on.  0.4 means ‖Δq_arms‖ ≤ 0.34 rad, a joint error of about 0.09 rad (the
-    outside check allows 0.12).  Every other threshold and weight is the
-    paper's.
+    outside check allows 0.12).  A wider torso kernel, σ = 0.5 rad on the
+    whole torso error with weight 1.0, joins the three σ = 0.2 ones (since
+    276.3 M steps, session 15): held 5 s, ulc_g1_v8 twisted 1.21 rad for 1.5
+    and rolled 0.15 for 0.3, its waist residual working against the command
+    (0.25·a = −0.56 and −0.50 rad) and the torso integrator at its 0.3 rad
+    limit; the σ = 0.2 kernels keep 12 % of their value at a 0.3 rad error
+    and nothing at 0.5, the wide one 70 % and 37 %.  The gates still read the
+    σ = 0.2 kernels.  Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
     if profile == "cpu":
@@ -351,6 +361,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         for term in ("track_torso_yaw", "track_torso_roll", "track_torso_pitch"):
             weight, sigma = getattr(cfg.rewards, term)
             setattr(cfg.rewards, term, (2.0 * weight, sigma))
+        cfg.rewards.track_torso_coarse = (1.0, cfg.rewards.track_torso_coarse[1])
         cfg.rewards.com_while_walking = False
         cfg.commands.locomotion_fraction = 0.2
         cfg.curriculum.upper = 0.4

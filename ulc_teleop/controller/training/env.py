@@ -352,6 +352,7 @@ class UlcEnv:
             "torso_yaw": R.exp_kernel(torso_err[:, 0] ** 2, w.track_torso_yaw[1]),
             "torso_roll": R.exp_kernel(torso_err[:, 1] ** 2, w.track_torso_roll[1]),
             "torso_pitch": R.exp_kernel(torso_err[:, 2] ** 2, w.track_torso_pitch[1]),
+            "torso_coarse": R.exp_kernel(np.sum(torso_err**2, axis=-1), w.track_torso_coarse[1]),
             "com": R.com_over_feet(m["com"][:, :2], m["feet_pos"][:, 0, :2], m["feet_pos"][:, 1, :2], w.com_over_feet[1]),
         }
         kernels["torso"] = (kernels["torso_yaw"] + kernels["torso_roll"] + kernels["torso_pitch"]) / 3.0
@@ -380,6 +381,7 @@ class UlcEnv:
             "track_torso_yaw": w.track_torso_yaw[0] * kernels["torso_yaw"],
             "track_torso_roll": w.track_torso_roll[0] * kernels["torso_roll"],
             "track_torso_pitch": w.track_torso_pitch[0] * kernels["torso_pitch"],
+            "track_torso_coarse": w.track_torso_coarse[0] * kernels["torso_coarse"],
             "com_over_feet": w.com_over_feet[0] * (kernels["com"] if w.com_while_walking else np.where(moving, 1.0, kernels["com"])),
             "lin_vel_z": w.lin_vel_z * R.lin_vel_z(m["v_heading"][:, 2]),
             "power": w.power * R.power(m["torque"], m["dq"]),
