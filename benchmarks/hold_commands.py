@@ -28,6 +28,8 @@ PROBES: dict[str, dict[str, float]] = {
     "height 0.70": {"height": 0.70}, "height 0.62": {"height": 0.62},
     "height 0.55": {"height": 0.55}, "height 0.45": {"height": 0.45},
     "torso yaw +0.3": {"torso_yaw": 0.3}, "torso pitch +0.3": {"torso_pitch": 0.3}, "torso roll +0.2": {"torso_roll": 0.2},
+    # Large rotations, inside α3 = 0.7's box: where a policy's waist residual can work against the command.
+    "torso yaw +1.5": {"torso_yaw": 1.5}, "torso pitch +0.8": {"torso_pitch": 0.8}, "torso roll +0.3": {"torso_roll": 0.3},
     # Both arms raised forward, standing still: push_box's reach (a policy that steps back here
     # walks away from the table; the drift is the vx column).
     "arms fwd -0.6": {f"{side}_{joint}": value for side in ("left", "right")
