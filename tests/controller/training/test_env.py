@@ -177,6 +177,12 @@ def test_the_cpu_profile_charges_the_com_term_only_for_commands_to_stand():
     assert TaskCfg().rewards.com_while_walking  # the paper's task charges it always
 
 
+def _kernels_of_one_step(env, m, command, *terms):
+    """Each tracking term's kernel (N,) for one reward evaluation: its episode sum over one 0.02 s step, per unit weight."""
+    env._rewards(m, command)
+    return [env.episode_sums[term] / 0.02 / getattr(env.cfg.rewards, term)[0] for term in terms]
+
+
 def test_the_cpu_profile_rewards_walking_at_the_commanded_speed_more_sharply():
     env = UlcEnv(task_cfg("cpu", 3), seed=0, nthread=1)
     m = env._measure()
@@ -184,10 +190,8 @@ def test_the_cpu_profile_rewards_walking_at_the_commanded_speed_more_sharply():
     m["v_heading"][:, 0] = [0.0, 0.2, 0.4]  # standing, walking at 40 % and at 80 % of the command
     command = np.tile(C.DEFAULT, (3, 1))
     command[:, 0] = 0.5
-    env._rewards(m, command)
-    weight, sigma = env.cfg.rewards.track_velocity_fine
-    fine = env.episode_sums["track_velocity_fine"] / 0.02 / weight
-    coarse = env.episode_sums["track_velocity"] / 0.02 / env.cfg.rewards.track_velocity[0]
+    fine, coarse = _kernels_of_one_step(env, m, command, "track_velocity_fine", "track_velocity")
+    sigma = env.cfg.rewards.track_velocity_fine[1]
     env.close()
     np.testing.assert_allclose(fine, np.exp(-np.array([0.5, 0.3, 0.1]) ** 2 / sigma**2), rtol=1e-9)
     assert fine[2] - fine[1] > 2 * (coarse[2] - coarse[1])  # the step from 40 % to 80 % pays over twice as much
@@ -524,10 +528,8 @@ def test_the_cpu_profile_pulls_a_torso_far_off_its_command_through_the_wide_kern
     command = np.tile(C.DEFAULT, (3, 1))
     command[:, C.TORSO] = m["torso"]
     command[:, C.TORSO.start] += [0.0, 0.3, 0.5]  # on the command, 0.3 and 0.5 rad short of a twist
-    env._rewards(m, command)
-    weight, sigma = env.cfg.rewards.track_torso_coarse
-    wide = env.episode_sums["track_torso_coarse"] / 0.02 / weight
-    narrow = env.episode_sums["track_torso_yaw"] / 0.02 / env.cfg.rewards.track_torso_yaw[0]
+    wide, narrow = _kernels_of_one_step(env, m, command, "track_torso_coarse", "track_torso_yaw")
+    sigma = env.cfg.rewards.track_torso_coarse[1]
     env.close()
     np.testing.assert_allclose(wide, np.exp(-np.array([0.0, 0.3, 0.5]) ** 2 / sigma**2), rtol=1e-9)
     assert narrow[2] < 0.01 and wide[1] - wide[2] > 3 * (narrow[1] - narrow[2])  # closing 0.5 → 0.3 rad pays 3× more

@@ -341,7 +341,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     on.  0.4 means ‖Δq_arms‖ ≤ 0.34 rad, a joint error of about 0.09 rad (the
     outside check allows 0.12).  A wider torso kernel, σ = 0.5 rad on the
     whole torso error with weight 1.0, joins the three σ = 0.2 ones (since
-    276.3 M steps, session 15): held 5 s, ulc_g1_v8 twisted 1.21 rad for 1.5
+    279.2 M steps, session 15): held 5 s, ulc_g1_v8 twisted 1.21 rad for 1.5
     and rolled 0.15 for 0.3, its waist residual working against the command
     (0.25·a = −0.56 and −0.50 rad) and the torso integrator at its 0.3 rad
     limit; the σ = 0.2 kernels keep 12 % of their value at a 0.3 rad error
