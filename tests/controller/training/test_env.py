@@ -534,3 +534,27 @@ def test_the_cpu_profile_pulls_a_torso_far_off_its_command_through_the_wide_kern
     np.testing.assert_allclose(wide, np.exp(-np.array([0.0, 0.3, 0.5]) ** 2 / sigma**2), rtol=1e-9)
     assert narrow[2] < 0.01 and wide[1] - wide[2] > 3 * (narrow[1] - narrow[2])  # closing 0.5 → 0.3 rad pays 3× more
     assert TaskCfg().rewards.track_torso_coarse[0] == 0.0  # the paper's task has the σ = 0.2 kernels only
+
+
+def test_the_cpu_profile_sets_new_goals_on_the_evaluations_cadence():
+    from ulc_teleop.evaluation.harness import RESAMPLE_SECONDS
+
+    cfg = task_cfg("cpu", 2)
+    cfg.terminations.min_pelvis_height, cfg.terminations.max_tilt = -1.0, 4.0  # zero actions fall: no resets here
+    env = UlcEnv(cfg, seed=0, nthread=1)
+    every = int(round(RESAMPLE_SECONDS / 0.02))
+    set_at = {0: [], 1: []}
+    set_goal = env.commands.set_goal
+
+    def recording_set_goal(goal, env_ids):
+        for i in np.asarray(env_ids):
+            set_at[int(i)].append(step)
+        set_goal(goal, env_ids)
+
+    env.commands.set_goal = recording_set_goal
+    for step in range(1, 3 * every + 1):
+        _, _, done, _ = env.step(torch.zeros(2, 29))
+        assert not done.any()
+    env.close()
+    assert set_at == {0: [every, 2 * every, 3 * every], 1: [every, 2 * every, 3 * every]}
+    assert TaskCfg().commands.resample_seconds == 4.0  # the paper task's cadence is unchanged

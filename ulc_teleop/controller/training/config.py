@@ -346,7 +346,14 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     (0.25·a = −0.56 and −0.50 rad) and the torso integrator at its 0.3 rad
     limit; the σ = 0.2 kernels keep 12 % of their value at a 0.3 rad error
     and nothing at 0.5, the wide one 70 % and 37 %.  The gates still read the
-    σ = 0.2 kernels.  Every other threshold and weight is the paper's.
+    σ = 0.2 kernels.  Goals change every 2 s, not 4 (since 299.9 M steps,
+    session 16), the cadence of the evaluation (``harness.RESAMPLE_SECONDS``)
+    and of an operator at the console: with v8 over the evaluation's velocity
+    goals alone E_v was 0.226 m/s in the second half-second of each goal's
+    1 s ramp and 0.111 in its last half-second, over the whole space 0.295
+    and 0.194 (E_ω 0.336 and 0.179), and at 4 s the ramps are a quarter of
+    the training samples, not half.  Every other threshold and weight is the
+    paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
     if profile == "cpu":
@@ -364,6 +371,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.rewards.track_torso_coarse = (1.0, cfg.rewards.track_torso_coarse[1])
         cfg.rewards.com_while_walking = False
         cfg.commands.locomotion_fraction = 0.2
+        cfg.commands.resample_seconds = 2.0
         cfg.curriculum.upper = 0.4
         cfg.curriculum.torso = 0.7
         cfg.curriculum.t3_after_alpha2 = 0.7
