@@ -8,6 +8,10 @@ with every other field at its default, then with the height, the torso or the
 arm goals added, then all of them (the ``whole`` scenario).  Beside each E_v
 and E_ω: what a robot standing still scores under the same goals.
 
+Beside them, E_v and E_ω by the goal's age (0–0.5, 0.5–1, 1–1.5 and 1.5–2 s
+after it was set): the first second is its quintic ramp, so a policy that lags
+the ramp scores worst in the second half-second and recovers after it.
+
 Part 2 settles at one height for 2 s, then holds a random velocity goal for 3 s
 (the last 2 s measured), six goals per height: E_v against height, and the
 share of it that is a steady bias rather than the gait's own sway.
@@ -47,15 +51,19 @@ def goals_with(sampler: CommandSampler, fields: tuple[int, ...]):
 
 
 PLANAR_METRICS = ("E_v", "E_w")
+AGE_BINS = 4  # quarters of a goal's 2 s: the ramp's two halves, then the two halves of the hold
 
 
-def planar_errors(env: VectorEnv, sample, seed: int) -> dict[str, tuple[float, float]]:
-    """E_v and E_ω, each with a standing robot's, over the evaluation's goal schedule, without the delay."""
+def planar_errors(env: VectorEnv, sample, seed: int) -> tuple[dict[str, tuple[float, float]], dict[str, list[float]]]:
+    """E_v and E_ω over the evaluation's goal schedule, without the delay.
+
+    Returns each with a standing robot's, and each by the goal's age (``AGE_BINS`` bins).
+    """
     processor = CommandProcessor(env.num_envs, C.DIM, interval=INTERPOLATION_SECONDS, dt=CONTROL_DT,
                                  rng=np.random.default_rng(seed), delay_enabled=False)
     every = int(round(RESAMPLE_SECONDS / CONTROL_DT))
     still_pose = standing_still(env.num_envs)
-    errors = {m: [] for m in PLANAR_METRICS}
+    errors = {m: [[] for _ in range(AGE_BINS)] for m in PLANAR_METRICS}
     still = {m: [] for m in PLANAR_METRICS}
     env.reset()
     for step in range(STEPS):
@@ -65,13 +73,16 @@ def planar_errors(env: VectorEnv, sample, seed: int) -> dict[str, tuple[float, f
         measurement = env.step(effective)
         upright = ~fallen(measurement)
         achieved, standing = step_errors(measurement, intended), step_errors(still_pose, intended)
+        age = (step % every) * AGE_BINS // every
         for m in PLANAR_METRICS:
-            errors[m].append(achieved[m][upright])
+            errors[m][age].append(achieved[m][upright])
             still[m].append(standing[m][upright])
         if not upright.all():
             env.reset(~upright)
             processor.reset(C.DEFAULT, ~upright)
-    return {m: (float(np.concatenate(errors[m]).mean()), float(np.concatenate(still[m]).mean())) for m in PLANAR_METRICS}
+    by_age = {m: [np.concatenate(b) for b in errors[m]] for m in PLANAR_METRICS}
+    overall = {m: (float(np.concatenate(by_age[m]).mean()), float(np.concatenate(still[m]).mean())) for m in PLANAR_METRICS}
+    return overall, {m: [float(b.mean()) for b in by_age[m]] for m in PLANAR_METRICS}
 
 
 def held_at_height(env: VectorEnv, height: float, rng: np.random.Generator) -> tuple[float, float, float]:
@@ -106,10 +117,12 @@ def main() -> None:
     try:
         sampler = CommandSampler(env.controllers[0], "whole", np.random.default_rng(0))
         print(f"controller {args.controller}{f' ({args.policy})' if args.policy else ''}")
-        print(f"{'goals':14s} {'E_v':>6s} {'still':>6s} {'E_w':>6s} {'still':>6s}")
+        ages = "/".join(f"{RESAMPLE_SECONDS * (i + 1) / AGE_BINS:g}" for i in range(AGE_BINS))
+        print(f"{'goals':14s} {'E_v':>6s} {'still':>6s} {'E_w':>6s} {'still':>6s}   E_v, E_w by goal age (to {ages} s)")
         for name, fields in ADDED_FIELDS.items():
-            errors = planar_errors(env, goals_with(sampler, fields), seed=1)
-            print(f"{name:14s} " + " ".join(f"{error:6.3f} {still:6.3f}" for error, still in errors.values()))
+            errors, by_age = planar_errors(env, goals_with(sampler, fields), seed=1)
+            print(f"{name:14s} " + " ".join(f"{error:6.3f} {still:6.3f}" for error, still in errors.values())
+                  + "   " + "   ".join(" ".join(f"{e:.3f}" for e in by_age[m]) for m in PLANAR_METRICS))
         print(f"\n{'height (m)':14s} {'E_v':>6s} {'still':>6s} {'bias':>6s}")
         rng = np.random.default_rng(2)
         for height in HEIGHTS:

@@ -349,10 +349,10 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     σ = 0.2 kernels.  Goals change every 2 s, not 4 (since 299.9 M steps,
     session 16), the cadence of the evaluation (``harness.RESAMPLE_SECONDS``)
     and of an operator at the console: with v8 over the evaluation's velocity
-    goals alone E_v was 0.226 m/s in the second half-second of each goal's
-    1 s ramp and 0.111 in its last half-second, over the whole space 0.295
-    and 0.194 (E_ω 0.336 and 0.179), and at 4 s the ramps are a quarter of
-    the training samples, not half.  Every other threshold and weight is the
+    goals alone E_v was 0.223 m/s in the second half-second of each goal's
+    1 s ramp and 0.111 in its last half-second, over the whole space 0.328
+    and 0.221 (E_ω 0.314 and 0.183; ``benchmarks/velocity_breakdown.py``),
+    and at 4 s the ramps are a quarter of the training samples, not half.  Every other threshold and weight is the
     paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
