@@ -543,18 +543,21 @@ def test_the_cpu_profile_sets_new_goals_on_the_evaluations_cadence():
     cfg.terminations.min_pelvis_height, cfg.terminations.max_tilt = -1.0, 4.0  # zero actions fall: no resets here
     env = UlcEnv(cfg, seed=0, nthread=1)
     every = int(round(RESAMPLE_SECONDS / 0.02))
-    set_at = {0: [], 1: []}
+    goal_calls = []
     set_goal = env.commands.set_goal
 
     def recording_set_goal(goal, env_ids):
-        for i in np.asarray(env_ids):
-            set_at[int(i)].append(step)
+        goal_calls.append(np.asarray(env_ids).tolist())
         set_goal(goal, env_ids)
 
     env.commands.set_goal = recording_set_goal
-    for step in range(1, 3 * every + 1):
+    envs_given_goals = []  # per step: the envs that got a new goal
+    for _ in range(3 * every):
+        goal_calls.clear()
         _, _, done, _ = env.step(torch.zeros(2, 29))
         assert not done.any()
+        envs_given_goals.append(sorted(sum(goal_calls, [])))
     env.close()
-    assert set_at == {0: [every, 2 * every, 3 * every], 1: [every, 2 * every, 3 * every]}
+    steps_with_goals = {step: envs for step, envs in enumerate(envs_given_goals, start=1) if envs}
+    assert steps_with_goals == {every: [0, 1], 2 * every: [0, 1], 3 * every: [0, 1]}
     assert TaskCfg().commands.resample_seconds == 4.0  # the paper task's cadence is unchanged
