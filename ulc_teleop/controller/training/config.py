@@ -352,8 +352,10 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     goals alone E_v was 0.223 m/s in the second half-second of each goal's
     1 s ramp and 0.111 in its last half-second, over the whole space 0.328
     and 0.221 (E_ω 0.314 and 0.183; ``benchmarks/velocity_breakdown.py``),
-    and at 4 s the ramps are a quarter of the training samples, not half.  Every other threshold and weight is the
-    paper's.
+    and at 4 s the ramps are a quarter of the training samples, not half.
+    By 315.5 M steps the whole-space E_ω went 0.248 → 0.220 and E_v 0.247 →
+    0.243, while E_y rose 0.288 → 0.329 (results item 39).  Every other
+    threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
     if profile == "cpu":
