@@ -20,6 +20,8 @@ from ulc_teleop.controller.ulc_policy import (
     OBSERVATION,
     IncompatiblePolicy,
     UlcController,
+    action_scales,
+    action_scales_of,
     check_metadata,
     joint_targets,
     limit_arm_excursion,
@@ -98,6 +100,30 @@ def test_metadata_mismatch_is_refused():
     meta["history"] = 3
     with pytest.raises(IncompatiblePolicy, match="history"):
         check_metadata(meta)
+
+
+def test_a_per_joint_action_scale_differs_from_the_paper_on_the_waist_only():
+    scales = action_scales((0.0, 0.1, 0.25))
+    np.testing.assert_array_equal(scales[list(WAIST_JOINTS)], [0.0, 0.1, 0.25])
+    assert np.all(np.delete(scales, WAIST_JOINTS) == ACTION_SCALE)
+    action = np.ones(29)
+    np.testing.assert_allclose(joint_targets(action, C.default_command(), scale=scales) - joint_targets(0 * action, C.default_command()),
+                               scales)
+    with pytest.raises(ValueError, match="waist action scales"):
+        action_scales((0.1, -0.1, 0.1))
+
+
+def test_a_policy_carries_its_action_scales_and_older_ones_run_at_the_paper_scale():
+    scales = action_scales((0.05, 0.25, 0.25))
+    meta = metadata_for_export(action_scale=scales)
+    check_metadata(meta)
+    np.testing.assert_array_equal(action_scales_of(meta), scales)
+    np.testing.assert_array_equal(action_scales_of(metadata_for_export()), np.full(29, ACTION_SCALE))  # a number: every joint
+    leg_scaled = scales.copy()
+    leg_scaled[LEG_JOINTS[0]] = 0.1
+    for wrong in (leg_scaled.tolist(), [0.25] * 12, 0.3, "0.25"):
+        with pytest.raises(IncompatiblePolicy, match="action_scale"):
+            check_metadata(metadata_for_export() | {"action_scale": wrong})
 
 
 @pytest.fixture(scope="module")
@@ -196,6 +222,25 @@ def _targets_with_and_without(exported, tmp_path, gain_key: str, state, command,
     legs = list(LEG_JOINTS)
     np.testing.assert_allclose(targets["with"][legs], targets["without"][legs])  # the integrators touch no leg
     return targets["with"], targets["without"], gain / CONTROL_HZ
+
+
+def test_the_runtime_scales_the_waist_actions_as_the_policy_was_trained(exported, tmp_path, robot):
+    meta = json.loads(exported.with_suffix(".json").read_text())
+    scaled = tmp_path / "scaled.onnx"
+    scaled.write_bytes(exported.read_bytes())
+    scaled.with_suffix(".json").write_text(json.dumps(meta | {"action_scale": action_scales((0.0, 0.1, 0.25)).tolist()}))
+    state = robot.read_state()
+    targets = {}
+    for name, path in (("paper", exported), ("scaled", scaled)):
+        controller = UlcController(path)
+        controller.reset(state)
+        targets[name] = controller.compute(state, C.default_command())
+        action = controller._last_action
+    waist = list(WAIST_JOINTS)
+    np.testing.assert_allclose(targets["paper"][waist] - targets["scaled"][waist], (ACTION_SCALE - np.array([0.0, 0.1, 0.25])) * action[waist],
+                               atol=1e-9)
+    others = np.delete(np.arange(29), waist)
+    np.testing.assert_allclose(targets["paper"][others], targets["scaled"][others])
 
 
 def test_the_runtime_integrates_the_arm_error_only_for_policies_trained_with_it(exported, tmp_path, robot):

@@ -52,6 +52,21 @@ ACTION_SCALE = 0.25
 NUM_ACTIONS = G1_JOINTS.count
 
 
+def action_scales(waist: tuple[float, float, float] = (ACTION_SCALE,) * 3) -> np.ndarray:
+    """The per-joint action scale (29,): ``ACTION_SCALE`` for every joint but the waist's (yaw, roll, pitch).
+
+    A smaller waist scale shrinks what the policy can add to the angles the
+    torso command asks of the waist; 0 leaves that axis to the command and the
+    torso integrator alone (why: ``training.config.ActionsCfg.waist_action_scale``).
+    """
+    waist = np.asarray(waist, dtype=np.float64)
+    if waist.shape != (len(WAIST_JOINTS),) or not np.all(np.isfinite(waist)) or np.any(waist < 0.0):
+        raise ValueError(f"waist action scales must be {len(WAIST_JOINTS)} finite numbers >= 0, not {waist.tolist()!r}")
+    scales = np.full(NUM_ACTIONS, ACTION_SCALE)
+    scales[list(WAIST_JOINTS)] = waist
+    return scales
+
+
 @dataclass(frozen=True)
 class ObsTerm:
     name: str
@@ -88,11 +103,12 @@ class IncompatiblePolicy(ValueError):
 RESIDUAL_JOINTS: tuple[int, ...] = C.COMMANDED_JOINTS  # what this version trains; see the module docstring
 
 
-def joint_targets(action: np.ndarray, command: np.ndarray, residual_joints=RESIDUAL_JOINTS) -> np.ndarray:
-    """Policy action (…, 29) and ULC command (…, 21) → joint position targets (…, 29)."""
+def joint_targets(action: np.ndarray, command: np.ndarray, residual_joints=RESIDUAL_JOINTS, scale=ACTION_SCALE) -> np.ndarray:
+    """Policy action (…, 29) and ULC command (…, 21) → joint position targets (…, 29); ``scale``: a
+    number or the per-joint scales (:func:`action_scales`)."""
     base = np.broadcast_to(G1_JOINTS.default, np.shape(action)).copy()
     base[..., list(residual_joints)] = C.commanded_joint_angles(command, residual_joints)
-    return ACTION_SCALE * np.asarray(action) + base
+    return scale * np.asarray(action) + base
 
 
 # Arm commands are limited jointly as well as per joint: with every arm joint at an
@@ -128,15 +144,16 @@ def residual_joints_of(meta: dict) -> tuple[int, ...]:
     return tuple(sorted(G1_JOINTS.index[n] for n in names))
 
 
-def metadata_for_export(**training_info) -> dict:
-    """Everything a runtime needs to run a policy, plus where it came from."""
+def metadata_for_export(action_scale: np.ndarray | None = None, **training_info) -> dict:
+    """Everything a runtime needs to run a policy, plus where it came from; ``action_scale``: the
+    per-joint scales the policy was trained with (None: ``ACTION_SCALE`` on every joint)."""
     return {
         "format": "ulc_teleop.policy/1",
         "joint_names": list(G1_JOINTS.names),
         "default_pose": G1_JOINTS.default.tolist(),
         "kp": G1_JOINTS.kp.tolist(),
         "kd": G1_JOINTS.kd.tolist(),
-        "action_scale": ACTION_SCALE,
+        "action_scale": ACTION_SCALE if action_scale is None else [float(x) for x in action_scale],
         "residual_joints": [G1_JOINTS.names[i] for i in RESIDUAL_JOINTS],
         "observation": [asdict(t) for t in OBSERVATION],
         "history": HISTORY,
@@ -154,12 +171,31 @@ def metadata_for_export(**training_info) -> dict:
 def check_metadata(meta: dict) -> tuple[int, ...]:
     """Refuse a policy this runtime cannot run; return its residual joints."""
     expected = metadata_for_export()
-    for key in ("joint_names", "observation", "history", "command_fields", "action_scale"):
+    for key in ("joint_names", "observation", "history", "command_fields"):
         if meta.get(key) != expected[key]:
             raise IncompatiblePolicy(f"policy metadata {key!r} does not match this runtime: {meta.get(key)!r}")
+    action_scales_of(meta)
     if not np.allclose(meta["default_pose"], expected["default_pose"]) or not np.allclose(meta["command_default"], expected["command_default"]):
         raise IncompatiblePolicy("policy was trained around a different default pose or default command")
     return residual_joints_of(meta)
+
+
+def action_scales_of(meta: dict) -> np.ndarray:
+    """The per-joint action scales (29,) a policy's metadata gives: ``ACTION_SCALE`` as one number
+    (every policy before the waist had its own), or 29 numbers that differ from it on the waist only."""
+    scale = meta.get("action_scale")
+    if scale == ACTION_SCALE:
+        return action_scales()
+    try:
+        scales = np.asarray(scale, dtype=np.float64)
+        if scales.shape != (NUM_ACTIONS,):
+            raise ValueError
+        expected = action_scales(scales[list(WAIST_JOINTS)])
+    except (TypeError, ValueError):
+        raise IncompatiblePolicy(f"policy metadata 'action_scale' not supported by this runtime: {scale!r}") from None
+    if not np.array_equal(scales, expected):
+        raise IncompatiblePolicy(f"policy metadata 'action_scale' differs from {ACTION_SCALE} off the waist: {scale!r}")
+    return scales
 
 
 def newest_policy(directory: Path = POLICY_DIR) -> Path:
@@ -181,6 +217,7 @@ class UlcController(Controller):
         self.path = Path(onnx_path)
         self.metadata = json.loads(self.path.with_suffix(".json").read_text())
         self.residual_joints = check_metadata(self.metadata)
+        self.action_scale = action_scales_of(self.metadata)
         options = ort.SessionOptions()
         options.intra_op_num_threads = 1
         options.inter_op_num_threads = 1
@@ -234,7 +271,7 @@ class UlcController(Controller):
         obs = self.observation(state, command).astype(np.float32)
         action = self.session.run(None, {"obs": obs})[0][0].astype(np.float64)
         self._last_action = action
-        targets = joint_targets(action, command, self.residual_joints)
+        targets = joint_targets(action, command, self.residual_joints, self.action_scale)
         targets[ARM_JOINTS] += self.arm_integrator(state.q[ARM_JOINTS][None], C.commanded_joint_angles(command, ARM_JOINTS)[None])[0]
         torso = torso_yaw_roll_pitch(state.pelvis_imu.quaternion, state.torso_imu.quaternion)
         targets[WAIST_JOINTS] += self.torso_integrator(torso[None], command[None, C.TORSO])[0]

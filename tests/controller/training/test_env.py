@@ -264,6 +264,18 @@ def test_the_env_adds_the_integrators_offsets_to_the_targets(part):
     env.close()
 
 
+def test_the_env_scales_the_waist_actions_by_its_config():
+    cfg = TaskCfg(num_envs=2)
+    cfg.actions.arm_integral_gain = cfg.actions.torso_integral_gain = 0.0
+    cfg.actions.waist_action_scale = (0.0, 0.1, 0.25)
+    env = UlcEnv(cfg, seed=0, nthread=1)
+    env.step(torch.ones(2, 29))
+    sent = env.physics._ctrl[:, 0, env.physics.actuator_of_joint] / G1_JOINTS.kp
+    commanded = C.commanded_joint_angles(env.commands.effective, WAIST_JOINTS)
+    np.testing.assert_allclose(sent[:, WAIST_JOINTS] - commanded, [[0.0, 0.1, 0.25]] * 2, atol=1e-12)
+    env.close()
+
+
 def _rollout(seed: int, steps: int = 20) -> np.ndarray:
     env = UlcEnv(TaskCfg(num_envs=4), seed=seed, nthread=1)
     actions = torch.as_tensor(np.random.default_rng(1).normal(size=(steps, 4, 29)) * 0.3, dtype=torch.float32)

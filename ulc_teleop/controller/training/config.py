@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from ulc_teleop.controller.integral_action import DEFAULT_GAIN
+from ulc_teleop.controller.ulc_policy import ACTION_SCALE
 
 
 @dataclass
@@ -44,6 +45,12 @@ class ActionsCfg:
     # stayed at 0.80 (0.83 at 2.0, 0.72 at 0) while the velocity kernel rose 0.752 -> 0.765 and the
     # arm kernel 0.546 -> 0.570.
     torso_integral_gain: float = 0.5
+    # What the policy's action is scaled by on the waist's yaw, roll and pitch (the other joints:
+    # ``ulc_policy.ACTION_SCALE``, 0.25 as in the paper).  The waist is residual on the torso
+    # command, and the policy learnt to work against large ones: held at torso yaw 1.5 rad its yaw
+    # residual was −0.56 rad, at roll 0.3 its roll residual −0.50 (docs/results.md, item 38).
+    # ``task_cfg`` shrinks it in the cpu profile (item 40).
+    waist_action_scale: tuple[float, float, float] = (ACTION_SCALE, ACTION_SCALE, ACTION_SCALE)
 
 
 @dataclass

@@ -21,7 +21,7 @@ from ulc_teleop.controller.training import rewards as R
 from ulc_teleop.controller.training.config import TaskCfg
 from ulc_teleop.controller.training.physics import FEET, BatchedPhysics
 from ulc_teleop.controller.training.posture import pelvis_pitch as squat_pelvis_pitch
-from ulc_teleop.controller.ulc_policy import FRAME_DIM, HISTORY, NUM_ACTIONS, joint_targets, observation_frame
+from ulc_teleop.controller.ulc_policy import FRAME_DIM, HISTORY, NUM_ACTIONS, action_scales, joint_targets, observation_frame
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 
 DT = 0.02
@@ -170,6 +170,7 @@ class UlcEnv:
         self.gait = GaitClock(self.num_envs)
         self.arm_integrator = ArmIntegrator(self.num_envs, self.cfg.actions.arm_integral_gain)
         self.torso_integrator = TorsoIntegrator(self.num_envs, self.cfg.actions.torso_integral_gain)
+        self.action_scale = action_scales(self.cfg.actions.waist_action_scale)
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
         self._steps_to_resample = np.zeros(self.num_envs, dtype=np.int64)
         self.action = np.zeros((self.num_envs, NUM_ACTIONS))
@@ -312,7 +313,7 @@ class UlcEnv:
         self._resample(np.flatnonzero(self._steps_to_resample <= 0))
         intended, effective = self.commands.step()
         self.gait.step(effective[:, C.VELOCITY])
-        targets = joint_targets(self.action, effective)
+        targets = joint_targets(self.action, effective, scale=self.action_scale)
         targets[:, ARM_JOINTS] += self.arm_integrator(self._joint_pos()[:, ARM_JOINTS], C.commanded_joint_angles(effective, ARM_JOINTS))
         targets[:, WAIST_JOINTS] += self.torso_integrator(self._torso_angles(), effective[:, C.TORSO])
         self.physics.step(targets)

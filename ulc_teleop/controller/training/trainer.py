@@ -219,7 +219,7 @@ class Trainer:
         export_actor_onnx(self.actor, directory / f"{name}.onnx")
         alpha2, alpha3 = self.env.curriculum.alpha2, self.env.curriculum.alpha3
         meta = metadata_for_export(
-            alpha2=alpha2, alpha3=alpha3, steps_trained=self.state.env_steps, wall_time_seconds=self.state.wall_seconds,
+            action_scale=self.env.action_scale, alpha2=alpha2, alpha3=alpha3, steps_trained=self.state.env_steps, wall_time_seconds=self.state.wall_seconds,
             distill_iterations=self.state.distill_iterations, ppo_iterations=self.state.ppo_iterations,
             git_commit=_git_commit(), command_ranges_reached=ranges_reached(alpha2, alpha3),
             arm_integral_gain=self.env.cfg.actions.arm_integral_gain, torso_integral_gain=self.env.cfg.actions.torso_integral_gain,
