@@ -23,8 +23,9 @@ on the angles the torso command asks of it (``commands.commanded_joint_angles``)
 the paper learns the waist from the torso rewards alone, whose weights
 (0.25–0.5) were too faint for 2 cores' batches to find (docs/results.md), so
 here the policy learns only the balance and the hip share of a bow.  A policy
-lists its residual joints in its metadata; the runtime honours that list (a
-policy trained with residual arms only runs as it was trained).
+lists its residual joints and its action scales (0.25, or one per joint where
+the waist's differ: :func:`action_scales`) in its metadata; the runtime honours
+both (a policy trained with residual arms only runs as it was trained).
 :data:`OBSERVATION` is the single definition used by the training env and this
 runtime, and it is written into every exported policy's metadata so a policy
 always carries the layout it was trained with.

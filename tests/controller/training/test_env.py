@@ -573,3 +573,17 @@ def test_the_cpu_profile_sets_new_goals_on_the_evaluations_cadence():
     steps_with_goals = {step: envs for step, envs in enumerate(envs_given_goals, start=1) if envs}
     assert steps_with_goals == {every: [0, 1], 2 * every: [0, 1], 3 * every: [0, 1]}
     assert TaskCfg().commands.resample_seconds == 4.0  # the paper task's cadence is unchanged
+
+
+def test_the_cpu_profile_shrinks_the_waist_yaw_action_only():
+    from ulc_teleop.controller.training.config import CPU_WAIST_YAW_ACTION_SCALE
+    from ulc_teleop.controller.ulc_policy import ACTION_SCALE
+
+    env = UlcEnv(task_cfg("cpu", 2), seed=0, nthread=1)
+    yaw, roll, pitch = WAIST_JOINTS
+    assert env.action_scale[yaw] == CPU_WAIST_YAW_ACTION_SCALE < ACTION_SCALE
+    assert np.all(np.delete(env.action_scale, yaw) == ACTION_SCALE)
+    env.close()
+    paper = UlcEnv(TaskCfg(num_envs=2), seed=0, nthread=1)
+    assert np.all(paper.action_scale == ACTION_SCALE)  # the paper task's
+    paper.close()

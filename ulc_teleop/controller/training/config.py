@@ -244,6 +244,10 @@ def ppo_cfg(profile: str, symmetry: SymmetryCfg = NO_SYMMETRY) -> dict:
 PROFILES = {"paper": 8192, "cpu": 256}  # envs: 256 is where 2 cores peak (5,600 env steps/s)
 
 
+# The cpu profile's scale on the waist-yaw action (the paper's: ``ACTION_SCALE``, 0.25); see ``task_cfg``.
+CPU_WAIST_YAW_ACTION_SCALE = 0.05
+
+
 def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     """The task for a profile: the paper's gates, or the cpu profile's.
 
@@ -361,8 +365,14 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     and 0.221 (E_ω 0.314 and 0.183; ``benchmarks/velocity_breakdown.py``),
     and at 4 s the ramps are a quarter of the training samples, not half.
     By 315.5 M steps the whole-space E_ω went 0.248 → 0.220 and E_v 0.247 →
-    0.243, while E_y rose 0.288 → 0.329 (results item 39).  Every other
-    threshold and weight is the paper's.
+    0.243, while E_y rose 0.288 → 0.329 (results item 39).  The waist-yaw
+    action is scaled by 0.05, not 0.25 (``CPU_WAIST_YAW_ACTION_SCALE``, since
+    319.9 M steps, session 17): the policy's yaw residual worked against large
+    torso twists, and run with its yaw residual scaled down so, without
+    retraining, ulc_g1_v8's whole-space E_y went 0.366 → 0.178 (0.154 with
+    none) at the cost of E_v 0.231 → 0.268 and E_ω 0.229 → 0.320, with no
+    falls (5 seeds; results item 40).  Every other threshold and weight is the
+    paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
     if profile == "cpu":
@@ -381,6 +391,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.rewards.com_while_walking = False
         cfg.commands.locomotion_fraction = 0.2
         cfg.commands.resample_seconds = 2.0
+        cfg.actions.waist_action_scale = (CPU_WAIST_YAW_ACTION_SCALE, ACTION_SCALE, ACTION_SCALE)
         cfg.curriculum.upper = 0.4
         cfg.curriculum.torso = 0.7
         cfg.curriculum.t3_after_alpha2 = 0.7
