@@ -367,7 +367,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     By 315.5 M steps the whole-space E_ω went 0.248 → 0.220 and E_v 0.247 →
     0.243, while E_y rose 0.288 → 0.329 (results item 39).  The waist-yaw
     action is scaled by 0.05, not 0.25 (``CPU_WAIST_YAW_ACTION_SCALE``, since
-    319.9 M steps, session 17): the policy's yaw residual worked against large
+    323.1 M steps, session 17): the policy's yaw residual worked against large
     torso twists, and run with its yaw residual scaled down so, without
     retraining, ulc_g1_v8's whole-space E_y went 0.366 → 0.178 (0.154 with
     none) at the cost of E_v 0.231 → 0.268 and E_ω 0.229 → 0.320, with no
