@@ -7,8 +7,10 @@ Every probe starts from the standing pose and holds one command for 5 s in
 the evaluation's MuJoCo G1 (full collision model), one env per probe.
 Printed: the mean pelvis velocity and yaw rate over the last 3 s (walking
 probes; on the others, the drift), the pelvis height after 1, 2, 3 and 5 s, and the torso yaw, roll
-and pitch at 5 s.  A ULC policy sees its commands clamped into the ranges
-it was trained on, as at run time.
+and pitch at 5 s; for a ULC policy also, at 5 s, what its waist residual and
+its torso integrator add to the waist's yaw, roll and pitch targets (a residual
+of the other sign than a torso command works against it).  A ULC policy sees
+its commands clamped into the ranges it was trained on, as at run time.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.evaluation.harness import CONTROL_DT, VectorEnv
+from ulc_teleop.robots.g1.joints import WAIST_JOINTS
 from ulc_teleop.sim_runner import make_controller
 
 PROBES: dict[str, dict[str, float]] = {
@@ -61,16 +64,19 @@ def run(controller: str, policy: str | None) -> None:
                 if step == int(round(t / CONTROL_DT)):
                     heights[t] = measurement.height.copy()
         torso = measurement.torso
+        waist = [(c.last_residual[list(WAIST_JOINTS)], c.torso_integrator.offset[0]) if hasattr(c, "last_residual") else None
+                 for c in env.controllers]
     finally:
         env.close()
     mean_velocity = np.mean(velocity, axis=0)
     print(f"controller {controller}{f' ({policy})' if policy else ''}: {SECONDS:.0f} s per probe from standing")
     print(f"{'probe':18s} {'vx':>6s} {'vy':>6s} {'wz':>6s}   height at " + "/".join(f"{t:g}" for t in HEIGHT_SAMPLES)
-          + " s      torso yaw/roll/pitch at 5 s")
+          + " s      torso yaw/roll/pitch at 5 s" + ("   waist residual / integrator y/r/p" if waist[0] is not None else ""))
     for row, name in enumerate(names):
         vx, vy, wz = mean_velocity[row]
         print(f"{name:18s} {vx:+6.2f} {vy:+6.2f} {wz:+6.2f}   " + " ".join(f"{heights[t][row]:.3f}" for t in HEIGHT_SAMPLES)
-              + "   " + " ".join(f"{a:+.2f}" for a in torso[row]))
+              + "   " + " ".join(f"{a:+.2f}" for a in torso[row])
+              + ("" if waist[row] is None else "   " + " / ".join(" ".join(f"{a:+.2f}" for a in part) for part in waist[row])))
 
 
 def main() -> None:

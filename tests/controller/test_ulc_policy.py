@@ -230,14 +230,16 @@ def test_the_runtime_scales_the_waist_actions_as_the_policy_was_trained(exported
     scaled.write_bytes(exported.read_bytes())
     scaled.with_suffix(".json").write_text(json.dumps(meta | {"action_scale": action_scales((0.0, 0.1, 0.25)).tolist()}))
     state = robot.read_state()
-    targets = {}
+    targets, residuals = {}, {}
     for name, path in (("paper", exported), ("scaled", scaled)):
         controller = UlcController(path)
         controller.reset(state)
         targets[name] = controller.compute(state, C.default_command())
-        action = controller._last_action
+        residuals[name] = controller.last_residual
     waist = list(WAIST_JOINTS)
-    np.testing.assert_allclose(targets["paper"][waist] - targets["scaled"][waist], (ACTION_SCALE - np.array([0.0, 0.1, 0.25])) * action[waist],
+    np.testing.assert_allclose(residuals["scaled"][waist], np.array([0.0, 0.1, 0.25]) / ACTION_SCALE * residuals["paper"][waist], atol=1e-12)
+    assert np.abs(residuals["paper"][waist]).min() > 1e-6  # the fresh policy's waist actions are not zero
+    np.testing.assert_allclose(targets["paper"][waist] - targets["scaled"][waist], residuals["paper"][waist] - residuals["scaled"][waist],
                                atol=1e-9)
     others = np.delete(np.arange(29), waist)
     np.testing.assert_allclose(targets["paper"][others], targets["scaled"][others])

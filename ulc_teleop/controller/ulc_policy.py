@@ -254,6 +254,12 @@ class UlcController(Controller):
         self.torso_integrator.reset()
         self._fresh = True
 
+    @property
+    def last_residual(self) -> np.ndarray:
+        """What the last action added to each joint's commanded (or default) angle, rad (29,):
+        the scaled action, without the integrators' offsets."""
+        return self.action_scale * self._last_action
+
     def observation(self, state: LowState, command: np.ndarray) -> np.ndarray:
         self._clock.step(command[C.VELOCITY])
         frame = observation_frame(state.q, state.dq, state.pelvis_imu.gyroscope,
