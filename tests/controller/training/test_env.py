@@ -97,31 +97,6 @@ def test_gates_judge_only_the_updates_since_the_last_check():
     assert curriculum.alpha2 == pytest.approx(0.05)
 
 
-def test_gates_can_judge_only_the_envs_whose_goal_has_arrived():
-    curriculum = Curriculum(CurriculumCfg(every_updates=1))
-    kernels = {name: np.array([0.1, 0.9, 0.9, 0.1]) for name in Curriculum.TRACKED}  # two envs still ramping
-    curriculum.record(kernels, judged=np.array([False, True, True, False]))
-    curriculum.record(_kernels(0.0), judged=np.zeros(4, dtype=bool))  # no env judged: the step adds nothing
-    assert curriculum.averages()["torso"] == pytest.approx(0.9)
-
-
-def test_the_cpu_profile_judges_a_goal_from_the_end_of_its_interpolation():
-    cfg = task_cfg("cpu", 2)
-    assert cfg.curriculum.judge_reached_goals and not TaskCfg().curriculum.judge_reached_goals
-    cfg.terminations.min_pelvis_height, cfg.terminations.max_tilt = -1.0, 4.0  # zero actions fall: no resets here
-    env = UlcEnv(cfg, seed=0, nthread=1)
-    interval, every = int(round(cfg.commands.interval / 0.02)), int(round(cfg.commands.resample_seconds / 0.02))
-    reached = []
-    for _ in range(2 * every):
-        env.step(torch.zeros(2, 29))
-        reached.append(env._goal_reached().copy())
-    env.close()
-    reached = np.array(reached)  # (step, env); a goal is set at steps every, 2·every (1-based) and at the reset
-    first = np.flatnonzero(reached[:, 0])[0] + 1
-    assert first == interval and np.all(reached[interval - 1:every - 1]) and not reached[every - 1].any()
-    assert not reached[every:every + interval - 1].any() and np.all(reached[every + interval - 1:2 * every - 1])
-
-
 def test_alpha3_waits_for_alpha2_cap():
     curriculum = Curriculum(CurriculumCfg(every_updates=1))
     curriculum.record(_kernels(0.95))

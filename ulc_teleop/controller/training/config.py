@@ -136,9 +136,6 @@ class CurriculumCfg:
     upper: float = 0.8
     torso: float = 0.8
     t3_after_alpha2: float = 0.98  # T3 opens once α2 reaches this; the paper's: the α2 cap (strictly after T2)
-    # The gates judge only the envs whose goal is older than the interpolation interval (our choice;
-    # the paper's judge every step): how well the policy holds a goal, whatever the goals' cadence.
-    judge_reached_goals: bool = False
 
 
 @dataclass
@@ -374,13 +371,15 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     torso twists, and run with its yaw residual scaled down so, without
     retraining, ulc_g1_v8's whole-space E_y went 0.366 → 0.178 (0.154 with
     none) at the cost of E_v 0.231 → 0.268 and E_ω 0.229 → 0.320, with no
-    falls (5 seeds; results item 40).  The gates judge only the envs whose
-    goal has finished its interpolation (``CurriculumCfg.judge_reached_goals``,
-    since 327.2 M steps): at the switch to goals every 2 s the arm kernel the
-    gates read fell 0.46 → 0.23 and the torso kernel 0.67 → 0.61 while the
-    evaluation's E_a stayed 0.070, so the arm gate (0.4) measured the ramps'
-    share of the samples, not the arms, and held α3 whatever the policy did.
-    Every other threshold and weight is the paper's.
+    falls (5 seeds; results item 40).  T3's gates are rescaled for the 2 s
+    cadence (arms 0.2, torso 0.64, since 328.7 M steps): over the first 1 M
+    steps after the switch the kernels the gates read fell from arms 0.46 to
+    0.234 and torso 0.670 to 0.612 (velocity 0.755 → 0.70, still above its
+    gate), while the evaluation's E_a stayed 0.070 and its E_ω improved: the
+    gates measured the ramps' share of the samples, not the policy, and the
+    arm gate held α3 whatever the policy did.  Judging only the envs whose
+    goal had finished its ramp (327.2–328.7 M steps, tried) lifted the arm
+    kernel to only 0.26.  Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
     if profile == "cpu":
@@ -400,8 +399,9 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.commands.locomotion_fraction = 0.2
         cfg.commands.resample_seconds = 2.0
         cfg.actions.waist_action_scale = (CPU_WAIST_YAW_ACTION_SCALE, ACTION_SCALE, ACTION_SCALE)
-        cfg.curriculum.judge_reached_goals = True
-        cfg.curriculum.upper = 0.4
-        cfg.curriculum.torso = 0.7
+        # T3's gates as set at the 4 s cadence (arms 0.4, torso 0.7), times what the 2 s cadence did to
+        # the same policy's kernels at the switch (arms 0.46 -> 0.234, torso 0.670 -> 0.612).
+        cfg.curriculum.upper = round(0.4 * 0.234 / 0.46, 2)
+        cfg.curriculum.torso = round(0.7 * 0.612 / 0.670, 2)
         cfg.curriculum.t3_after_alpha2 = 0.7
     return cfg

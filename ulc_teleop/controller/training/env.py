@@ -43,9 +43,7 @@ class Curriculum:
     The gates read the mean tracking kernels over the env steps since the last
     check (``every_updates`` PPO updates), so the averages restart after each
     advance, as the paper asks, and after each failed check too.  A check
-    needs a full window: a window cut short by a resume is not judged.  With
-    ``judge_reached_goals`` a step's average takes only the envs whose goal has
-    arrived (``UlcEnv._goal_reached``).
+    needs a full window: a window cut short by a resume is not judged.
     """
 
     TRACKED = ("velocity", "height", "hip", "upper", "torso")
@@ -65,15 +63,9 @@ class Curriculum:
         self._count = 0
         self._window_updates = 0
 
-    def record(self, kernels: dict[str, np.ndarray], judged=None) -> None:
-        """Add one env step's kernels (N,) to the window; ``judged``: a mask of the envs to average
-        (None: all); a step with none judged adds nothing."""
+    def record(self, kernels: dict[str, np.ndarray]) -> None:
         if self.updates < self._settle_until:
             return
-        if judged is not None:
-            if not np.any(judged):
-                return
-            kernels = {name: np.asarray(kernels[name])[judged] for name in self.TRACKED}
         for name in self.TRACKED:
             self._sums[name] += float(np.mean(kernels[name]))
         self._count += 1
@@ -331,7 +323,7 @@ class UlcEnv:
         terminated = self._terminated(m)
         time_out = self.episode_length_buf.numpy() >= self.max_episode_length
         reward += self.cfg.rewards.termination * terminated * DT
-        self.curriculum.record(kernels, self._goal_reached() if self.cfg.curriculum.judge_reached_goals else None)
+        self.curriculum.record(kernels)
         self.last_kernels, self.last_time_outs = kernels, time_out
         self.previous_joint_vel[:] = m["dq"]
         self.history[:, :-1] = self.history[:, 1:]
@@ -342,11 +334,6 @@ class UlcEnv:
         after_reset = self._reset_envs(np.flatnonzero(done))
         obs = self._observations(m if after_reset is None else after_reset)
         return obs, torch.as_tensor(reward, dtype=torch.float32), torch.as_tensor(done), extras
-
-    def _goal_reached(self) -> np.ndarray:
-        """Envs whose goal was set at least one interpolation interval ago: the command has arrived."""
-        interval = int(round(self.cfg.commands.interval / DT))
-        return self._steps_to_resample <= int(round(self.cfg.commands.resample_seconds / DT)) - interval
 
     def _terminated(self, m: dict) -> np.ndarray:
         t = self.cfg.terminations
