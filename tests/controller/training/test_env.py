@@ -340,6 +340,25 @@ def test_export_runtime_round_trip(trainer, tmp_path):
     assert controller.metadata["steps_trained"] == trainer.state.env_steps
 
 
+def test_export_labels_a_checkpoint_with_the_scale_it_was_trained_under(trainer, tmp_path):
+    """A resume under a changed waist scale exports the old scale until the weights train under the new one."""
+    from ulc_teleop.controller.training.trainer import Trainer
+    from ulc_teleop.controller.ulc_policy import action_scales, action_scales_of
+
+    trainer.save()
+    torch_state = torch.get_rng_state()
+    resumed = Trainer(trainer.run_dir, num_envs=8, nthread=1)
+    resumed.env.action_scale = action_scales((0.1, 0.2, 0.15))  # the config moved on after the save
+    assert not np.array_equal(resumed.env.action_scale, trainer.env.action_scale)
+    resumed.load()
+    exported = json.loads(resumed.export(tmp_path, "old").with_suffix(".json").read_text())
+    np.testing.assert_array_equal(action_scales_of(exported), trainer.env.action_scale)
+    resumed.ppo(1, critic_warmup=0)
+    exported = json.loads(resumed.export(tmp_path, "new").with_suffix(".json").read_text())
+    np.testing.assert_array_equal(action_scales_of(exported), resumed.env.action_scale)
+    torch.set_rng_state(torch_state)
+
+
 def test_standing_pose_measures_flat_feet_and_upright_torso():
     """Frame sensors are body frames: at the default pose the soles are flat and the torso upright."""
     env = UlcEnv(TaskCfg(num_envs=2), seed=0, nthread=1)

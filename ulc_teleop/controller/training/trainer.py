@@ -62,6 +62,7 @@ class Trainer:
         self.runner = OnPolicyRunner(self.env, self.cfg, log_dir=str(self.run_dir / "tb"), device="cpu")
         self._pin_command_normalization()
         self.state = RunState()
+        self.trained_action_scale = self.env.action_scale.copy()
         self._student_opt = torch.optim.Adam(self.actor.parameters(), lr=1e-3)
 
     @property
@@ -89,6 +90,7 @@ class Trainer:
             "profile": self.profile,
             "num_envs": self.env.num_envs,
             "symmetry": asdict(self.symmetry),  # a resume keeps it unless told otherwise
+            "action_scale": self.trained_action_scale.tolist(),
         }
         writer = _WRITERS.get(str(self.run_dir / "tb"))
         if writer is not None:
@@ -110,6 +112,9 @@ class Trainer:
         self.env.rng.bit_generator.state = payload["env_rng"]
         torch.set_rng_state(payload["torch_rng"])
         self.runner.current_learning_iteration = self.state.ppo_iterations
+        # the scale these weights were last trained under, which the config may since have changed
+        # (a checkpoint saved before it was kept: the config's, the best guess there is)
+        self.trained_action_scale = np.asarray(payload.get("action_scale", self.env.action_scale), dtype=np.float64)
 
     def log(self, **fields) -> None:
         record = {"time": time.time(), **self.state.__dict__, "alpha2": self.env.curriculum.alpha2,
@@ -151,6 +156,7 @@ class Trainer:
             buffer_obs, buffer_act = buffer_obs[-400:], buffer_act[-400:]
             loss = self._fit_student(torch.cat(buffer_obs), torch.cat(buffer_act), epochs, batch)
             self.state.distill_iterations += 1
+            self.trained_action_scale = self.env.action_scale.copy()
             self.state.wall_seconds += time.perf_counter() - start
             if self.state.distill_iterations % 10 == 0:
                 self.log(distill_loss=loss, beta=beta, kernel_velocity=round(velocity_kernel, 3),
@@ -200,6 +206,7 @@ class Trainer:
             parameter.requires_grad_(not warming)
         self.runner.learn(iterations)
         self.state.ppo_iterations += iterations
+        self.trained_action_scale = self.env.action_scale.copy()
         self.runner.current_learning_iteration = self.state.ppo_iterations
         self.state.env_steps += iterations * self.cfg["num_steps_per_env"] * self.env.num_envs
         for _ in range(iterations):
@@ -214,12 +221,14 @@ class Trainer:
 
     # ---- export ------------------------------------------------------------------------------
     def export(self, directory: Path = POLICY_DIR, name: str | None = None) -> Path:
+        """The actor as ONNX plus its metadata; the action scale is the one the weights were
+        trained under, so an older checkpoint exports right after the config moves on."""
         directory.mkdir(parents=True, exist_ok=True)
         name = name or f"ulc_g1_{time.strftime('%Y%m%d_%H%M%S')}"
         export_actor_onnx(self.actor, directory / f"{name}.onnx")
         alpha2, alpha3 = self.env.curriculum.alpha2, self.env.curriculum.alpha3
         meta = metadata_for_export(
-            action_scale=self.env.action_scale, alpha2=alpha2, alpha3=alpha3, steps_trained=self.state.env_steps, wall_time_seconds=self.state.wall_seconds,
+            action_scale=self.trained_action_scale, alpha2=alpha2, alpha3=alpha3, steps_trained=self.state.env_steps, wall_time_seconds=self.state.wall_seconds,
             distill_iterations=self.state.distill_iterations, ppo_iterations=self.state.ppo_iterations,
             git_commit=_git_commit(), command_ranges_reached=ranges_reached(alpha2, alpha3),
             arm_integral_gain=self.env.cfg.actions.arm_integral_gain, torso_integral_gain=self.env.cfg.actions.torso_integral_gain,
