@@ -97,6 +97,17 @@ def test_errors_are_against_the_intended_command():
     assert whole["fall_rate"] == 0.0 and whole["time_to_fall"] is None and whole["episodes"] == 2
 
 
+def test_an_observer_sees_every_step_with_the_upright_mask():
+    seen = []
+    run_seed(PerfectEnv(3, fall_after=40), SCENARIOS["whole"], steps=100, episode_steps=50, seed=1,
+             observe=lambda intended, measurement, upright: seen.append((intended.copy(), measurement.height, upright)))
+    assert len(seen) == 100
+    for intended, height, upright in seen:
+        assert intended.shape == (3, C.DIM)
+        np.testing.assert_array_equal(upright, height > 0.2)
+    assert not seen[39][2].any() and seen[38][2].all()  # the 40th step of an episode falls
+
+
 def test_the_result_carries_what_a_robot_standing_still_would_score():
     result = run_seed(PerfectEnv(2), SCENARIOS["whole"], steps=150, episode_steps=150, seed=0)
     still = result["still"]

@@ -229,8 +229,12 @@ class VectorEnv:
 # --------------------------------------------------------------------------
 
 
-def run_seed(env: VectorEnv, scenario: Scenario, steps: int, episode_steps: int, seed: int) -> dict:
-    """One seed of one scenario on an existing :class:`VectorEnv`; the accumulator's result."""
+def run_seed(env: VectorEnv, scenario: Scenario, steps: int, episode_steps: int, seed: int, observe=None) -> dict:
+    """One seed of one scenario on an existing :class:`VectorEnv`; the accumulator's result.
+
+    ``observe(intended, measurement, upright)``, if given, sees every control step: what a
+    diagnosis needs (errors broken down by command) on exactly the evaluation's goals.
+    """
     n = env.num_envs
     controller = env.controllers[0]
     goal_seed, delay_seed = np.random.SeedSequence(seed).spawn(2)
@@ -255,6 +259,8 @@ def run_seed(env: VectorEnv, scenario: Scenario, steps: int, episode_steps: int,
         intended, effective = processor.step()
         measurement = env.step(effective)
         fell = fallen(measurement)
+        if observe is not None:
+            observe(intended, measurement, ~fell)
         acc.add(step_errors(measurement, intended), ~fell)
         still.add(step_errors(still_pose, intended), ~fell)
         episode_step += 1
