@@ -10,6 +10,7 @@ import pytest
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.gait import CONTROL_HZ
+from ulc_teleop.controller.integral_action import TORSO_INTEGRAL_LIMIT
 from ulc_teleop.controller.ulc_policy import (
     ACTION_SCALE,
     ARM_EXCURSION_LIMIT,
@@ -266,3 +267,25 @@ def test_the_runtime_integrates_the_torso_error_into_the_waist_only_for_policies
     with_, without, step = _targets_with_and_without(exported, tmp_path, "torso_integral_gain", state, C.default_command())
     waist = list(WAIST_JOINTS)
     np.testing.assert_allclose(with_[waist] - without[waist], 3 * step * np.array([0.0, 0.0, -pitch]), atol=1e-9)
+
+
+def test_the_torso_integrator_saturates_at_the_policys_limit(exported, tmp_path, robot):
+    """A policy's ``torso_integral_limit`` bounds the waist offsets; one exported without it runs at the old 0.3 rad."""
+    state = robot.read_state()
+    pitch = 0.1  # the torso pitched forward of its upright command, the pelvis level: the integrator runs to its limit
+    bowed = dataclasses.replace(state.torso_imu, quaternion=np.array([np.cos(pitch / 2), 0.0, np.sin(pitch / 2), 0.0]))
+    state = dataclasses.replace(state, pelvis_imu=dataclasses.replace(state.pelvis_imu, quaternion=np.array([1.0, 0, 0, 0])),
+                                torso_imu=bowed)
+    meta = json.loads(exported.with_suffix(".json").read_text())
+    command = C.default_command()
+    offsets = {}
+    for name, extra in (("wide", {"torso_integral_limit": 0.6, "torso_integral_gain": 50.0}), ("old", {"torso_integral_gain": 50.0})):
+        path = tmp_path / f"{name}.onnx"
+        path.write_bytes(exported.read_bytes())
+        path.with_suffix(".json").write_text(json.dumps({k: v for k, v in meta.items() if k != "torso_integral_limit"} | extra))
+        controller = UlcController(path)
+        controller.reset(state)
+        for _ in range(50):
+            controller.compute(state, command)
+        offsets[name] = controller.torso_integrator.offset[0]
+    assert offsets["wide"][2] == pytest.approx(-0.6) and offsets["old"][2] == pytest.approx(-TORSO_INTEGRAL_LIMIT)

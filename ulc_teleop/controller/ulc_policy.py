@@ -43,7 +43,7 @@ from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.base import Controller
 from ulc_teleop.controller.frames import projected_gravity, torso_yaw_roll_pitch
 from ulc_teleop.controller.gait import GaitClock
-from ulc_teleop.controller.integral_action import ArmIntegrator, TorsoIntegrator
+from ulc_teleop.controller.integral_action import TORSO_INTEGRAL_LIMIT, ArmIntegrator, TorsoIntegrator
 from ulc_teleop.robots.base import LowState
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 
@@ -240,7 +240,8 @@ class UlcController(Controller):
         self._last_action = np.zeros(NUM_ACTIONS)
         self._clock = GaitClock(1)
         self.arm_integrator = ArmIntegrator(1, float(self.metadata.get("arm_integral_gain", 0.0)))
-        self.torso_integrator = TorsoIntegrator(1, float(self.metadata.get("torso_integral_gain", 0.0)))
+        self.torso_integrator = TorsoIntegrator(1, float(self.metadata.get("torso_integral_gain", 0.0)),
+                                                float(self.metadata.get("torso_integral_limit", TORSO_INTEGRAL_LIMIT)))
 
     @classmethod
     def load_default(cls) -> UlcController:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from ulc_teleop.controller.integral_action import DEFAULT_GAIN
+from ulc_teleop.controller.integral_action import DEFAULT_GAIN, TORSO_INTEGRAL_LIMIT
 from ulc_teleop.controller.ulc_policy import ACTION_SCALE
 
 
@@ -45,6 +45,9 @@ class ActionsCfg:
     # stayed at 0.80 (0.83 at 2.0, 0.72 at 0) while the velocity kernel rose 0.752 -> 0.765 and the
     # arm kernel 0.546 -> 0.570.
     torso_integral_gain: float = 0.5
+    # How far (rad per waist joint) the torso integrator may move the waist targets; in each
+    # policy's metadata (``torso_integral_limit``; older policies ran at the default).
+    torso_integral_limit: float = TORSO_INTEGRAL_LIMIT
     # What the policy's action is scaled by on the waist's yaw, roll and pitch (the other joints:
     # ``ulc_policy.ACTION_SCALE``, 0.25 as in the paper).  The waist is residual on the torso
     # command, and the policy learnt to work against large ones: held at torso yaw 1.5 rad its yaw

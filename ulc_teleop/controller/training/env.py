@@ -169,7 +169,7 @@ class UlcEnv:
         self.payload = np.zeros((self.num_envs, 2))
         self.gait = GaitClock(self.num_envs)
         self.arm_integrator = ArmIntegrator(self.num_envs, self.cfg.actions.arm_integral_gain)
-        self.torso_integrator = TorsoIntegrator(self.num_envs, self.cfg.actions.torso_integral_gain)
+        self.torso_integrator = TorsoIntegrator(self.num_envs, self.cfg.actions.torso_integral_gain, self.cfg.actions.torso_integral_limit)
         self.action_scale = action_scales(self.cfg.actions.waist_action_scale)
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
         self._steps_to_resample = np.zeros(self.num_envs, dtype=np.int64)

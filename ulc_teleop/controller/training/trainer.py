@@ -232,6 +232,7 @@ class Trainer:
             distill_iterations=self.state.distill_iterations, ppo_iterations=self.state.ppo_iterations,
             git_commit=_git_commit(), command_ranges_reached=ranges_reached(alpha2, alpha3),
             arm_integral_gain=self.env.cfg.actions.arm_integral_gain, torso_integral_gain=self.env.cfg.actions.torso_integral_gain,
+            torso_integral_limit=self.env.cfg.actions.torso_integral_limit,
         )
         (directory / f"{name}.json").write_text(json.dumps(meta, indent=1))
         return directory / f"{name}.onnx"
