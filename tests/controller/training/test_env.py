@@ -11,7 +11,7 @@ import torch
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training.config import CPU_LEG_STD_MAX, CPU_RESIDUAL_STD_MAX, CurriculumCfg, TaskCfg, task_cfg
 from ulc_teleop.controller.training.env import Curriculum, UlcEnv, sample_goals
-from ulc_teleop.controller.training.posture import pelvis_pitch
+from ulc_teleop.controller.training.posture import pelvis_pitch, pelvis_pitch_allowance
 from ulc_teleop.controller.ulc_policy import OBS_DIM
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 
@@ -161,6 +161,25 @@ def test_squat_pelvis_pitch_is_masked_off_base_orientation():
     env.close()
     standing_allowance = float(pelvis_pitch(C.DEFAULT[C.HEIGHT]))  # ≈ 0.001 rad
     np.testing.assert_allclose(charged, [(pitch - standing_allowance) ** 2, 0.0, 0.0], atol=1e-12)
+
+
+def test_the_cpu_profile_charges_pelvis_pitch_beyond_what_the_command_needs():
+    """A lean-back or small bend is the waist's; only a bend past the waist's reach (or a squat) may pitch the pelvis."""
+    env = UlcEnv(task_cfg("cpu", 4), seed=0, nthread=1)
+    assert env.cfg.rewards.pelvis_pitch_by_need and not TaskCfg().rewards.pelvis_pitch_by_need
+    m = env._measure()
+    command = np.tile(C.DEFAULT, (4, 1))
+    pitch_field = C.index("torso_pitch")
+    command[:, pitch_field] = [-0.3, 0.3, 1.2, 1.2]  # lean back, small bend, deep bend, deep bend
+    waist_reach = G1_JOINTS.upper[G1_JOINTS.index["waist_pitch_joint"]]
+    pelvis = np.array([0.4, 0.4, 0.4, 1.2 - waist_reach])  # the last pelvis gives the deep bend exactly what it needs
+    m["gravity"] = np.column_stack([np.sin(pelvis), np.zeros(4), -np.cos(pelvis)])
+    env._rewards(m, command)
+    charged = env.episode_sums["base_orientation"] / 0.02 / env.cfg.rewards.base_orientation
+    env.close()
+    standing_allowance = float(pelvis_pitch(C.DEFAULT[C.HEIGHT]))
+    np.testing.assert_allclose(charged, [(0.4 - standing_allowance) ** 2, (0.4 - standing_allowance) ** 2, 0.0, 0.0], atol=1e-12)
+    assert pelvis_pitch_allowance(0.45, 0.0) == pytest.approx(pelvis_pitch(0.45))  # a squat keeps its own allowance
 
 
 def test_the_cpu_profile_charges_the_com_term_only_for_commands_to_stand():

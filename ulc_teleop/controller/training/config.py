@@ -96,6 +96,11 @@ class RewardsCfg:
     # gradient against one and it drifts until the integrator saturates (``task_cfg``).
     arm_action: float = 0.0
     base_orientation: float = -5.0
+    # How the base-orientation term treats pelvis pitch.  False (the paper's): not charged while
+    # the torso pitch command is non-zero (|cmd| ≥ 0.05), which in the whole command space is
+    # nearly always; charged beyond the squat's (``posture.pelvis_pitch``) otherwise.  True (our
+    # choice): always charged beyond what the command needs (``posture.pelvis_pitch_allowance``).
+    pelvis_pitch_by_need: bool = False
     joint_limits: float = -2.0
     waist_torque_limits: float = -2.0
     hip_yaw_ankle_roll_deviation: float = -0.15
@@ -382,7 +387,14 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     gates measured the ramps' share of the samples, not the policy, and the
     arm gate held α3 whatever the policy did.  Judging only the envs whose
     goal had finished its ramp (327.2–328.7 M steps, tried) lifted the arm
-    kernel to only 0.26.  Every other threshold and weight is the paper's.
+    kernel to only 0.26.  Pelvis pitch is charged by what the command needs
+    (``RewardsCfg.pelvis_pitch_by_need``, since 346.6 M steps, session 18): with
+    the paper's mask it was free whenever the torso pitch command was not zero,
+    and over the whole command space the 338.8 M policy held its pelvis 0.36 rad
+    forward on average, so a backward lean left its waist at the limit (E_p
+    0.230 on pitch goals below zero) and a deep bend got nothing from the hips
+    (pelvis 0.356 there, 0.335 on small bends).  Every other threshold and
+    weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
     if profile == "cpu":
@@ -399,6 +411,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
             setattr(cfg.rewards, term, (2.0 * weight, sigma))
         cfg.rewards.track_torso_coarse = (1.0, cfg.rewards.track_torso_coarse[1])
         cfg.rewards.com_while_walking = False
+        cfg.rewards.pelvis_pitch_by_need = True
         cfg.commands.locomotion_fraction = 0.2
         cfg.commands.resample_seconds = 2.0
         cfg.actions.waist_action_scale = (CPU_WAIST_YAW_ACTION_SCALE, ACTION_SCALE, ACTION_SCALE)

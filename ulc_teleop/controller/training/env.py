@@ -21,6 +21,7 @@ from ulc_teleop.controller.training import rewards as R
 from ulc_teleop.controller.training.config import TaskCfg
 from ulc_teleop.controller.training.physics import FEET, BatchedPhysics
 from ulc_teleop.controller.training.posture import pelvis_pitch as squat_pelvis_pitch
+from ulc_teleop.controller.training.posture import pelvis_pitch_allowance
 from ulc_teleop.controller.ulc_policy import FRAME_DIM, HISTORY, NUM_ACTIONS, action_scales, joint_targets, observation_frame
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 
@@ -370,8 +371,15 @@ class UlcEnv:
         # 0.6 m, ~0.6 rad at 0.45 m): charged from upright, a deep squat cost ≈ −1.5
         # per second and the policy would not go below ~0.6 m.  Allowed, not asked
         # for: an upright pelvis is not charged either.
+        # With ``pelvis_pitch_by_need`` the allowance also covers a torso bend past the waist's
+        # reach, and pelvis pitch is charged whatever the torso command.
         forward_pitch = np.arctan2(m["gravity"][:, 0], -m["gravity"][:, 2])
-        pelvis_pitch = forward_pitch - np.clip(forward_pitch, 0.0, squat_pelvis_pitch(cmd[:, C.HEIGHT]))
+        torso_pitch_cmd = cmd[:, C.TORSO.start + 2]
+        if w.pelvis_pitch_by_need:
+            allowance, pitch_mask = pelvis_pitch_allowance(cmd[:, C.HEIGHT], torso_pitch_cmd), np.ones(self.num_envs)
+        else:
+            allowance, pitch_mask = squat_pelvis_pitch(cmd[:, C.HEIGHT]), (np.abs(torso_pitch_cmd) < 0.05).astype(float)
+        pelvis_pitch = forward_pitch - np.clip(forward_pitch, 0.0, allowance)
         feet_gravity = projected_gravity(m["feet_quat"])[..., :2]
         terms = {
             "track_velocity": w.track_velocity[0] * kernels["velocity"],
@@ -391,7 +399,7 @@ class UlcEnv:
             "arm_action": w.arm_action * R.action_magnitude(self.action[:, ARM_JOINTS]),
             "base_orientation": w.base_orientation * R.base_orientation(
                 pelvis_rpy_roll, pelvis_pitch,
-                (np.abs(cmd[:, C.TORSO.start + 1]) < 0.05).astype(float), (np.abs(cmd[:, C.TORSO.start + 2]) < 0.05).astype(float)),
+                (np.abs(cmd[:, C.TORSO.start + 1]) < 0.05).astype(float), pitch_mask),
             "joint_limits": w.joint_limits * R.soft_limit_excess(m["q"], _SOFT_LOWER, _SOFT_UPPER),
             "waist_torque_limits": w.waist_torque_limits * R.torque_limit_excess(m["torque"][:, WAIST_JOINTS], G1_JOINTS.effort[WAIST_JOINTS]),
             "hip_yaw_ankle_roll_deviation": w.hip_yaw_ankle_roll_deviation * R.joint_deviation(m["q"][:, _HIP_YAW_ANKLE_ROLL], G1_JOINTS.default[_HIP_YAW_ANKLE_ROLL]),

@@ -90,6 +90,17 @@ def pelvis_pitch(height: np.ndarray) -> np.ndarray:
     return np.interp(height, HEIGHT_GRID, posture_table()[:, -1])
 
 
+def pelvis_pitch_allowance(height: np.ndarray, torso_pitch: np.ndarray) -> np.ndarray:
+    """Forward pelvis pitch (rad) a command needs: the squat's, or the part of a torso bend past the waist's reach.
+
+    The torso pitch command is measured in the pelvis heading frame, so with the
+    torso untwisted it is about pelvis pitch + waist pitch; the waist reaches
+    ``G1_JOINTS.upper`` of waist pitch, and a deeper bend is the hips' to make.
+    """
+    waist_reach = G1_JOINTS.upper[_WAIST_PITCH]
+    return np.maximum(pelvis_pitch(height), np.asarray(torso_pitch, dtype=np.float64) - waist_reach)
+
+
 def posture(height: np.ndarray) -> np.ndarray:
     """Balanced squat joint positions (…, 29) for pelvis heights (…), interpolated on the grid."""
     table = posture_table()
