@@ -14,6 +14,11 @@ sorts every upright step's torso errors by the intended goal:
   policy was trained on (its commands are clamped there at run time), would
   score on the same steps.  The rest of each error is tracking.
 * ``share``: the bin's share of the upright steps.
+* ``pelvis`` / ``waist``: the mean pelvis pitch (roll, on E_r rows) in its
+  heading frame, and the mean waist pitch (roll) joint angle; on E_r rows
+  both are signed towards the side the goal rolls to.  With the torso
+  untwisted, torso pitch ≈ pelvis pitch + waist pitch, so a pelvis held forward
+  leaves a backward lean to a waist that stops at its limit.
 """
 
 from __future__ import annotations
@@ -24,8 +29,10 @@ import functools
 import numpy as np
 
 from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.frames import torso_yaw_roll_pitch
 from ulc_teleop.evaluation.harness import PROFILES, SCENARIOS, VectorEnv, run_seed
 from ulc_teleop.evaluation.metrics import Measurement, step_errors
+from ulc_teleop.robots.g1.joints import WAIST_JOINTS
 from ulc_teleop.sim_runner import make_controller
 
 YAW, ROLL, PITCH = (C.index(f) for f in ("torso_yaw", "torso_roll", "torso_pitch"))
@@ -43,21 +50,25 @@ def perfect_within(intended: np.ndarray, low: np.ndarray, high: np.ndarray) -> M
 
 
 class Recorder:
-    """Collects per-step torso errors, the capped tracker's, and the goals, for the upright envs."""
+    """Collects, for the upright envs of ``env``, per-step torso errors, the capped tracker's,
+    the goals, and the pelvis and waist angles (yaw, roll, pitch columns)."""
 
-    def __init__(self, low: np.ndarray, high: np.ndarray):
-        self.low, self.high = low, high
-        self.goals, self.errors, self.capped = [], [], []
+    def __init__(self, env: VectorEnv, low: np.ndarray, high: np.ndarray):
+        self.env, self.low, self.high = env, low, high
+        self.goals, self.errors, self.capped, self.pelvis, self.waist = [], [], [], [], []
 
     def __call__(self, intended, measurement, upright) -> None:
         achieved = step_errors(measurement, intended)
         capped = step_errors(perfect_within(intended, self.low, self.high), intended)
+        pelvis = np.array([robot.data.qpos[3:7] for robot in self.env.robots])
         self.goals.append(intended[upright])
         self.errors.append(np.column_stack([achieved[m][upright] for m in ("E_y", "E_p", "E_r")]))
         self.capped.append(np.column_stack([capped[m][upright] for m in ("E_y", "E_p", "E_r")]))
+        self.pelvis.append(torso_yaw_roll_pitch(pelvis, pelvis)[upright])  # its own roll and pitch in its heading frame
+        self.waist.append(np.array([loop.state.q[list(WAIST_JOINTS)] for loop in self.env.loops])[upright])
 
     def arrays(self):
-        return np.concatenate(self.goals), np.concatenate(self.errors), np.concatenate(self.capped)
+        return tuple(np.concatenate(x) for x in (self.goals, self.errors, self.capped, self.pelvis, self.waist))
 
 
 def bins(goals: np.ndarray, cap_high: np.ndarray):
@@ -105,21 +116,27 @@ def main() -> None:
     try:
         controller = env.controllers[0]
         low, high = getattr(controller, "trained_low", C.LOWER), getattr(controller, "trained_high", C.UPPER)
-        recorder = Recorder(low, high)
+        recorder = Recorder(env, low, high)
         for seed in range(args.seeds):
             run_seed(env, SCENARIOS["whole"], profile.steps, profile.episode_steps, seed, observe=recorder)
     finally:
         env.close()
-    goals, errors, capped = recorder.arrays()
+    goals, errors, capped, pelvis, waist = recorder.arrays()
     print(f"controller {args.controller}{f' ({args.policy})' if args.policy else ''}, whole scenario, "
           f"{args.seeds} seeds, {len(goals)} upright steps")
-    print(f"{'metric':6s} {'goals':24s} {'share':>6s} {'error':>6s} {'cap':>6s} {'rest':>6s}")
+    print(f"{'metric':6s} {'goals':24s} {'share':>6s} {'error':>6s} {'cap':>6s} {'rest':>6s} {'pelvis':>7s} {'waist':>6s}")
     for column, label, mask in bins(goals, high):
         if not mask.any():
             continue
         error, cap = errors[mask, column].mean(), capped[mask, column].mean()
         metric = ("E_y", "E_p", "E_r")[column]
-        print(f"{metric:6s} {label:24s} {mask.mean():6.1%} {error:6.3f} {cap:6.3f} {error - cap:6.3f}")
+        angles = ""
+        if column == 1:  # pitch
+            angles = f" {pelvis[mask, 2].mean():+7.3f} {waist[mask, 2].mean():+6.3f}"
+        elif column == 2:  # roll, towards the side the goal rolls to
+            side = np.sign(goals[mask, ROLL])
+            angles = f" {(side * pelvis[mask, 1]).mean():+7.3f} {(side * waist[mask, 1]).mean():+6.3f}"
+        print(f"{metric:6s} {label:24s} {mask.mean():6.1%} {error:6.3f} {cap:6.3f} {error - cap:6.3f}{angles}")
 
 
 if __name__ == "__main__":
