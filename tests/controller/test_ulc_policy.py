@@ -258,12 +258,16 @@ def test_the_runtime_integrates_the_arm_error_only_for_policies_trained_with_it(
                                rtol=1e-9)
 
 
-def test_the_runtime_integrates_the_torso_error_into_the_waist_only_for_policies_trained_with_it(exported, tmp_path, robot):
-    state = robot.read_state()
-    pitch = 0.1  # the torso pitched 0.1 rad forward of its commanded (upright) pose, the pelvis level
+def _bowed(state, pitch: float):
+    """``state`` with the pelvis level and the torso pitched ``pitch`` rad forward."""
     bowed = dataclasses.replace(state.torso_imu, quaternion=np.array([np.cos(pitch / 2), 0.0, np.sin(pitch / 2), 0.0]))
-    state = dataclasses.replace(state, pelvis_imu=dataclasses.replace(state.pelvis_imu, quaternion=np.array([1.0, 0, 0, 0])),
-                                torso_imu=bowed)
+    return dataclasses.replace(state, pelvis_imu=dataclasses.replace(state.pelvis_imu, quaternion=np.array([1.0, 0, 0, 0])),
+                               torso_imu=bowed)
+
+
+def test_the_runtime_integrates_the_torso_error_into_the_waist_only_for_policies_trained_with_it(exported, tmp_path, robot):
+    pitch = 0.1  # the torso pitched 0.1 rad forward of its commanded (upright) pose, the pelvis level
+    state = _bowed(robot.read_state(), pitch)
     with_, without, step = _targets_with_and_without(exported, tmp_path, "torso_integral_gain", state, C.default_command())
     waist = list(WAIST_JOINTS)
     np.testing.assert_allclose(with_[waist] - without[waist], 3 * step * np.array([0.0, 0.0, -pitch]), atol=1e-9)
@@ -271,11 +275,7 @@ def test_the_runtime_integrates_the_torso_error_into_the_waist_only_for_policies
 
 def test_the_torso_integrator_saturates_at_the_policys_limit(exported, tmp_path, robot):
     """A policy's ``torso_integral_limit`` bounds the waist offsets; one exported without it runs at the old 0.3 rad."""
-    state = robot.read_state()
-    pitch = 0.1  # the torso pitched forward of its upright command, the pelvis level: the integrator runs to its limit
-    bowed = dataclasses.replace(state.torso_imu, quaternion=np.array([np.cos(pitch / 2), 0.0, np.sin(pitch / 2), 0.0]))
-    state = dataclasses.replace(state, pelvis_imu=dataclasses.replace(state.pelvis_imu, quaternion=np.array([1.0, 0, 0, 0])),
-                                torso_imu=bowed)
+    state = _bowed(robot.read_state(), 0.1)  # ahead of the upright command: the integrator runs to its limit
     meta = json.loads(exported.with_suffix(".json").read_text())
     command = C.default_command()
     offsets = {}
