@@ -217,6 +217,21 @@ def test_the_cpu_profile_rewards_walking_at_the_commanded_speed_more_sharply():
     assert TaskCfg().rewards.track_velocity_fine[0] == 0.0  # the paper's task has the one kernel
 
 
+def test_the_cpu_profile_rewards_turning_at_the_commanded_rate_more_sharply():
+    env = UlcEnv(task_cfg("cpu", 3), seed=0, nthread=1)
+    m = env._measure()
+    m["gyro"] = np.zeros((3, 3))
+    m["gyro"][:, 2] = [0.0, 0.72, 0.85]  # standing, and turning 0.28 and 0.15 rad/s short of the command
+    command = np.tile(C.DEFAULT, (3, 1))
+    command[:, 2] = 1.0
+    fine, coarse = _kernels_of_one_step(env, m, command, "track_yaw_rate_fine", "track_yaw_rate")
+    sigma = env.cfg.rewards.track_yaw_rate_fine[1]
+    env.close()
+    np.testing.assert_allclose(fine, np.exp(-np.array([1.0, 0.28, 0.15]) ** 2 / sigma**2), rtol=1e-9)
+    assert fine[2] - fine[1] > 2 * (coarse[2] - coarse[1])
+    assert TaskCfg().rewards.track_yaw_rate_fine[0] == 0.0  # the paper's task has the one kernel
+
+
 def test_the_cpu_profile_doubles_the_torso_weights_and_keeps_their_sigmas():
     paper, cpu = TaskCfg().rewards, task_cfg("cpu").rewards
     for term in ("track_torso_yaw", "track_torso_roll", "track_torso_pitch"):

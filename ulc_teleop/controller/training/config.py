@@ -75,6 +75,9 @@ class RewardsCfg:
     # walking at 40 % of a command and at 80 % of it differ by little (``task_cfg``).
     track_velocity_fine: tuple[float, float] = (0.0, 0.25)
     track_yaw_rate: tuple[float, float] = (1.25, 0.5)
+    # The same for the yaw rate (our choice; weight 0, off, in the paper's task): σ = 0.5 rad/s
+    # keeps 0.73 of the term at a 0.28 rad/s error, what torso twists cost turning (``task_cfg``).
+    track_yaw_rate_fine: tuple[float, float] = (0.0, 0.25)
     track_height: tuple[float, float] = (1.0, 0.4)
     track_arms: tuple[float, float] = (1.0, 0.35)
     track_torso_yaw: tuple[float, float] = (0.25, 0.2)
@@ -393,8 +396,15 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     and over the whole command space the 338.8 M policy held its pelvis 0.36 rad
     forward on average, so a backward lean left its waist at the limit (E_p
     0.230 on pitch goals below zero) and a deep bend got nothing from the hips
-    (pelvis 0.356 there, 0.335 on small bends).  Every other threshold and
-    weight is the paper's.
+    (pelvis 0.356 there, 0.335 on small bends).  A second yaw-rate kernel
+    with σ = 0.25 rad/s and weight 1.25 (half the σ = 0.5 one's, as for the
+    velocity) rewards turning at the commanded rate (since 369.7 M steps,
+    session 19): over the evaluation's goals the 369.7 M policy turned with
+    E_ω 0.150 rad/s under velocity goals alone, 0.237 with torso-yaw goals
+    added (0.28 while the twist ramps), 0.367 over the whole space, and the
+    σ = 0.5 kernel pays 0.91 and 0.73 of its weight for errors of 0.15 and
+    0.28, the sharp one 0.70 and 0.29 (``benchmarks/velocity_breakdown.py``).
+    Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
     if profile == "cpu":
@@ -405,6 +415,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.rewards.track_velocity = (2.0, cfg.rewards.track_velocity[1])
         cfg.rewards.track_yaw_rate = (2.5, cfg.rewards.track_yaw_rate[1])
         cfg.rewards.track_velocity_fine = (1.0, cfg.rewards.track_velocity_fine[1])
+        cfg.rewards.track_yaw_rate_fine = (1.25, cfg.rewards.track_yaw_rate_fine[1])
         cfg.rewards.arm_action = -0.05
         for term in ("track_torso_yaw", "track_torso_roll", "track_torso_pitch"):
             weight, sigma = getattr(cfg.rewards, term)
