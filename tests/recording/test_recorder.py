@@ -328,6 +328,52 @@ def test_bus_recorder_samples_at_dataset_fps(tmp_path):
     assert [dataset[0]["task"], dataset[len(dataset) - 1]["task"]] == ["first", "second"]
 
 
+@pytest.mark.timeout(120)
+def test_bus_recorder_that_wakes_late_records_every_state_between_start_and_stop(tmp_path):
+    """A thread held up (a starved CPU, an episode being saved) still samples the states in arrival order."""
+    root, rng = tmp_path / "ds", np.random.default_rng(3)
+    with Bus(listen=[free_local_endpoint()]) as bus:  # its own publications reach its subscribers
+        recorder = Recorder(root, REPO_ID, image_size=SIZE, vcodec=VCODEC)
+        bus_recorder = BusRecorder(bus, recorder)  # subscribed, but its thread not started yet
+        published = {}
+
+        def arrive(topic: str, message, queued) -> None:
+            """Publish and wait until it is queued: each topic has its own delivery thread."""
+            before = len(queued)
+            bus.publish(topic, message)
+            assert wait_until(lambda: len(queued) > before, 10), topic
+
+        def tick(k: int) -> None:
+            t = round(0.02 * k, 6)
+            published[t] = make_state(k, rng, time_s=t)
+            bus.publish("cmd", Command(values=commands.default_command(), seq=k, stamp=time.time(), operator_stamp=time.time()))
+            if k % 2 == 0:  # the cameras at 25 Hz
+                for c, camera in enumerate(("head_left", "head_right")):
+                    image = CameraFrame.from_image(make_image(k, c), index=k, time=t, stamp=time.time())
+                    arrive(F.CAMERA_TOPICS[camera], image, bus_recorder._images[camera])
+            arrive("state", published[t], bus_recorder._events)
+
+        tick(0)
+        arrive("episode", EpisodeControl(action="start", stamp=time.time(), task="late"), bus_recorder._events)
+        for k in range(1, 10):
+            tick(k)
+        arrive("episode", EpisodeControl(action="stop", stamp=time.time()), bus_recorder._events)
+        tick(10)
+        bus_recorder.start()
+        try:
+            assert bus_recorder.wait_for_episodes(1, 60)
+        finally:
+            bus_recorder.stop()
+            recorder.close()
+    assert bus_recorder.error is None and bus_recorder.skipped == {}
+    raw = load(root).hf_dataset.with_format(None)
+    # the first state after the start, then the first at or after each 1/30 s slot -- and nothing after the stop
+    assert [r["timing.robot_time"] for r in raw] == pytest.approx([0.02, 0.06, 0.10, 0.12, 0.16])
+    assert [r["timing.camera_time"] for r in raw] == [pytest.approx([t, t]) for t in (0.0, 0.04, 0.08, 0.12, 0.16)]
+    for r in raw:
+        np.testing.assert_array_equal(np.float32(r["observation.state"]), F.state_vector(published[round(r["timing.robot_time"], 6)]))
+
+
 class _Hold:
     """A controller that holds the default pose (enough to publish real sim data)."""
 

@@ -82,6 +82,10 @@ DEFAULT_MIN_FREE_BYTES = 256 * 1024**2
 SIDECAR = "meta/ulc_teleop.json"
 STATE_DIR = ".ulc_teleop"
 SIDECAR_FORMAT = "ulc_teleop.recording/1"
+# The bus recorder's queues: 60 s of 50 Hz states and controls, should its thread stall, and
+# 0.5 s of 30 fps frames per camera (decoded, 0.23 MB each at 320x240) to match each state's time.
+EVENT_BACKLOG = 3000
+IMAGE_BACKLOG = 16
 # The mutable metadata files a commit snapshots (relative to the dataset root).
 META_FILES = ("meta/info.json", "meta/stats.json", "meta/tasks.parquet", SIDECAR)
 # Directories whose files are immutable once committed; anything else in them is uncommitted.
@@ -761,6 +765,15 @@ class BusRecorder:
     the 50 Hz state stream and 30 fps, consecutive samples are 20 or 40 ms
     apart (the tick grid), 33 ms on average.
 
+    States and episode control messages are queued in arrival order and
+    handled in that order, so a recorder thread that wakes late (a starved
+    CPU, an episode being saved) still sees every state, and an episode holds
+    exactly the states that arrived between its start and its stop.  Each
+    frame takes each camera's newest image taken at or before the state's
+    robot time; a state older than every image kept (the thread fell more
+    than ``IMAGE_BACKLOG`` frames behind) is skipped, never paired with a
+    later image.
+
     Episode control messages start/stop (save)/discard/mark episodes;
     ``mark_*`` between episodes labels the last saved one.  The recorder runs
     in its own thread (:meth:`start`); a RecordingError (e.g. a full disk)
@@ -776,10 +789,8 @@ class BusRecorder:
         self.frames = 0
         self.skipped: dict[str, int] = {}
         self._wake = threading.Condition()
-        self._controls: deque = deque()
-        self._state = None
-        self._state_seq = 0
-        self._images: dict[str, object] = {}
+        self._events: deque = deque(maxlen=EVENT_BACKLOG)  # ("state" | "control", message), in arrival order
+        self._images: dict[str, deque] = {camera: deque(maxlen=IMAGE_BACKLOG) for camera in F.CAMERA_TOPICS}
         self._commands: deque = deque(maxlen=256)  # ~5 s of 50 Hz commands
         self._status = None
         self._applied_status = None
@@ -799,14 +810,14 @@ class BusRecorder:
 
     # ---- bus callbacks (zenoh's thread) ------------------------------------------------------------------
     def _on_state(self, message) -> None:
-        with self._wake:
-            self._state = message
-            self._state_seq += 1
-            self._wake.notify()
+        self._queue("state", message)
 
     def _on_control(self, message) -> None:
+        self._queue("control", message)
+
+    def _queue(self, kind: str, message) -> None:
         with self._wake:
-            self._controls.append(message)
+            self._events.append((kind, message))
             self._wake.notify()
 
     def _on_command(self, message) -> None:
@@ -817,7 +828,7 @@ class BusRecorder:
 
     def _image_callback(self, camera: str):
         def store(message) -> None:
-            self._images[camera] = message
+            self._images[camera].append(message)  # deque.append is atomic: no lock needed
 
         return store
 
@@ -854,21 +865,18 @@ class BusRecorder:
         return len(self.saved) >= count
 
     def _run(self) -> None:
-        seen = 0
         try:
             while not self._stop.is_set():
                 with self._wake:
-                    self._wake.wait_for(lambda: self._controls or self._state_seq != seen or self._stop.is_set(), 0.2)  # noqa: B023 -- waited on here
-                    controls = list(self._controls)
-                    self._controls.clear()
-                    state, seq = self._state, self._state_seq
-                for control in controls:
-                    self._handle(control)
+                    self._wake.wait_for(lambda: self._events or self._stop.is_set(), 0.2)
+                    events = list(self._events)
+                    self._events.clear()
+                for kind, message in events:
+                    if kind == "control":
+                        self._handle(message)
+                    elif self.recorder.recording:
+                        self._sample(message)
                 self._apply_status()
-                if seq != seen and state is not None:
-                    seen = seq
-                    if self.recorder.recording:
-                        self._sample(state)
         except RecordingError as error:
             self.error = error
             log.error("%s", error)
@@ -923,6 +931,13 @@ class BusRecorder:
                 return command
         return None
 
+    def _image_at(self, camera: str, t: float):
+        """The camera's newest image taken at or before robot time ``t`` (None when there is none)."""
+        for image in reversed(list(self._images[camera])):
+            if image.time <= t:
+                return image
+        return None
+
     def _skip(self, reason: str) -> None:
         count = self.skipped.get(reason, 0) + 1
         self.skipped[reason] = count
@@ -936,9 +951,11 @@ class BusRecorder:
             self._next_t = None
         if self._next_t is not None and t < self._next_t - 1e-9:
             return
-        left, right = self._images.get("head_left"), self._images.get("head_right")
+        left, right = self._image_at("head_left", t), self._image_at("head_right", t)
         if left is None or right is None:
-            self._skip("no camera frames received yet")
+            behind = all(self._images[camera] for camera in F.CAMERA_TOPICS)
+            self._skip("no camera frame at or before the state's time: the recorder fell behind" if behind
+                       else "no camera frames received yet")
             return
         latency = None
         command = self._command_at(state.stamp)
