@@ -202,34 +202,30 @@ def _kernels_of_one_step(env, m, command, *terms):
     return [env.episode_sums[term] / 0.02 / getattr(env.cfg.rewards, term)[0] for term in terms]
 
 
-def test_the_cpu_profile_rewards_walking_at_the_commanded_speed_more_sharply():
-    env = UlcEnv(task_cfg("cpu", 3), seed=0, nthread=1)
-    m = env._measure()
-    m["v_heading"] = np.zeros((3, 3))
-    m["v_heading"][:, 0] = [0.0, 0.2, 0.4]  # standing, walking at 40 % and at 80 % of the command
-    command = np.tile(C.DEFAULT, (3, 1))
-    command[:, 0] = 0.5
-    fine, coarse = _kernels_of_one_step(env, m, command, "track_velocity_fine", "track_velocity")
-    sigma = env.cfg.rewards.track_velocity_fine[1]
-    env.close()
-    np.testing.assert_allclose(fine, np.exp(-np.array([0.5, 0.3, 0.1]) ** 2 / sigma**2), rtol=1e-9)
-    assert fine[2] - fine[1] > 2 * (coarse[2] - coarse[1])  # the step from 40 % to 80 % pays over twice as much
-    assert TaskCfg().rewards.track_velocity_fine[0] == 0.0  # the paper's task has the one kernel
+# (measurement, its column, command field, command, three achieved values, sharp term, σ = 0.5 term)
+_SHARP_KERNELS = {
+    # standing, walking at 40 % and at 80 % of the command
+    "walking": ("v_heading", 0, 0, 0.5, [0.0, 0.2, 0.4], "track_velocity_fine", "track_velocity"),
+    # standing, and turning 0.28 and 0.15 rad/s short of the command
+    "turning": ("gyro", 2, 2, 1.0, [0.0, 0.72, 0.85], "track_yaw_rate_fine", "track_yaw_rate"),
+}
 
 
-def test_the_cpu_profile_rewards_turning_at_the_commanded_rate_more_sharply():
+@pytest.mark.parametrize("motion", _SHARP_KERNELS)
+def test_the_cpu_profile_rewards_moving_at_the_commanded_speed_more_sharply(motion):
+    key, column, field, commanded, achieved, sharp_term, wide_term = _SHARP_KERNELS[motion]
     env = UlcEnv(task_cfg("cpu", 3), seed=0, nthread=1)
     m = env._measure()
-    m["gyro"] = np.zeros((3, 3))
-    m["gyro"][:, 2] = [0.0, 0.72, 0.85]  # standing, and turning 0.28 and 0.15 rad/s short of the command
+    m[key] = np.zeros((3, 3))
+    m[key][:, column] = achieved
     command = np.tile(C.DEFAULT, (3, 1))
-    command[:, 2] = 1.0
-    fine, coarse = _kernels_of_one_step(env, m, command, "track_yaw_rate_fine", "track_yaw_rate")
-    sigma = env.cfg.rewards.track_yaw_rate_fine[1]
+    command[:, field] = commanded
+    sharp, wide = _kernels_of_one_step(env, m, command, sharp_term, wide_term)
+    sigma = getattr(env.cfg.rewards, sharp_term)[1]
     env.close()
-    np.testing.assert_allclose(fine, np.exp(-np.array([1.0, 0.28, 0.15]) ** 2 / sigma**2), rtol=1e-9)
-    assert fine[2] - fine[1] > 2 * (coarse[2] - coarse[1])
-    assert TaskCfg().rewards.track_yaw_rate_fine[0] == 0.0  # the paper's task has the one kernel
+    np.testing.assert_allclose(sharp, np.exp(-(commanded - np.array(achieved)) ** 2 / sigma**2), rtol=1e-9)
+    assert sharp[2] - sharp[1] > 2 * (wide[2] - wide[1])  # closing the last gap pays over twice as much
+    assert getattr(TaskCfg().rewards, sharp_term)[0] == 0.0  # the paper's task has the one kernel
 
 
 def test_the_cpu_profile_doubles_the_torso_weights_and_keeps_their_sigmas():
