@@ -750,6 +750,14 @@ class Recorder:
 # ---- driving a recorder from the bus ----------------------------------------------------------------------
 
 
+def _newest_at_or_before(messages: deque, clock: str, t: float):
+    """The newest of ``messages`` (oldest first) whose ``clock`` field is at or before ``t``; None when there is none."""
+    for message in reversed(list(messages)):
+        if getattr(message, clock) <= t:
+            return message
+    return None
+
+
 class BusRecorder:
     """Records from the bus: state, head cameras, commands, episode control and controller status.
 
@@ -926,17 +934,11 @@ class BusRecorder:
 
     def _command_at(self, stamp: float):
         """The newest command sent at or before ``stamp`` (wall clocks): the one in effect for that state."""
-        for command in reversed(list(self._commands)):
-            if command.stamp <= stamp:
-                return command
-        return None
+        return _newest_at_or_before(self._commands, "stamp", stamp)
 
     def _image_at(self, camera: str, t: float):
         """The camera's newest image taken at or before robot time ``t`` (None when there is none)."""
-        for image in reversed(list(self._images[camera])):
-            if image.time <= t:
-                return image
-        return None
+        return _newest_at_or_before(self._images[camera], "time", t)
 
     def _skip(self, reason: str) -> None:
         count = self.skipped.get(reason, 0) + 1

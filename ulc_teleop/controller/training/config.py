@@ -398,7 +398,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     0.230 on pitch goals below zero) and a deep bend got nothing from the hips
     (pelvis 0.356 there, 0.335 on small bends).  A second yaw-rate kernel
     with σ = 0.25 rad/s and weight 1.25 (half the σ = 0.5 one's, as for the
-    velocity) rewards turning at the commanded rate (since 369.7 M steps,
+    velocity) rewards turning at the commanded rate (since 371.0 M steps,
     session 19): over the evaluation's goals the 369.7 M policy turned with
     E_ω 0.150 rad/s under velocity goals alone, 0.237 with torso-yaw goals
     added (0.28 while the twist ramps), 0.367 over the whole space, and the
