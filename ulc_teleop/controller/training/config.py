@@ -404,6 +404,12 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     added (0.28 while the twist ramps), 0.367 over the whole space, and the
     σ = 0.5 kernel pays 0.91 and 0.73 of its weight for errors of 0.15 and
     0.28, the sharp one 0.70 and 0.29 (``benchmarks/velocity_breakdown.py``).
+    The sharp velocity kernel's weight is 2.0, not 1.0 (since 391.3 M steps,
+    session 20): the 389.2 M policy walked at 72 % of a held 0.5 m/s command,
+    its whole-space E_v (0.281) was barely below a robot standing still
+    (0.337), and the velocity kernel T3's gate reads (0.625–0.656) stayed
+    under its 0.66, which with the arm and torso gates held α3 at 0.80 from
+    352.5 M steps; closing that 0.14 m/s gap paid 0.42 reward per second, now 0.69.
     Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
@@ -414,7 +420,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.rewards.track_height = (2.0, 0.15)
         cfg.rewards.track_velocity = (2.0, cfg.rewards.track_velocity[1])
         cfg.rewards.track_yaw_rate = (2.5, cfg.rewards.track_yaw_rate[1])
-        cfg.rewards.track_velocity_fine = (1.0, cfg.rewards.track_velocity_fine[1])
+        cfg.rewards.track_velocity_fine = (2.0, cfg.rewards.track_velocity_fine[1])
         cfg.rewards.track_yaw_rate_fine = (1.25, cfg.rewards.track_yaw_rate_fine[1])
         cfg.rewards.arm_action = -0.05
         for term in ("track_torso_yaw", "track_torso_roll", "track_torso_pitch"):
