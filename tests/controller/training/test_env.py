@@ -228,10 +228,10 @@ def test_the_cpu_profile_rewards_moving_at_the_commanded_speed_more_sharply(moti
     assert getattr(TaskCfg().rewards, sharp_term)[0] == 0.0  # the paper's task has the one kernel
 
 
-def test_the_cpu_profile_doubles_the_torso_weights_and_keeps_their_sigmas():
+def test_the_cpu_profile_raises_the_torso_weights_and_keeps_their_sigmas():
     paper, cpu = TaskCfg().rewards, task_cfg("cpu").rewards
-    for term in ("track_torso_yaw", "track_torso_roll", "track_torso_pitch"):
-        assert getattr(cpu, term) == (2.0 * getattr(paper, term)[0], getattr(paper, term)[1])
+    for term, factor in (("track_torso_yaw", 2.0), ("track_torso_roll", 4.0), ("track_torso_pitch", 4.0)):
+        assert getattr(cpu, term) == (factor * getattr(paper, term)[0], getattr(paper, term)[1])
     assert paper.track_torso_roll == (0.25, 0.2) and paper.track_torso_pitch == (0.5, 0.2)
 
 

@@ -327,8 +327,8 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     the right wrist roll and yaw had drifted back to −1.95 and −2.15, their
     integrators saturated 29 % and 50 % of the time, and the training arm
     kernel fell from 0.48 to 0.43.
-    The torso rewards weigh twice the paper's, 0.5 / 0.5 / 1.0 for yaw, roll
-    and pitch (since 165.8 M steps, session 9).  Raising the velocity and
+    The torso rewards weighed twice the paper's, 0.5 / 0.5 / 1.0 for yaw, roll
+    and pitch (since 165.8 M steps, session 9; roll and pitch: below).  Raising the velocity and
     yaw-rate terms had cut the torso's share of the tracking weight from 19 %
     to 12 %, and with T3's arm gate open (arm kernel 0.55 once re-centred,
     ``recentre``) the torso kernel held α3: 0.73 / 0.73 / 0.78 against the
@@ -410,6 +410,16 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     (0.337), and the velocity kernel T3's gate reads (0.625–0.656) stayed
     under its 0.66, which with the arm and torso gates held α3 at 0.80 from
     352.5 M steps; closing that 0.14 m/s gap paid 0.42 reward per second, now 0.69.
+    The torso roll and pitch rewards weigh four times the paper's, 1.0 and 2.0
+    (since 416.8 M steps, session 21): held 5 s, the 413.7 M policy's waist
+    residual cancelled most of each roll and pitch command (0.25·a = −0.49 rad
+    against a 0.3 rad roll, −0.84 against a 0.8 rad bend, its target near
+    zero), so the torso rolled 0.21 for 0.3 and bent 0.52 for 0.8, and the
+    whole-space E_p and E_r stayed at 0.245 and 0.168.  Zeroing that residual
+    tracked both (0.33 and 0.61) but cost the untrained legs 0.6–0.9 reward/s
+    of velocity tracking for 0.15–0.4 of torso reward: at twice the paper's
+    weights holding the torso upright was the better bargain
+    (``benchmarks/torso_breakdown.py``; results item 44).
     Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
@@ -423,9 +433,9 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.rewards.track_velocity_fine = (2.0, cfg.rewards.track_velocity_fine[1])
         cfg.rewards.track_yaw_rate_fine = (1.25, cfg.rewards.track_yaw_rate_fine[1])
         cfg.rewards.arm_action = -0.05
-        for term in ("track_torso_yaw", "track_torso_roll", "track_torso_pitch"):
+        for term, factor in (("track_torso_yaw", 2.0), ("track_torso_roll", 4.0), ("track_torso_pitch", 4.0)):
             weight, sigma = getattr(cfg.rewards, term)
-            setattr(cfg.rewards, term, (2.0 * weight, sigma))
+            setattr(cfg.rewards, term, (factor * weight, sigma))
         cfg.rewards.track_torso_coarse = (1.0, cfg.rewards.track_torso_coarse[1])
         cfg.rewards.com_while_walking = False
         cfg.rewards.pelvis_pitch_by_need = True
