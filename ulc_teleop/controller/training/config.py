@@ -415,11 +415,13 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     residual cancelled most of each roll and pitch command (0.25·a = −0.49 rad
     against a 0.3 rad roll, −0.84 against a 0.8 rad bend, its target near
     zero), so the torso rolled 0.21 for 0.3 and bent 0.52 for 0.8, and the
-    whole-space E_p and E_r stayed at 0.245 and 0.168.  Zeroing that residual
-    tracked both (0.33 and 0.61) but cost the untrained legs 0.6–0.9 reward/s
-    of velocity tracking for 0.15–0.4 of torso reward: at twice the paper's
-    weights holding the torso upright was the better bargain
-    (``benchmarks/torso_breakdown.py``; results item 44).
+    whole-space E_p and E_r stayed at 0.245 and 0.168 (``benchmarks/torso_breakdown.py``).
+    With that residual zeroed the torso rolled 0.33 and bent 0.61, but the legs,
+    not trained for it, drifted: for the 0.8 rad bend the velocity and
+    yaw-rate terms lost 1.45 reward/s, where the torso terms gained 0.39 at
+    twice the paper's weights, 0.65 at four times (``benchmarks/reward_breakdown.py
+    --torso 0 0 0.8 --against no-waist-residual``; results item 44).  Bending
+    while standing still is the skill to learn, and it pays twice as much now.
     Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
