@@ -228,10 +228,10 @@ def test_the_cpu_profile_rewards_moving_at_the_commanded_speed_more_sharply(moti
     assert getattr(TaskCfg().rewards, sharp_term)[0] == 0.0  # the paper's task has the one kernel
 
 
-def test_the_cpu_profile_doubles_the_torso_weights_and_keeps_their_sigmas():
+def test_the_cpu_profile_raises_the_torso_weights_and_keeps_their_sigmas():
     paper, cpu = TaskCfg().rewards, task_cfg("cpu").rewards
-    for term in ("track_torso_yaw", "track_torso_roll", "track_torso_pitch"):
-        assert getattr(cpu, term) == (2.0 * getattr(paper, term)[0], getattr(paper, term)[1])
+    for term, factor in (("track_torso_yaw", 2.0), ("track_torso_roll", 4.0), ("track_torso_pitch", 4.0)):
+        assert getattr(cpu, term) == (factor * getattr(paper, term)[0], getattr(paper, term)[1])
     assert paper.track_torso_roll == (0.25, 0.2) and paper.track_torso_pitch == (0.5, 0.2)
 
 
@@ -624,14 +624,14 @@ def test_the_cpu_profile_sets_new_goals_on_the_evaluations_cadence():
     assert TaskCfg().commands.resample_seconds == 4.0  # the paper task's cadence is unchanged
 
 
-def test_the_cpu_profile_shrinks_the_waist_actions_only():
-    from ulc_teleop.controller.training.config import CPU_WAIST_ACTION_SCALE
+def test_the_cpu_profile_shrinks_the_waist_yaw_action_only():
+    from ulc_teleop.controller.training.config import CPU_WAIST_YAW_ACTION_SCALE
     from ulc_teleop.controller.ulc_policy import ACTION_SCALE
 
     env = UlcEnv(task_cfg("cpu", 2), seed=0, nthread=1)
-    assert tuple(env.action_scale[list(WAIST_JOINTS)]) == CPU_WAIST_ACTION_SCALE
-    assert max(CPU_WAIST_ACTION_SCALE) < ACTION_SCALE
-    assert np.all(np.delete(env.action_scale, list(WAIST_JOINTS)) == ACTION_SCALE)
+    yaw, roll, pitch = WAIST_JOINTS
+    assert env.action_scale[yaw] == CPU_WAIST_YAW_ACTION_SCALE < ACTION_SCALE
+    assert np.all(np.delete(env.action_scale, yaw) == ACTION_SCALE)
     env.close()
     paper = UlcEnv(TaskCfg(num_envs=2), seed=0, nthread=1)
     assert np.all(paper.action_scale == ACTION_SCALE)  # the paper task's

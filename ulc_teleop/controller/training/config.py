@@ -255,9 +255,8 @@ def ppo_cfg(profile: str, symmetry: SymmetryCfg = NO_SYMMETRY) -> dict:
 PROFILES = {"paper": 8192, "cpu": 256}  # envs: 256 is where 2 cores peak (5,600 env steps/s)
 
 
-# The cpu profile's scales on the waist's yaw, roll and pitch actions (the paper's: ``ACTION_SCALE``,
-# 0.25); see ``task_cfg``.
-CPU_WAIST_ACTION_SCALE = (0.05, 0.1, 0.1)
+# The cpu profile's scale on the waist-yaw action (the paper's: ``ACTION_SCALE``, 0.25); see ``task_cfg``.
+CPU_WAIST_YAW_ACTION_SCALE = 0.05
 
 
 def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
@@ -378,7 +377,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     and at 4 s the ramps are a quarter of the training samples, not half.
     By 315.5 M steps the whole-space E_ω went 0.248 → 0.220 and E_v 0.247 →
     0.243, while E_y rose 0.288 → 0.329 (results item 39).  The waist-yaw
-    action is scaled by 0.05, not 0.25 (``CPU_WAIST_ACTION_SCALE``, since
+    action is scaled by 0.05, not 0.25 (``CPU_WAIST_YAW_ACTION_SCALE``, since
     323.1 M steps, session 17): the policy's yaw residual worked against large
     torso twists, and run with its yaw residual scaled down so, without
     retraining, ulc_g1_v8's whole-space E_y went 0.366 → 0.178 (0.154 with
@@ -411,20 +410,27 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     (0.337), and the velocity kernel T3's gate reads (0.625–0.656) stayed
     under its 0.66, which with the arm and torso gates held α3 at 0.80 from
     352.5 M steps; closing that 0.14 m/s gap paid 0.42 reward per second, now 0.69.
-    The torso roll and pitch rewards weighed four times the paper's from 416.8 M
-    to 434.0 M steps (session 21): held 5 s, the 413.7 M policy's waist
+    The torso roll and pitch rewards weigh four times the paper's, 1.0 and 2.0
+    (since 416.8 M steps, session 21): held 5 s, the 413.7 M policy's waist
     residual cancelled most of each roll and pitch command (0.25·a = −0.49 rad
     against a 0.3 rad roll, −0.84 against a 0.8 rad bend, its target near
-    zero), so the torso rolled 0.21 for 0.3 and bent 0.52 for 0.8
-    (``benchmarks/torso_breakdown.py``).  In 17 M steps E_r went 0.186 → 0.167,
-    E_p 0.267 → 0.260, while E_v rose 0.243 → 0.260 (results item 44).  So,
-    as for the yaw, the waist roll and pitch actions are scaled by 0.1, not
-    0.25 (``CPU_WAIST_ACTION_SCALE``, since 434.0 M steps, session 22), and
-    all three torso rewards weigh twice the paper's again: with the
-    residual's reach cut, the command, the torso integrator and the PD bend
-    the waist, and the legs have to learn to stand and walk with it bent.
-    Run so without retraining, the 413.7 M policy scored E_p 0.251 and E_r
-    0.163 against 0.245 and 0.168, at E_v 0.277 against 0.258, with no falls.
+    zero), so the torso rolled 0.21 for 0.3 and bent 0.52 for 0.8, and the
+    whole-space E_p and E_r stayed at 0.245 and 0.168 (``benchmarks/torso_breakdown.py``).
+    With that residual zeroed the torso rolled 0.33 and bent 0.61, but the legs,
+    not trained for it, drifted: for the 0.8 rad bend the velocity and
+    yaw-rate terms lost 1.45 reward/s, where the torso terms gained 0.39 at
+    twice the paper's weights, 0.65 at four times (``benchmarks/reward_breakdown.py
+    --torso 0 0 0.8 --against no-waist-residual``; results item 44).  Bending
+    while standing still is the skill to learn, and it pays twice as much now.
+    The waist roll and pitch actions stay at 0.25: scaled to 0.1 like the yaw's,
+    from 434.0 M to 447.4 M steps (session 22, then resumed from 434.0 M), the
+    torso followed held commands better (pitch 0.8 → 0.65, not 0.57; roll 0.3 →
+    0.29, not 0.19) and the whole-space E_r went 0.167 → 0.162, but walking
+    while squatting got worse (E_v at 0.45 m 0.167 → 0.232; whole E_v 0.264 →
+    0.280), since the residual is what keeps the torso upright over a pitched
+    pelvis faster than the torso integrator can, and T3's torso roll kernel
+    under wrist loads fell 0.645 → 0.500, moving α3's gate out of reach
+    (results item 45).
     Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
@@ -438,15 +444,15 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.rewards.track_velocity_fine = (2.0, cfg.rewards.track_velocity_fine[1])
         cfg.rewards.track_yaw_rate_fine = (1.25, cfg.rewards.track_yaw_rate_fine[1])
         cfg.rewards.arm_action = -0.05
-        for term in ("track_torso_yaw", "track_torso_roll", "track_torso_pitch"):
+        for term, factor in (("track_torso_yaw", 2.0), ("track_torso_roll", 4.0), ("track_torso_pitch", 4.0)):
             weight, sigma = getattr(cfg.rewards, term)
-            setattr(cfg.rewards, term, (2.0 * weight, sigma))
+            setattr(cfg.rewards, term, (factor * weight, sigma))
         cfg.rewards.track_torso_coarse = (1.0, cfg.rewards.track_torso_coarse[1])
         cfg.rewards.com_while_walking = False
         cfg.rewards.pelvis_pitch_by_need = True
         cfg.commands.locomotion_fraction = 0.2
         cfg.commands.resample_seconds = 2.0
-        cfg.actions.waist_action_scale = CPU_WAIST_ACTION_SCALE
+        cfg.actions.waist_action_scale = (CPU_WAIST_YAW_ACTION_SCALE, ACTION_SCALE, ACTION_SCALE)
         # T3's gates as set at the 4 s cadence (arms 0.4, torso 0.7), times what the 2 s cadence did to
         # the same policy's kernels at the switch (arms 0.46 -> 0.234, torso 0.670 -> 0.612).
         cfg.curriculum.upper = round(0.4 * 0.234 / 0.46, 2)
