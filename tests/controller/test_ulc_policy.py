@@ -67,6 +67,26 @@ def test_waist_is_residual_on_the_torso_command_clipped_to_its_limits():
     np.testing.assert_allclose(targets[LEG_JOINTS], G1_JOINTS.default[LEG_JOINTS])
 
 
+def _pitched_quat(pitch: float) -> np.ndarray:
+    return np.array([np.cos(pitch / 2), 0.0, np.sin(pitch / 2), 0.0])
+
+
+def test_with_the_pelvis_tilt_compensated_the_waist_undoes_the_pelvis_pitch():
+    command = C.default_command()
+    command[C.TORSO] = [0.0, 0.0, 0.2]
+    action = np.full(29, 0.4)
+    plain = joint_targets(action, command)
+    np.testing.assert_allclose(joint_targets(action, command, pelvis_quat=np.array([1.0, 0, 0, 0])), plain, atol=1e-12)
+    squatting = joint_targets(action, command, pelvis_quat=_pitched_quat(0.3))  # the pelvis pitched 0.3 rad forward
+    np.testing.assert_allclose(squatting[list(WAIST_JOINTS)], plain[list(WAIST_JOINTS)] + [0.0, 0.0, -0.3], atol=1e-12)
+    others = [j for j in range(29) if j not in WAIST_JOINTS]
+    np.testing.assert_array_equal(squatting[others], plain[others])
+    deep = joint_targets(np.zeros(29), command, pelvis_quat=_pitched_quat(1.0))  # past what the waist can undo
+    assert deep[WAIST_JOINTS[2]] == G1_JOINTS.lower[WAIST_JOINTS[2]]
+    with pytest.raises(ValueError, match="residual waist"):
+        joint_targets(action, command, residual_joints=ARM_JOINTS, pelvis_quat=_pitched_quat(0.3))
+
+
 def test_a_policy_trained_with_residual_arms_only_runs_as_trained():
     command = C.default_command()
     command[C.TORSO] = 0.3
@@ -227,12 +247,13 @@ def _targets_with_and_without(exported, tmp_path, gain_key: str, state, command,
 
 def test_the_runtime_scales_the_waist_actions_as_the_policy_was_trained(exported, tmp_path, robot):
     meta = json.loads(exported.with_suffix(".json").read_text())
-    scaled = tmp_path / "scaled.onnx"
-    scaled.write_bytes(exported.read_bytes())
-    scaled.with_suffix(".json").write_text(json.dumps(meta | {"action_scale": action_scales((0.0, 0.1, 0.25)).tolist()}))
+    paths = {name: tmp_path / f"{name}.onnx" for name in ("paper", "scaled")}
+    for name, scale in (("paper", ACTION_SCALE), ("scaled", action_scales((0.0, 0.1, 0.25)).tolist())):
+        paths[name].write_bytes(exported.read_bytes())
+        paths[name].with_suffix(".json").write_text(json.dumps(meta | {"action_scale": scale}))
     state = robot.read_state()
     targets, residuals = {}, {}
-    for name, path in (("paper", exported), ("scaled", scaled)):
+    for name, path in paths.items():
         controller = UlcController(path)
         controller.reset(state)
         targets[name] = controller.compute(state, C.default_command())
@@ -271,6 +292,26 @@ def test_the_runtime_integrates_the_torso_error_into_the_waist_only_for_policies
     with_, without, step = _targets_with_and_without(exported, tmp_path, "torso_integral_gain", state, C.default_command())
     waist = list(WAIST_JOINTS)
     np.testing.assert_allclose(with_[waist] - without[waist], 3 * step * np.array([0.0, 0.0, -pitch]), atol=1e-9)
+
+
+def test_the_runtime_compensates_the_pelvis_tilt_only_for_policies_trained_with_it(exported, tmp_path, robot):
+    meta = json.loads(exported.with_suffix(".json").read_text())
+    assert meta.pop("compensate_pelvis_tilt") is True  # the cpu task's, written at export
+    older = tmp_path / "older.onnx"
+    older.write_bytes(exported.read_bytes())
+    older.with_suffix(".json").write_text(json.dumps(meta))
+    state = robot.read_state()
+    tilted = dataclasses.replace(state.pelvis_imu, quaternion=_pitched_quat(0.3))
+    state = dataclasses.replace(state, pelvis_imu=tilted, torso_imu=dataclasses.replace(state.torso_imu, quaternion=_pitched_quat(0.3)))
+    targets = {}
+    for name, path in (("compensated", exported), ("older", older)):
+        controller = UlcController(path)
+        controller.reset(state)
+        targets[name] = controller.compute(state, C.default_command())
+    waist = list(WAIST_JOINTS)
+    np.testing.assert_allclose(targets["compensated"][waist] - targets["older"][waist], [0.0, 0.0, -0.3], atol=1e-9)
+    others = [j for j in range(29) if j not in WAIST_JOINTS]
+    np.testing.assert_array_equal(targets["compensated"][others], targets["older"][others])
 
 
 def test_the_torso_integrator_saturates_at_the_policys_limit(exported, tmp_path, robot):

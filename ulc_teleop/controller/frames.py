@@ -47,18 +47,56 @@ def world_to_heading(vectors: np.ndarray, pelvis_quat: np.ndarray) -> np.ndarray
     return np.einsum("...ji,...j->...i", heading, vectors)
 
 
+def rot_x(angle: np.ndarray) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    zero, one = np.zeros_like(c), np.ones_like(c)
+    return np.stack([np.stack([one, zero, zero], -1), np.stack([zero, c, -s], -1), np.stack([zero, s, c], -1)], -2)
+
+
+def rot_y(angle: np.ndarray) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    zero, one = np.zeros_like(c), np.ones_like(c)
+    return np.stack([np.stack([c, zero, s], -1), np.stack([zero, one, zero], -1), np.stack([-s, zero, c], -1)], -2)
+
+
+def zxy_matrix(yaw_roll_pitch: np.ndarray) -> np.ndarray:
+    """R = Rz(yaw)·Rx(roll)·Ry(pitch) from (…, 3) angles."""
+    yaw, roll, pitch = np.moveaxis(np.asarray(yaw_roll_pitch, dtype=np.float64), -1, 0)
+    return rot_z(yaw) @ rot_x(roll) @ rot_y(pitch)
+
+
+def zxy_angles(matrix: np.ndarray) -> np.ndarray:
+    """(yaw, roll, pitch) (…, 3) of R = Rz(yaw)·Rx(roll)·Ry(pitch), roll within ±π/2."""
+    roll = np.arcsin(np.clip(matrix[..., 2, 1], -1.0, 1.0))
+    yaw = np.arctan2(-matrix[..., 0, 1], matrix[..., 1, 1])
+    pitch = np.arctan2(-matrix[..., 2, 0], matrix[..., 2, 2])
+    return np.stack([yaw, roll, pitch], -1)
+
+
+def _in_heading_frame(pelvis_quat: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    heading = rot_z(yaw_of(pelvis_quat))
+    return np.einsum("...ji,...jk->...ik", heading, quat_to_matrix(quat))
+
+
 def torso_yaw_roll_pitch(pelvis_quat: np.ndarray, torso_quat: np.ndarray) -> np.ndarray:
     """Torso orientation relative to the pelvis heading frame, ZXY Euler (yaw, roll, pitch).
 
     R = Rz(yaw)·Rx(roll)·Ry(pitch); pitch > 0 bends forward.  This is the
     convention of the ULC command's torso fields.
     """
-    heading = rot_z(yaw_of(pelvis_quat))
-    rel = np.einsum("...ji,...jk->...ik", heading, quat_to_matrix(torso_quat))
-    roll = np.arcsin(np.clip(rel[..., 2, 1], -1.0, 1.0))
-    yaw = np.arctan2(-rel[..., 0, 1], rel[..., 1, 1])
-    pitch = np.arctan2(-rel[..., 2, 0], rel[..., 2, 2])
-    return np.stack([yaw, roll, pitch], -1)
+    return zxy_angles(_in_heading_frame(pelvis_quat, torso_quat))
+
+
+def waist_angles_for_torso(pelvis_quat: np.ndarray, torso_yaw_roll_pitch: np.ndarray) -> np.ndarray:
+    """The waist's (yaw, roll, pitch) joint angles (…, 3) that put the torso at ``torso_yaw_roll_pitch``
+    (the heading-frame orientation :func:`torso_yaw_roll_pitch` measures) with the pelvis tilted as it is.
+
+    The G1's waist joints turn about the pelvis's z, then x, then y axes, so
+    with the pelvis level they are the torso angles themselves; a tilted pelvis
+    (a squat pitches it forward, a load rolls it) is undone by the waist.
+    """
+    pelvis_in_heading = _in_heading_frame(pelvis_quat, pelvis_quat)
+    return zxy_angles(np.swapaxes(pelvis_in_heading, -1, -2) @ zxy_matrix(torso_yaw_roll_pitch))
 
 
 def wrap_angle(angle: np.ndarray) -> np.ndarray:

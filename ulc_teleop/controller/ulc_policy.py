@@ -41,7 +41,7 @@ import numpy as np
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.base import Controller
-from ulc_teleop.controller.frames import projected_gravity, torso_yaw_roll_pitch
+from ulc_teleop.controller.frames import projected_gravity, torso_yaw_roll_pitch, waist_angles_for_torso
 from ulc_teleop.controller.gait import GaitClock
 from ulc_teleop.controller.integral_action import TORSO_INTEGRAL_LIMIT, ArmIntegrator, TorsoIntegrator
 from ulc_teleop.robots.base import LowState
@@ -104,11 +104,24 @@ class IncompatiblePolicy(ValueError):
 RESIDUAL_JOINTS: tuple[int, ...] = C.COMMANDED_JOINTS  # what this version trains; see the module docstring
 
 
-def joint_targets(action: np.ndarray, command: np.ndarray, residual_joints=RESIDUAL_JOINTS, scale=ACTION_SCALE) -> np.ndarray:
+def joint_targets(action: np.ndarray, command: np.ndarray, residual_joints=RESIDUAL_JOINTS, scale=ACTION_SCALE,
+                  pelvis_quat: np.ndarray | None = None) -> np.ndarray:
     """Policy action (…, 29) and ULC command (…, 21) → joint position targets (…, 29); ``scale``: a
-    number or the per-joint scales (:func:`action_scales`)."""
+    number or the per-joint scales (:func:`action_scales`).
+
+    ``pelvis_quat`` (…, 4) given, the waist's residual is on the angles that put the
+    torso at the command with the pelvis tilted as it is
+    (:func:`frames.waist_angles_for_torso`), not on the command's angles, which
+    do so only with the pelvis level (why: ``training.config.ActionsCfg.compensate_pelvis_tilt``).
+    """
     base = np.broadcast_to(G1_JOINTS.default, np.shape(action)).copy()
     base[..., list(residual_joints)] = C.commanded_joint_angles(command, residual_joints)
+    if pelvis_quat is not None:
+        if not set(WAIST_JOINTS) <= set(residual_joints):
+            raise ValueError("the pelvis tilt is compensated on a residual waist only")
+        waist = list(WAIST_JOINTS)
+        angles = waist_angles_for_torso(pelvis_quat, np.asarray(command)[..., C.TORSO])
+        base[..., waist] = np.clip(angles, G1_JOINTS.lower[waist], G1_JOINTS.upper[waist])
     return scale * np.asarray(action) + base
 
 
@@ -242,6 +255,7 @@ class UlcController(Controller):
         self.arm_integrator = ArmIntegrator(1, float(self.metadata.get("arm_integral_gain", 0.0)))
         self.torso_integrator = TorsoIntegrator(1, float(self.metadata.get("torso_integral_gain", 0.0)),
                                                 float(self.metadata.get("torso_integral_limit", TORSO_INTEGRAL_LIMIT)))
+        self.compensate_pelvis_tilt = bool(self.metadata.get("compensate_pelvis_tilt", False))
 
     @classmethod
     def load_default(cls) -> UlcController:
@@ -279,7 +293,8 @@ class UlcController(Controller):
         obs = self.observation(state, command).astype(np.float32)
         action = self.session.run(None, {"obs": obs})[0][0].astype(np.float64)
         self._last_action = action
-        targets = joint_targets(action, command, self.residual_joints, self.action_scale)
+        targets = joint_targets(action, command, self.residual_joints, self.action_scale,
+                                state.pelvis_imu.quaternion if self.compensate_pelvis_tilt else None)
         targets[ARM_JOINTS] += self.arm_integrator(state.q[ARM_JOINTS][None], C.commanded_joint_angles(command, ARM_JOINTS)[None])[0]
         torso = torso_yaw_roll_pitch(state.pelvis_imu.quaternion, state.torso_imu.quaternion)
         targets[WAIST_JOINTS] += self.torso_integrator(torso[None], command[None, C.TORSO])[0]

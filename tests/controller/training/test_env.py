@@ -389,6 +389,24 @@ def test_export_labels_a_checkpoint_with_the_scale_it_was_trained_under(trainer,
     torch.set_rng_state(torch_state)
 
 
+def test_a_checkpoint_from_before_the_tilt_compensation_exports_without_it_until_trained_with_it(trainer, tmp_path):
+    from ulc_teleop.controller.training.trainer import Trainer
+
+    trainer.save()
+    payload = torch.load(trainer.checkpoint_path, weights_only=False)
+    del payload["compensate_pelvis_tilt"]  # saved before the key existed
+    older = Trainer(tmp_path / "older", num_envs=8, nthread=1)
+    torch.save(payload, older.checkpoint_path)
+    torch_state = torch.get_rng_state()
+    older.load()
+    assert not json.loads(older.export(tmp_path, "old").with_suffix(".json").read_text())["compensate_pelvis_tilt"]
+    older.ppo(1, critic_warmup=0)
+    assert json.loads(older.export(tmp_path, "new").with_suffix(".json").read_text())["compensate_pelvis_tilt"]
+    older.save()
+    assert torch.load(older.checkpoint_path, weights_only=False)["compensate_pelvis_tilt"] is True
+    torch.set_rng_state(torch_state)
+
+
 def test_standing_pose_measures_flat_feet_and_upright_torso():
     """Frame sensors are body frames: at the default pose the soles are flat and the torso upright."""
     env = UlcEnv(TaskCfg(num_envs=2), seed=0, nthread=1)
@@ -624,15 +642,23 @@ def test_the_cpu_profile_sets_new_goals_on_the_evaluations_cadence():
     assert TaskCfg().commands.resample_seconds == 4.0  # the paper task's cadence is unchanged
 
 
-def test_the_cpu_profile_shrinks_the_waist_yaw_action_only():
-    from ulc_teleop.controller.training.config import CPU_WAIST_YAW_ACTION_SCALE
+def test_the_cpu_profile_shrinks_the_waist_actions_and_compensates_the_pelvis_tilt():
+    from ulc_teleop.controller.frames import waist_angles_for_torso
+    from ulc_teleop.controller.training.config import CPU_WAIST_TILT_ACTION_SCALE, CPU_WAIST_YAW_ACTION_SCALE
     from ulc_teleop.controller.ulc_policy import ACTION_SCALE
 
     env = UlcEnv(task_cfg("cpu", 2), seed=0, nthread=1)
     yaw, roll, pitch = WAIST_JOINTS
-    assert env.action_scale[yaw] == CPU_WAIST_YAW_ACTION_SCALE < ACTION_SCALE
-    assert np.all(np.delete(env.action_scale, yaw) == ACTION_SCALE)
+    assert env.action_scale[yaw] == CPU_WAIST_YAW_ACTION_SCALE < CPU_WAIST_TILT_ACTION_SCALE == env.action_scale[roll] == env.action_scale[pitch] < ACTION_SCALE
+    assert np.all(np.delete(env.action_scale, WAIST_JOINTS) == ACTION_SCALE)
+    env.physics.qpos[:, 3:7] = [[np.cos(0.15), 0.0, np.sin(0.15), 0.0], [np.cos(0.1), np.sin(0.1), 0.0, 0.0]]  # pitched 0.3, rolled 0.2
+    command = np.tile(C.default_command(), (2, 1))
+    command[:, C.TORSO] = [0.5, 0.1, 0.3]
+    targets = env.joint_targets(np.zeros((2, 29)), command)
+    np.testing.assert_allclose(targets[:, WAIST_JOINTS], waist_angles_for_torso(env.physics.qpos[:, 3:7], command[:, C.TORSO]))
+    assert np.all(np.abs(targets[:, WAIST_JOINTS] - command[:, C.TORSO]).max(axis=1) > 0.15)
     env.close()
     paper = UlcEnv(TaskCfg(num_envs=2), seed=0, nthread=1)
     assert np.all(paper.action_scale == ACTION_SCALE)  # the paper task's
+    assert not paper.cfg.actions.compensate_pelvis_tilt
     paper.close()

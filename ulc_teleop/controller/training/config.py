@@ -54,6 +54,13 @@ class ActionsCfg:
     # residual was −0.56 rad, at roll 0.3 its roll residual −0.50 (docs/results.md, item 38).
     # ``task_cfg`` shrinks it in the cpu profile (item 40).
     waist_action_scale: tuple[float, float, float] = (ACTION_SCALE, ACTION_SCALE, ACTION_SCALE)
+    # The waist's residual is on the angles that put the torso at its command with the pelvis
+    # tilted as it is measured (``frames.waist_angles_for_torso``), not on the command's angles,
+    # which do so only with the pelvis level.  A squat pitches the pelvis forward 0.3-0.76 rad
+    # (``posture.pelvis_pitch``) and the residual was what undid it, so shrinking the residual
+    # made walking while squatting worse (docs/results.md, item 45).  In each policy's metadata
+    # (``compensate_pelvis_tilt``; older policies ran without).
+    compensate_pelvis_tilt: bool = False
 
 
 @dataclass
@@ -257,6 +264,7 @@ PROFILES = {"paper": 8192, "cpu": 256}  # envs: 256 is where 2 cores peak (5,600
 
 # The cpu profile's scale on the waist-yaw action (the paper's: ``ACTION_SCALE``, 0.25); see ``task_cfg``.
 CPU_WAIST_YAW_ACTION_SCALE = 0.05
+CPU_WAIST_TILT_ACTION_SCALE = 0.1  # the waist roll's and pitch's
 
 
 def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
@@ -422,7 +430,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     twice the paper's weights, 0.65 at four times (``benchmarks/reward_breakdown.py
     --torso 0 0 0.8 --against no-waist-residual``; results item 44).  Bending
     while standing still is the skill to learn, and it pays twice as much now.
-    The waist roll and pitch actions stay at 0.25: scaled to 0.1 like the yaw's,
+    Scaled alone to 0.1 like the yaw's, the waist roll and pitch actions,
     from 434.0 M to 447.4 M steps (session 22, then resumed from 434.0 M), the
     torso followed held commands better (pitch 0.8 → 0.65, not 0.57; roll 0.3 →
     0.29, not 0.19) and the whole-space E_r went 0.167 → 0.162, but walking
@@ -430,7 +438,11 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     0.280), since the residual is what keeps the torso upright over a pitched
     pelvis faster than the torso integrator can, and T3's torso roll kernel
     under wrist loads fell 0.645 → 0.500, moving α3's gate out of reach
-    (results item 45).
+    (results item 45).  So the waist's residual is now on the angles that undo
+    the measured pelvis tilt (``ActionsCfg.compensate_pelvis_tilt``), and with
+    that the roll and pitch actions are scaled by 0.1 (both since 440.8 M
+    steps, session 23): the residual no longer has the squat's tilt to undo,
+    and a smaller one cancels less of the torso command.
     Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
@@ -452,7 +464,8 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.rewards.pelvis_pitch_by_need = True
         cfg.commands.locomotion_fraction = 0.2
         cfg.commands.resample_seconds = 2.0
-        cfg.actions.waist_action_scale = (CPU_WAIST_YAW_ACTION_SCALE, ACTION_SCALE, ACTION_SCALE)
+        cfg.actions.waist_action_scale = (CPU_WAIST_YAW_ACTION_SCALE, CPU_WAIST_TILT_ACTION_SCALE, CPU_WAIST_TILT_ACTION_SCALE)
+        cfg.actions.compensate_pelvis_tilt = True
         # T3's gates as set at the 4 s cadence (arms 0.4, torso 0.7), times what the 2 s cadence did to
         # the same policy's kernels at the switch (arms 0.46 -> 0.234, torso 0.670 -> 0.612).
         cfg.curriculum.upper = round(0.4 * 0.234 / 0.46, 2)

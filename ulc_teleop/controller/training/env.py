@@ -197,6 +197,12 @@ class UlcEnv:
     def _joint_vel(self):
         return self.physics.qvel[:, self.physics.joint_qvel]
 
+    def joint_targets(self, actions: np.ndarray, command: np.ndarray) -> np.ndarray:
+        """PD targets (num_envs, 29) for ``actions`` under ``command``: the configured action
+        scales, on the waist angles that undo the pelvis's tilt where the task compensates it."""
+        pelvis_quat = self.physics.qpos[:, 3:7] if self.cfg.actions.compensate_pelvis_tilt else None
+        return joint_targets(actions, command, scale=self.action_scale, pelvis_quat=pelvis_quat)
+
     def _torso_angles(self):
         return torso_yaw_roll_pitch(self.physics.qpos[:, 3:7], self.physics.sensor("torso_quat"))
 
@@ -314,7 +320,7 @@ class UlcEnv:
         self._resample(np.flatnonzero(self._steps_to_resample <= 0))
         intended, effective = self.commands.step()
         self.gait.step(effective[:, C.VELOCITY])
-        targets = joint_targets(self.action, effective, scale=self.action_scale)
+        targets = self.joint_targets(self.action, effective)
         targets[:, ARM_JOINTS] += self.arm_integrator(self._joint_pos()[:, ARM_JOINTS], C.commanded_joint_angles(effective, ARM_JOINTS))
         targets[:, WAIST_JOINTS] += self.torso_integrator(self._torso_angles(), effective[:, C.TORSO])
         self.physics.step(targets)

@@ -37,7 +37,7 @@ from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training.config import KickstartCfg
 from ulc_teleop.controller.training.posture import posture
 from ulc_teleop.controller.training.symmetry import SampledMirrorLoss
-from ulc_teleop.controller.ulc_policy import ACTION_SCALE, FRAME_DIM, HISTORY, OBSERVATION, RESIDUAL_JOINTS, joint_targets
+from ulc_teleop.controller.ulc_policy import ACTION_SCALE, FRAME_DIM, HISTORY, OBSERVATION, RESIDUAL_JOINTS
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, LEG_JOINTS
 
 _COMMAND_OFFSET = sum(t.size for t in OBSERVATION[: [t.name for t in OBSERVATION].index("command")])
@@ -67,7 +67,7 @@ class HolosomaTargets:
     its own) and restarted with the envs the last step reset; asked again for
     the same state (rsl-rl asks at the start of every ``learn`` call) it
     answers from a cache.  Labels are in the ULC action's terms, residual on
-    the commanded arm and waist angles (``ulc_policy.joint_targets``), so with
+    the commanded arm and waist angles (``UlcEnv.joint_targets``), so with
     a torso command the waist label is holosoma's waist minus that command.
     """
 
@@ -88,7 +88,7 @@ class HolosomaTargets:
             m = measurement if measurement is not None else env._measure()
             command = env.commands.effective
             targets = self.policy.act(m["q"], m["dq"], m["gyro"], m["gravity"], command[:, C.VELOCITY])
-            residual = targets - joint_targets(np.zeros_like(targets), command)
+            residual = targets - env.joint_targets(np.zeros_like(targets), command)
             scale = env.action_scale
             self._actions = np.divide(residual, scale, out=np.zeros_like(residual), where=scale > 0)  # 0 on unscaled joints
             self._step = env.steps_taken

@@ -62,8 +62,13 @@ class Trainer:
         self.runner = OnPolicyRunner(self.env, self.cfg, log_dir=str(self.run_dir / "tb"), device="cpu")
         self._pin_command_normalization()
         self.state = RunState()
-        self.trained_action_scale = self.env.action_scale.copy()
+        self._mark_trained()
         self._student_opt = torch.optim.Adam(self.actor.parameters(), lr=1e-3)
+
+    def _mark_trained(self) -> None:
+        """Record the action space the weights are now trained under, which the config may later change."""
+        self.trained_action_scale = self.env.action_scale.copy()
+        self.trained_tilt_compensation = self.env.cfg.actions.compensate_pelvis_tilt
 
     @property
     def actor(self):
@@ -91,6 +96,7 @@ class Trainer:
             "num_envs": self.env.num_envs,
             "symmetry": asdict(self.symmetry),  # a resume keeps it unless told otherwise
             "action_scale": self.trained_action_scale.tolist(),
+            "compensate_pelvis_tilt": self.trained_tilt_compensation,
         }
         writer = _WRITERS.get(str(self.run_dir / "tb"))
         if writer is not None:
@@ -115,6 +121,7 @@ class Trainer:
         # the scale these weights were last trained under, which the config may since have changed
         # (a checkpoint saved before it was kept: the config's, the best guess there is)
         self.trained_action_scale = np.asarray(payload.get("action_scale", self.env.action_scale), dtype=np.float64)
+        self.trained_tilt_compensation = bool(payload.get("compensate_pelvis_tilt", False))  # older: trained before it existed
 
     def log(self, **fields) -> None:
         record = {"time": time.time(), **self.state.__dict__, "alpha2": self.env.curriculum.alpha2,
@@ -156,7 +163,7 @@ class Trainer:
             buffer_obs, buffer_act = buffer_obs[-400:], buffer_act[-400:]
             loss = self._fit_student(torch.cat(buffer_obs), torch.cat(buffer_act), epochs, batch)
             self.state.distill_iterations += 1
-            self.trained_action_scale = self.env.action_scale.copy()
+            self._mark_trained()
             self.state.wall_seconds += time.perf_counter() - start
             if self.state.distill_iterations % 10 == 0:
                 self.log(distill_loss=loss, beta=beta, kernel_velocity=round(velocity_kernel, 3),
@@ -206,7 +213,7 @@ class Trainer:
             parameter.requires_grad_(not warming)
         self.runner.learn(iterations)
         self.state.ppo_iterations += iterations
-        self.trained_action_scale = self.env.action_scale.copy()
+        self._mark_trained()
         self.runner.current_learning_iteration = self.state.ppo_iterations
         self.state.env_steps += iterations * self.cfg["num_steps_per_env"] * self.env.num_envs
         for _ in range(iterations):
@@ -232,7 +239,7 @@ class Trainer:
             distill_iterations=self.state.distill_iterations, ppo_iterations=self.state.ppo_iterations,
             git_commit=_git_commit(), command_ranges_reached=ranges_reached(alpha2, alpha3),
             arm_integral_gain=self.env.cfg.actions.arm_integral_gain, torso_integral_gain=self.env.cfg.actions.torso_integral_gain,
-            torso_integral_limit=self.env.cfg.actions.torso_integral_limit,
+            torso_integral_limit=self.env.cfg.actions.torso_integral_limit, compensate_pelvis_tilt=self.trained_tilt_compensation,
         )
         (directory / f"{name}.json").write_text(json.dumps(meta, indent=1))
         return directory / f"{name}.onnx"
