@@ -25,6 +25,7 @@ from ulc_teleop.controller.ulc_policy import (
     action_scales_of,
     check_metadata,
     joint_targets,
+    lean_for_squat,
     limit_arm_excursion,
     metadata_for_export,
     observation_frame,
@@ -312,6 +313,33 @@ def test_the_runtime_compensates_the_pelvis_tilt_only_for_policies_trained_with_
     np.testing.assert_allclose(targets["compensated"][waist] - targets["older"][waist], [0.0, 0.0, -0.3], atol=1e-9)
     others = [j for j in range(29) if j not in WAIST_JOINTS]
     np.testing.assert_array_equal(targets["compensated"][others], targets["older"][others])
+
+
+def test_lean_for_squat_raises_only_a_torso_pitch_below_what_the_squat_allows():
+    table = {"height": [0.3, 0.5, 0.75], "pitch": [0.3, 0.0, -0.47]}
+    commands = np.tile(C.default_command(), (3, 1))
+    commands[:, C.HEIGHT] = [0.3, 0.4, 0.75]
+    commands[:, C.index("torso_pitch")] = [0.0, 0.5, -0.3]
+    leaned = lean_for_squat(commands, table)
+    np.testing.assert_allclose(leaned[:, C.index("torso_pitch")], [0.3, 0.5, -0.3])
+    np.testing.assert_array_equal(np.delete(leaned, C.index("torso_pitch"), axis=1), np.delete(commands, C.index("torso_pitch"), axis=1))
+
+
+def test_the_runtime_runs_an_upright_deep_squat_as_the_lean_its_policy_carries(exported, tmp_path, robot):
+    meta = json.loads(exported.with_suffix(".json").read_text())
+    lowest = meta["lowest_torso_pitch"]  # written at export
+    state = robot.read_state()
+    upright = C.default_command()
+    upright[C.HEIGHT] = 0.35
+    leaning = upright.copy()
+    leaning[C.index("torso_pitch")] = float(np.interp(0.35, lowest["height"], lowest["pitch"]))
+    assert leaning[C.index("torso_pitch")] > 0.25
+    targets = []
+    for command in (upright, leaning):
+        controller = UlcController(exported)
+        controller.reset(state)
+        targets.append(controller.compute(state, command))
+    np.testing.assert_allclose(targets[0], targets[1], atol=1e-9)
 
 
 def test_the_torso_integrator_saturates_at_the_policys_limit(exported, tmp_path, robot):

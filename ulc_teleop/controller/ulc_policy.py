@@ -158,6 +158,23 @@ def residual_joints_of(meta: dict) -> tuple[int, ...]:
     return tuple(sorted(G1_JOINTS.index[n] for n in names))
 
 
+def lean_for_squat(command: np.ndarray, lowest_pitch: dict) -> np.ndarray:
+    """``command`` (…, 21) with its torso pitch raised to at least the lowest the balanced squat at its height allows.
+
+    Below ~0.53 m the ankles' dorsiflexion limit pitches the pelvis forward further
+    than the waist can pitch back (``training.posture``), so an upright torso puts the
+    centre of mass behind the feet and the robot steps backwards to stay up: held at
+    0.35 m and upright, the 442.2 M-step policy moved back at 0.44 m/s, and at the
+    squat's 0.30 rad lean at 0.18 m/s (docs/results.md, item 46).  ``lowest_pitch``:
+    a policy metadata's ``lowest_torso_pitch``, ``{"height": [...], "pitch": [...]}``.
+    """
+    command = np.array(command, dtype=np.float64)
+    pitch = C.index("torso_pitch")
+    lowest = np.interp(command[..., C.HEIGHT], lowest_pitch["height"], lowest_pitch["pitch"])
+    command[..., pitch] = np.maximum(command[..., pitch], lowest)
+    return command
+
+
 def metadata_for_export(action_scale: np.ndarray | None = None, **training_info) -> dict:
     """Everything a runtime needs to run a policy, plus where it came from; ``action_scale``: the
     per-joint scales the policy was trained with (None: ``ACTION_SCALE`` on every joint)."""
@@ -256,6 +273,7 @@ class UlcController(Controller):
         self.torso_integrator = TorsoIntegrator(1, float(self.metadata.get("torso_integral_gain", 0.0)),
                                                 float(self.metadata.get("torso_integral_limit", TORSO_INTEGRAL_LIMIT)))
         self.compensate_pelvis_tilt = bool(self.metadata.get("compensate_pelvis_tilt", False))
+        self.lowest_torso_pitch = self.metadata.get("lowest_torso_pitch")  # older policies: none
 
     @classmethod
     def load_default(cls) -> UlcController:
@@ -290,6 +308,8 @@ class UlcController(Controller):
     def compute(self, state: LowState, command: np.ndarray) -> np.ndarray:
         command = limit_arm_excursion(np.clip(command, self.trained_low, self.trained_high), self.trained_low, self.trained_high,
                                       self.arm_excursion_limit)
+        if self.lowest_torso_pitch is not None:
+            command = lean_for_squat(command, self.lowest_torso_pitch)
         obs = self.observation(state, command).astype(np.float32)
         action = self.session.run(None, {"obs": obs})[0][0].astype(np.float64)
         self._last_action = action

@@ -46,6 +46,20 @@ def test_a_share_of_goals_sits_on_the_faces_and_corners_of_the_alpha_box():
     assert not (np.isclose(uniform[:, staged], low[staged]) | np.isclose(uniform[:, staged], high[staged]))[:, 1:].any()
 
 
+def test_cpu_goals_lean_the_torso_as_far_as_their_squat_needs():
+    from ulc_teleop.controller.training.posture import lowest_torso_pitch
+
+    env = UlcEnv(task_cfg("cpu", 64), seed=0, nthread=1)
+    env.curriculum.alpha2 = env.curriculum.alpha3 = 1.0
+    env._resample(np.arange(64))
+    goals = env.commands.interpolator.goal
+    assert np.all(goals[:, C.index("torso_pitch")] >= lowest_torso_pitch(goals[:, C.HEIGHT]) - 1e-3)
+    deep = goals[:, C.HEIGHT] < 0.4
+    assert deep.any() and np.all(goals[deep, C.index("torso_pitch")] > 0.2)
+    env.close()
+    assert not TaskCfg().commands.lean_for_squat  # the paper task's goals are as sampled
+
+
 def test_a_share_of_goals_only_walks():
     rng = np.random.default_rng(2)
     goals = sample_goals(rng, 4000, 0.85, 0.25, 0.0, extreme_fraction=0.25, locomotion_fraction=0.2)

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 
 from ulc_teleop.controller.training.physics import FEET, build_training_model
-from ulc_teleop.controller.training.posture import pelvis_pitch, posture
+from ulc_teleop.controller.training.posture import HEIGHT_GRID, lowest_torso_pitch, lowest_torso_pitch_table, pelvis_pitch, posture
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 
 
@@ -35,3 +35,15 @@ def test_postures_reach_the_height_balanced_with_flat_soles():
         assert abs(com_x - (data.xpos[[model.body(f).id for f in FEET], 0].mean() + 0.035)) < 0.01
         assert q[knee] > previous_knee  # lower means more folded
         previous_knee = q[knee]
+
+
+def test_the_lowest_torso_pitch_leans_forward_only_in_a_deep_squat():
+    waist_pitch = G1_JOINTS.index["waist_pitch_joint"]
+    assert lowest_torso_pitch(0.75) < -0.45  # standing: the waist can pitch the torso back to near its limit
+    assert lowest_torso_pitch(0.35) > 0.25  # deep: the torso must lean forward
+    lowest = lowest_torso_pitch(HEIGHT_GRID)
+    leaning = lowest > 0  # where the squat posture has its waist at the limit, its torso pitch is the lowest
+    torso = pelvis_pitch(HEIGHT_GRID) + posture(HEIGHT_GRID)[:, waist_pitch]
+    np.testing.assert_allclose(torso[leaning], lowest[leaning], atol=1e-9)
+    table = lowest_torso_pitch_table()
+    np.testing.assert_allclose(np.interp(0.4, table["height"], table["pitch"]), lowest_torso_pitch(0.4), atol=1e-3)

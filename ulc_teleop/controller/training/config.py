@@ -28,6 +28,10 @@ class CommandsCfg:
     # of the default height and 0.1 rad of the upright torso, the operator's most common command
     # (docs/results.md, item 28).
     locomotion_fraction: float = 0.0
+    # Goals' torso pitch raised to the lowest the balanced squat at their height allows
+    # (``ulc_policy.lean_for_squat``), as the runtime raises every command: below ~0.53 m an
+    # upright torso is not balanced, and the policy stepped backwards to hold it (item 46).
+    lean_for_squat: bool = False
 
 
 @dataclass
@@ -442,7 +446,12 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     the measured pelvis tilt (``ActionsCfg.compensate_pelvis_tilt``), and with
     that the roll and pitch actions are scaled by 0.1 (both since 440.8 M
     steps, session 23): the residual no longer has the squat's tilt to undo,
-    and a smaller one cancels less of the torso command.
+    and a smaller one cancels less of the torso command.  Goals lean the torso
+    forward as far as the balanced squat at their height needs (since 449 M
+    steps, session 23; ``CommandsCfg.lean_for_squat``), as the runtime does with
+    every command: held at 0.35 m with the torso upright, the 442.2 M policy
+    walked backwards at 0.44 m/s, the reward's best answer to a pose it cannot
+    balance in.
     Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
@@ -466,6 +475,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.commands.resample_seconds = 2.0
         cfg.actions.waist_action_scale = (CPU_WAIST_YAW_ACTION_SCALE, CPU_WAIST_TILT_ACTION_SCALE, CPU_WAIST_TILT_ACTION_SCALE)
         cfg.actions.compensate_pelvis_tilt = True
+        cfg.commands.lean_for_squat = True
         # T3's gates as set at the 4 s cadence (arms 0.4, torso 0.7), times what the 2 s cadence did to
         # the same policy's kernels at the switch (arms 0.46 -> 0.234, torso 0.670 -> 0.612).
         cfg.curriculum.upper = round(0.4 * 0.234 / 0.46, 2)

@@ -20,9 +20,17 @@ from ulc_teleop.controller.processing import CommandProcessor
 from ulc_teleop.controller.training import rewards as R
 from ulc_teleop.controller.training.config import TaskCfg
 from ulc_teleop.controller.training.physics import FEET, BatchedPhysics
+from ulc_teleop.controller.training.posture import lowest_torso_pitch_table, pelvis_pitch_allowance
 from ulc_teleop.controller.training.posture import pelvis_pitch as squat_pelvis_pitch
-from ulc_teleop.controller.training.posture import pelvis_pitch_allowance
-from ulc_teleop.controller.ulc_policy import FRAME_DIM, HISTORY, NUM_ACTIONS, action_scales, joint_targets, observation_frame
+from ulc_teleop.controller.ulc_policy import (
+    FRAME_DIM,
+    HISTORY,
+    NUM_ACTIONS,
+    action_scales,
+    joint_targets,
+    lean_for_squat,
+    observation_frame,
+)
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 
 DT = 0.02
@@ -172,6 +180,7 @@ class UlcEnv:
         self.arm_integrator = ArmIntegrator(self.num_envs, self.cfg.actions.arm_integral_gain)
         self.torso_integrator = TorsoIntegrator(self.num_envs, self.cfg.actions.torso_integral_gain, self.cfg.actions.torso_integral_limit)
         self.action_scale = action_scales(self.cfg.actions.waist_action_scale)
+        self.lowest_torso_pitch = lowest_torso_pitch_table() if self.cfg.commands.lean_for_squat else None
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
         self._steps_to_resample = np.zeros(self.num_envs, dtype=np.int64)
         self.action = np.zeros((self.num_envs, NUM_ACTIONS))
@@ -271,6 +280,8 @@ class UlcEnv:
         goals = sample_goals(self.rng, len(env_ids), self.curriculum.alpha2, self.curriculum.alpha3,
                              self.cfg.commands.standing_fraction, self.cfg.commands.extreme_fraction,
                              self.cfg.commands.locomotion_fraction)
+        if self.lowest_torso_pitch is not None:
+            goals = lean_for_squat(goals, self.lowest_torso_pitch)
         self.commands.set_goal(goals, env_ids)
         self._steps_to_resample[env_ids] = int(round(self.cfg.commands.resample_seconds / DT))
 

@@ -90,6 +90,18 @@ def pelvis_pitch(height: np.ndarray) -> np.ndarray:
     return np.interp(height, HEIGHT_GRID, posture_table()[:, -1])
 
 
+def lowest_torso_pitch(height: np.ndarray) -> np.ndarray:
+    """The most backward torso pitch (rad, pelvis heading frame) the balanced squat at pelvis heights (…)
+    allows: its pelvis pitch with the waist pitched back to its limit (less the margin).  It is
+    above zero below ~0.53 m: there the squat has the torso lean forward."""
+    return pelvis_pitch(height) + G1_JOINTS.lower[_WAIST_PITCH] + _ANKLE_MARGIN
+
+
+def lowest_torso_pitch_table() -> dict[str, list[float]]:
+    """:func:`lowest_torso_pitch` on the grid, as a policy's metadata carries it (``ulc_policy.lean_for_squat``)."""
+    return {"height": [round(float(h), 4) for h in HEIGHT_GRID], "pitch": [round(float(p), 4) for p in lowest_torso_pitch(HEIGHT_GRID)]}
+
+
 def pelvis_pitch_allowance(height: np.ndarray, torso_pitch: np.ndarray) -> np.ndarray:
     """Forward pelvis pitch (rad) a command needs: the squat's, or the part of a torso bend past the waist's reach.
 
