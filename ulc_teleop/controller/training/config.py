@@ -447,7 +447,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     that the roll and pitch actions are scaled by 0.1 (both since 440.8 M
     steps, session 23): the residual no longer has the squat's tilt to undo,
     and a smaller one cancels less of the torso command.  Goals lean the torso
-    forward as far as the balanced squat at their height needs (since 449 M
+    forward as far as the balanced squat at their height needs (since 452.9 M
     steps, session 23; ``CommandsCfg.lean_for_squat``), as the runtime does with
     every command: held at 0.35 m with the torso upright, the 442.2 M policy
     walked backwards at 0.44 m/s, the reward's best answer to a pose it cannot
