@@ -6,7 +6,13 @@ import mujoco
 import numpy as np
 
 from ulc_teleop.controller.training.physics import FEET, build_training_model
-from ulc_teleop.controller.training.posture import HEIGHT_GRID, lowest_torso_pitch, lowest_torso_pitch_table, pelvis_pitch, posture
+from ulc_teleop.controller.training.posture import (
+    HEIGHT_GRID,
+    lowest_torso_pitch,
+    lowest_torso_pitch_table,
+    pelvis_pitch,
+    posture,
+)
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 
 
