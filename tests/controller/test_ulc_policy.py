@@ -315,6 +315,31 @@ def test_the_runtime_compensates_the_pelvis_tilt_only_for_policies_trained_with_
     np.testing.assert_array_equal(targets["compensated"][others], targets["older"][others])
 
 
+def test_the_runtime_bends_the_legs_for_a_deep_bow_only_for_policies_trained_with_it(exported, tmp_path, robot):
+    from ulc_teleop.controller.bend_posture import BendPosture
+    from ulc_teleop.controller.training.posture import bend_posture_metadata
+
+    meta = json.loads(exported.with_suffix(".json").read_text())
+    assert "bend_posture" not in meta  # the fresh cpu task's policy was not trained with it
+    meta.pop("command_ranges_reached")  # a fresh policy's ranges are the default pose alone
+    paths = {}
+    for name, extra in (("without", {}), ("with", {"bend_posture": bend_posture_metadata(0.5)})):
+        paths[name] = tmp_path / f"{name}.onnx"
+        paths[name].write_bytes(exported.read_bytes())
+        paths[name].with_suffix(".json").write_text(json.dumps({**meta, **extra}))
+    command = C.default_command()
+    command[C.index("torso_pitch")] = 1.2
+    state = robot.read_state()
+    targets = {}
+    for name, path in paths.items():
+        controller = UlcController(path)
+        controller.reset(state)
+        targets[name] = controller.compute(state, command)
+    expected = BendPosture(bend_posture_metadata(0.5)).leg_offsets(command)
+    assert expected.min() < -0.15
+    np.testing.assert_allclose(targets["with"] - targets["without"], expected, atol=1e-9)
+
+
 def test_lean_for_squat_raises_only_a_torso_pitch_below_what_the_squat_allows():
     table = {"height": [0.3, 0.5, 0.75], "pitch": [0.3, 0.0, -0.47]}
     commands = np.tile(C.default_command(), (3, 1))
