@@ -1,18 +1,11 @@
-"""Integral action on the arm and waist targets and the yaw-rate command: accumulation, limit, reset, angle wrapping."""
+"""Integral action on the arm and waist targets: accumulation, limit, reset, angle wrapping."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from ulc_teleop.controller.integral_action import (
-    ARM_INTEGRAL_LIMIT,
-    TORSO_INTEGRAL_LIMIT,
-    YAW_RATE_INTEGRAL_LIMIT,
-    ArmIntegrator,
-    TorsoIntegrator,
-    YawRateIntegrator,
-)
+from ulc_teleop.controller.integral_action import ARM_INTEGRAL_LIMIT, TORSO_INTEGRAL_LIMIT, ArmIntegrator, TorsoIntegrator
 
 
 def test_arm_integrator_accumulates_the_error_within_its_limit_and_resets():
@@ -44,16 +37,3 @@ def test_torso_integrator_accumulates_the_wrapped_torso_error_within_its_limit()
     assert not np.any(TorsoIntegrator(1, gain=0.0)(torso, command))  # policies trained without one
     with pytest.raises(ValueError, match="torso integral gain"):
         TorsoIntegrator(1, gain=-1.0)
-
-
-def test_the_yaw_rate_integrator_speeds_up_a_slow_turn_and_never_turns_a_standing_robot():
-    integrator = YawRateIntegrator(2, gain=1.0, dt=0.02)
-    commands = np.array([[0.3, 0.0, 1.0], [0.0, 0.0, 0.0]])  # turning, and standing
-    gyro_z = np.array([0.8, 0.2])  # the standing one swaying
-    np.testing.assert_allclose(integrator(commands, gyro_z), [0.02 * 0.2, 0.0])
-    for _ in range(1000):
-        offsets = integrator(commands, gyro_z)
-    np.testing.assert_allclose(offsets, [YAW_RATE_INTEGRAL_LIMIT, 0.0])
-    commands[1, 0] = 0.2  # walking now: from nothing, not from what standing would have stored
-    np.testing.assert_allclose(integrator(commands, gyro_z)[1], 0.02 * -0.2)
-    assert not np.any(YawRateIntegrator(1, gain=0.0)(commands[:1], gyro_z[:1]))  # policies without one

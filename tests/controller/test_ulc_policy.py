@@ -340,31 +340,6 @@ def test_the_runtime_bends_the_legs_for_a_deep_bow_only_for_policies_trained_wit
     np.testing.assert_allclose(targets["with"] - targets["without"], expected, atol=1e-9)
 
 
-def test_the_runtime_speeds_up_a_slow_turn_only_for_policies_given_a_yaw_rate_gain(exported, tmp_path, robot):
-    from ulc_teleop.controller.training.config import ActionsCfg
-
-    meta = json.loads(exported.with_suffix(".json").read_text())
-    assert meta["yaw_rate_integral_gain"] == ActionsCfg().yaw_rate_integral_gain > 0  # written at export
-    meta.pop("command_ranges_reached")  # a fresh policy's ranges are the default pose alone
-    command = C.default_command()
-    command[C.index("wz")] = 0.5
-    state = robot.read_state()  # standing still: the gyro reads no turn
-    seen = {}
-    for gain in (0.0, 2.0):
-        path = tmp_path / f"gain{gain:g}.onnx"
-        path.write_bytes(exported.read_bytes())
-        path.with_suffix(".json").write_text(json.dumps({**meta, "yaw_rate_integral_gain": gain}))
-        controller = UlcController(path)
-        controller.reset(state)
-        for _ in range(3):
-            controller.compute(state, command)
-        start = sum(t.size for t in OBSERVATION[: [t.name for t in OBSERVATION].index("command")])
-        seen[gain] = controller._history[-1, start + C.index("wz")]
-    gyro_z = state.pelvis_imu.gyroscope[2]
-    np.testing.assert_allclose(seen[0.0], 0.5, atol=1e-6)
-    np.testing.assert_allclose(seen[2.0], 0.5 + 3 * 2.0 / CONTROL_HZ * (0.5 - gyro_z), atol=1e-6)
-
-
 def test_lean_for_squat_raises_only_a_torso_pitch_below_what_the_squat_allows():
     table = {"height": [0.3, 0.5, 0.75], "pitch": [0.3, 0.0, -0.47]}
     commands = np.tile(C.default_command(), (3, 1))

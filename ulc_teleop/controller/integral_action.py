@@ -1,17 +1,16 @@
-"""Integral action on joint targets (arms, and the waist from the torso orientation) and on the yaw-rate command, shared by the ULC runtime and its training env."""
+"""Integral action on joint targets (arms, and the waist from the torso orientation), shared by the ULC runtime and its training env."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from ulc_teleop.controller.frames import wrap_angle
-from ulc_teleop.controller.gait import CONTROL_HZ, STANDING_THRESHOLD
+from ulc_teleop.controller.gait import CONTROL_HZ
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, WAIST_JOINTS
 
 DEFAULT_GAIN = 2.0  # 1/s: the steady error decays with a 0.5 s time constant
 ARM_INTEGRAL_LIMIT = 0.5  # rad per joint: about the sag of a horizontal arm under 2 kg
 TORSO_INTEGRAL_LIMIT = 0.3  # rad per waist joint: the steady torso errors measured were 0.04-0.1 rad
-YAW_RATE_INTEGRAL_LIMIT = 0.3  # rad/s: held at 1.0 rad/s, the 446 M policy turned at 0.88
 
 
 class IntegralAction:
@@ -89,28 +88,3 @@ class TorsoIntegrator(IntegralAction):
     def __call__(self, torso: np.ndarray, target_torso: np.ndarray) -> np.ndarray:
         """The offsets (N, 3) to add to the waist targets, given the measured torso yaw, roll, pitch (N, 3)."""
         return self.accumulate(wrap_angle(target_torso - torso))
-
-
-class YawRateIntegrator(IntegralAction):
-    """Integral action on the yaw-rate command from the pelvis gyro's.
-
-    Policies turned slower than asked, steadily (held at 1.0 rad/s the 446 M-step
-    policy turned at 0.88), and E_ω over velocity goals alone stayed at 0.15 rad/s.
-    The pelvis gyro measures the turn on any robot, so the error (command −
-    gyro z) is accumulated into the yaw-rate command the policy sees, while the
-    command walks or turns; standing (the gait clock's rule) clears it, so a robot
-    told to stand is never told to turn.
-    """
-
-    name = "yaw rate"
-
-    def __init__(self, num_envs: int, gain: float, limit: float = YAW_RATE_INTEGRAL_LIMIT, dt: float = 1.0 / CONTROL_HZ):
-        super().__init__(num_envs, 1, gain, limit, dt)
-
-    def __call__(self, velocity_command: np.ndarray, gyro_z: np.ndarray) -> np.ndarray:
-        """The offsets (N,) to add to the yaw-rate commands, given the commands (N, 3) = (vx, vy, ωz) and the gyro's z (N,)."""
-        command = np.atleast_2d(velocity_command)
-        offset = self.accumulate((command[:, 2] - np.asarray(gyro_z).reshape(-1))[:, None])
-        standing = (np.linalg.norm(command[:, :2], axis=-1) < STANDING_THRESHOLD) & (np.abs(command[:, 2]) < STANDING_THRESHOLD)
-        offset[standing] = 0.0
-        return offset[:, 0]

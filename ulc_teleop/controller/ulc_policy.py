@@ -44,13 +44,7 @@ from ulc_teleop.controller.base import Controller
 from ulc_teleop.controller.bend_posture import BendPosture
 from ulc_teleop.controller.frames import projected_gravity, torso_yaw_roll_pitch, waist_angles_for_torso
 from ulc_teleop.controller.gait import GaitClock
-from ulc_teleop.controller.integral_action import (
-    TORSO_INTEGRAL_LIMIT,
-    YAW_RATE_INTEGRAL_LIMIT,
-    ArmIntegrator,
-    TorsoIntegrator,
-    YawRateIntegrator,
-)
+from ulc_teleop.controller.integral_action import TORSO_INTEGRAL_LIMIT, ArmIntegrator, TorsoIntegrator
 from ulc_teleop.robots.base import LowState
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 
@@ -283,8 +277,6 @@ class UlcController(Controller):
         self.arm_integrator = ArmIntegrator(1, float(self.metadata.get("arm_integral_gain", 0.0)))
         self.torso_integrator = TorsoIntegrator(1, float(self.metadata.get("torso_integral_gain", 0.0)),
                                                 float(self.metadata.get("torso_integral_limit", TORSO_INTEGRAL_LIMIT)))
-        self.yaw_rate_integrator = YawRateIntegrator(1, float(self.metadata.get("yaw_rate_integral_gain", 0.0)),
-                                                     float(self.metadata.get("yaw_rate_integral_limit", YAW_RATE_INTEGRAL_LIMIT)))
         self.compensate_pelvis_tilt = bool(self.metadata.get("compensate_pelvis_tilt", False))
         self.lowest_torso_pitch = self.metadata.get("lowest_torso_pitch")  # older policies: none
         self.bend = BendPosture(self.metadata["bend_posture"]) if "bend_posture" in self.metadata else None
@@ -299,7 +291,6 @@ class UlcController(Controller):
         self._clock.reset()
         self.arm_integrator.reset()
         self.torso_integrator.reset()
-        self.yaw_rate_integrator.reset()
         self._fresh = True
 
     @property
@@ -325,9 +316,6 @@ class UlcController(Controller):
                                       self.arm_excursion_limit)
         if self.lowest_torso_pitch is not None:
             command = lean_for_squat(command, self.lowest_torso_pitch)
-        wz = C.index("wz")
-        command[wz] = np.clip(command[wz] + self.yaw_rate_integrator(command[None, C.VELOCITY], state.pelvis_imu.gyroscope[2])[0],
-                              self.trained_low[wz], self.trained_high[wz])
         obs = self.observation(state, command).astype(np.float32)
         action = self.session.run(None, {"obs": obs})[0][0].astype(np.float64)
         self._last_action = action

@@ -52,13 +52,6 @@ class ActionsCfg:
     # How far (rad per waist joint) the torso integrator may move the waist targets; in each
     # policy's metadata (``torso_integral_limit``; older policies ran at the default).
     torso_integral_limit: float = TORSO_INTEGRAL_LIMIT
-    # Integral action on the yaw-rate command from the pelvis gyro, 1/s (our choice;
-    # ``integral_action.YawRateIntegrator``), at run time only: it changes only which command inside the
-    # trained range the policy sees, so the training env does without it.  Run on the 461.8 M policy
-    # (whole space, 4 seeds) E_ω went 0.277 -> 0.262 at 1/s, 0.254 at 3/s and 0.245 at 6/s, nothing
-    # else moving (docs/results.md, item 47).  In each policy's metadata (``yaw_rate_integral_gain``;
-    # older policies ran without).
-    yaw_rate_integral_gain: float = 6.0
     # What the policy's action is scaled by on the waist's yaw, roll and pitch (the other joints:
     # ``ulc_policy.ACTION_SCALE``, 0.25 as in the paper).  The waist is residual on the torso
     # command, and the policy learnt to work against large ones: held at torso yaw 1.5 rad its yaw

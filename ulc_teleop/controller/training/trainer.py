@@ -244,7 +244,6 @@ class Trainer:
             git_commit=_git_commit(), command_ranges_reached=ranges_reached(alpha2, alpha3),
             arm_integral_gain=self.env.cfg.actions.arm_integral_gain, torso_integral_gain=self.env.cfg.actions.torso_integral_gain,
             torso_integral_limit=self.env.cfg.actions.torso_integral_limit, compensate_pelvis_tilt=self.trained_tilt_compensation,
-            yaw_rate_integral_gain=self.env.cfg.actions.yaw_rate_integral_gain,
             lowest_torso_pitch=lowest_torso_pitch_table(),
             **({"bend_posture": bend_posture_metadata(self.trained_bend_at_hips)} if self.trained_bend_at_hips else {}),
         )
