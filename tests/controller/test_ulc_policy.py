@@ -317,13 +317,14 @@ def test_the_runtime_compensates_the_pelvis_tilt_only_for_policies_trained_with_
 
 def test_the_runtime_bends_the_legs_for_a_deep_bow_only_for_policies_trained_with_it(exported, tmp_path, robot):
     from ulc_teleop.controller.bend_posture import BendPosture
-    from ulc_teleop.controller.training.posture import bend_posture_metadata
+    from ulc_teleop.controller.training.config import CPU_BEND_AT_HIPS
 
     meta = json.loads(exported.with_suffix(".json").read_text())
-    assert "bend_posture" not in meta  # the fresh cpu task's policy was not trained with it
+    bend = meta.pop("bend_posture")
+    assert bend["gain"] == CPU_BEND_AT_HIPS  # the cpu task's, written at export
     meta.pop("command_ranges_reached")  # a fresh policy's ranges are the default pose alone
     paths = {}
-    for name, extra in (("without", {}), ("with", {"bend_posture": bend_posture_metadata(0.5)})):
+    for name, extra in (("without", {}), ("with", {"bend_posture": bend})):
         paths[name] = tmp_path / f"{name}.onnx"
         paths[name].write_bytes(exported.read_bytes())
         paths[name].with_suffix(".json").write_text(json.dumps({**meta, **extra}))
@@ -335,8 +336,8 @@ def test_the_runtime_bends_the_legs_for_a_deep_bow_only_for_policies_trained_wit
         controller = UlcController(path)
         controller.reset(state)
         targets[name] = controller.compute(state, command)
-    expected = BendPosture(bend_posture_metadata(0.5)).leg_offsets(command)
-    assert expected.min() < -0.15
+    expected = BendPosture(bend).leg_offsets(command)
+    assert expected.min() < -0.1
     np.testing.assert_allclose(targets["with"] - targets["without"], expected, atol=1e-9)
 
 
