@@ -58,20 +58,23 @@ class BendPosture:
         a = self.angles
         return (1 - s) * ((1 - t) * a[i, j] + t * a[i, j + 1]) + s * ((1 - t) * a[i + 1, j] + t * a[i + 1, j + 1])
 
+    def _squat_pelvis_pitch(self, height: np.ndarray) -> np.ndarray:
+        return np.interp(height, self.height, self.squat_pelvis_pitch)
+
     def pelvis_pitch_needed(self, command: np.ndarray) -> np.ndarray:
         """The pelvis pitch (rad) commands (…, 21) ask for: the squat's at their height, or the part of their
-        torso's forward tilt past the waist's reach, whichever is larger."""
+        torso's forward tilt past the waist's reach, whichever is larger (the reward's allowance,
+        ``training.posture.pelvis_pitch_allowance``, takes the pitch itself: the same untwisted)."""
         command = np.asarray(command, dtype=np.float64)
-        squat = np.interp(command[..., C.HEIGHT], self.height, self.squat_pelvis_pitch)
-        return np.maximum(squat, forward_tilt(command[..., C.TORSO]) - _WAIST_REACH)
+        return np.maximum(self._squat_pelvis_pitch(command[..., C.HEIGHT]), forward_tilt(command[..., C.TORSO]) - _WAIST_REACH)
 
     def leg_offsets(self, command: np.ndarray) -> np.ndarray:
         """What commands (…, 21) add to the legs' targets (…, 29): the gain times the bow's balanced posture
         less the squat's at the same height (zero for commands the waist reaches alone)."""
         command = np.asarray(command, dtype=np.float64)
         height = command[..., C.HEIGHT]
-        squat = np.interp(height, self.height, self.squat_pelvis_pitch)
-        change = self.gain * (self._posture(height, self.pelvis_pitch_needed(command)) - self._posture(height, squat))
+        unbent = self._posture(height, self._squat_pelvis_pitch(height))
+        change = self.gain * (self._posture(height, self.pelvis_pitch_needed(command)) - unbent)
         offsets = np.zeros(command.shape[:-1] + (G1_JOINTS.count,))
         for k, group in enumerate(self.joints):
             offsets[..., group] = change[..., k : k + 1]
