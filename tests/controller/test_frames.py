@@ -1,7 +1,7 @@
 import mujoco
 import numpy as np
 
-from ulc_teleop.controller.frames import forward_tilt, torso_yaw_roll_pitch, waist_angles_for_torso, zxy_angles, zxy_matrix
+from ulc_teleop.controller.frames import torso_yaw_roll_pitch, waist_angles_for_torso, zxy_angles, zxy_matrix
 from ulc_teleop.robots.g1.joints import G1_JOINTS, WAIST_JOINTS
 from ulc_teleop.robots.g1.mjcf import build_spec
 
@@ -31,8 +31,3 @@ def test_the_waist_angles_put_the_g1_torso_at_the_command_with_the_pelvis_tilted
         data.qpos[waist_qpos] = waist_angles_for_torso(pelvis_quat, command)
         mujoco.mj_kinematics(model, data)
         np.testing.assert_allclose(torso_yaw_roll_pitch(pelvis_quat, data.xquat[torso]), command, atol=1e-9)
-
-
-def test_the_forward_tilt_is_the_pitch_untwisted_and_nothing_for_a_bow_to_the_side():
-    tilts = forward_tilt(np.array([[0.0, 0.0, 0.8], [0.0, 0.0, -0.3], [np.pi / 2, 0.0, 1.2], [0.0, 0.3, 0.0], [np.pi, 0.0, 0.5]]))
-    np.testing.assert_allclose(tilts, [0.8, -0.3, 0.0, 0.0, -0.5], atol=1e-12)  # twisted half a turn, a bow leans back

@@ -315,32 +315,6 @@ def test_the_runtime_compensates_the_pelvis_tilt_only_for_policies_trained_with_
     np.testing.assert_array_equal(targets["compensated"][others], targets["older"][others])
 
 
-def test_the_runtime_bends_the_legs_for_a_deep_bow_only_for_policies_trained_with_it(exported, tmp_path, robot):
-    from ulc_teleop.controller.bend_posture import BendPosture
-    from ulc_teleop.controller.training.config import CPU_BEND_AT_HIPS
-
-    meta = json.loads(exported.with_suffix(".json").read_text())
-    bend = meta.pop("bend_posture")
-    assert bend["gain"] == CPU_BEND_AT_HIPS  # the cpu task's, written at export
-    meta.pop("command_ranges_reached")  # a fresh policy's ranges are the default pose alone
-    paths = {}
-    for name, extra in (("without", {}), ("with", {"bend_posture": bend})):
-        paths[name] = tmp_path / f"{name}.onnx"
-        paths[name].write_bytes(exported.read_bytes())
-        paths[name].with_suffix(".json").write_text(json.dumps({**meta, **extra}))
-    command = C.default_command()
-    command[C.index("torso_pitch")] = 1.2
-    state = robot.read_state()
-    targets = {}
-    for name, path in paths.items():
-        controller = UlcController(path)
-        controller.reset(state)
-        targets[name] = controller.compute(state, command)
-    expected = BendPosture(bend).leg_offsets(command)
-    assert expected.min() < -0.1
-    np.testing.assert_allclose(targets["with"] - targets["without"], expected, atol=1e-9)
-
-
 def test_lean_for_squat_raises_only_a_torso_pitch_below_what_the_squat_allows():
     table = {"height": [0.3, 0.5, 0.75], "pitch": [0.3, 0.0, -0.47]}
     commands = np.tile(C.default_command(), (3, 1))

@@ -73,13 +73,6 @@ def zxy_angles(matrix: np.ndarray) -> np.ndarray:
     return np.stack([yaw, roll, pitch], -1)
 
 
-def forward_tilt(yaw_roll_pitch: np.ndarray) -> np.ndarray:
-    """How far (rad) a heading-frame torso orientation (…, 3) tilts the torso's axis forward, out of the
-    pelvis's lateral plane: its pitch when untwisted, nothing for a bow to the side of a 90° twist."""
-    axis = zxy_matrix(yaw_roll_pitch)[..., :, 2]
-    return np.arctan2(axis[..., 0], np.hypot(axis[..., 1], axis[..., 2]))
-
-
 def _in_heading_frame(pelvis_quat: np.ndarray, quat: np.ndarray) -> np.ndarray:
     heading = rot_z(yaw_of(pelvis_quat))
     return np.einsum("...ji,...jk->...ik", heading, quat_to_matrix(quat))

@@ -41,7 +41,6 @@ import numpy as np
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.base import Controller
-from ulc_teleop.controller.bend_posture import BendPosture
 from ulc_teleop.controller.frames import projected_gravity, torso_yaw_roll_pitch, waist_angles_for_torso
 from ulc_teleop.controller.gait import GaitClock
 from ulc_teleop.controller.integral_action import TORSO_INTEGRAL_LIMIT, ArmIntegrator, TorsoIntegrator
@@ -106,7 +105,7 @@ RESIDUAL_JOINTS: tuple[int, ...] = C.COMMANDED_JOINTS  # what this version train
 
 
 def joint_targets(action: np.ndarray, command: np.ndarray, residual_joints=RESIDUAL_JOINTS, scale=ACTION_SCALE,
-                  pelvis_quat: np.ndarray | None = None, bend: BendPosture | None = None) -> np.ndarray:
+                  pelvis_quat: np.ndarray | None = None) -> np.ndarray:
     """Policy action (…, 29) and ULC command (…, 21) → joint position targets (…, 29); ``scale``: a
     number or the per-joint scales (:func:`action_scales`).
 
@@ -114,12 +113,8 @@ def joint_targets(action: np.ndarray, command: np.ndarray, residual_joints=RESID
     torso at the command with the pelvis tilted as it is
     (:func:`frames.waist_angles_for_torso`), not on the command's angles, which
     do so only with the pelvis level (why: ``training.config.ActionsCfg.compensate_pelvis_tilt``).
-    ``bend`` given, the legs' targets carry its posture for bows past the waist's reach
-    (:class:`bend_posture.BendPosture`).
     """
     base = np.broadcast_to(G1_JOINTS.default, np.shape(action)).copy()
-    if bend is not None:
-        base += bend.leg_offsets(command)
     base[..., list(residual_joints)] = C.commanded_joint_angles(command, residual_joints)
     if pelvis_quat is not None:
         if not set(WAIST_JOINTS) <= set(residual_joints):
@@ -279,7 +274,6 @@ class UlcController(Controller):
                                                 float(self.metadata.get("torso_integral_limit", TORSO_INTEGRAL_LIMIT)))
         self.compensate_pelvis_tilt = bool(self.metadata.get("compensate_pelvis_tilt", False))
         self.lowest_torso_pitch = self.metadata.get("lowest_torso_pitch")  # older policies: none
-        self.bend = BendPosture(self.metadata["bend_posture"]) if "bend_posture" in self.metadata else None
 
     @classmethod
     def load_default(cls) -> UlcController:
@@ -320,7 +314,7 @@ class UlcController(Controller):
         action = self.session.run(None, {"obs": obs})[0][0].astype(np.float64)
         self._last_action = action
         targets = joint_targets(action, command, self.residual_joints, self.action_scale,
-                                state.pelvis_imu.quaternion if self.compensate_pelvis_tilt else None, self.bend)
+                                state.pelvis_imu.quaternion if self.compensate_pelvis_tilt else None)
         targets[ARM_JOINTS] += self.arm_integrator(state.q[ARM_JOINTS][None], C.commanded_joint_angles(command, ARM_JOINTS)[None])[0]
         torso = torso_yaw_roll_pitch(state.pelvis_imu.quaternion, state.torso_imu.quaternion)
         targets[WAIST_JOINTS] += self.torso_integrator(torso[None], command[None, C.TORSO])[0]

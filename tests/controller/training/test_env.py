@@ -403,43 +403,6 @@ def test_export_labels_a_checkpoint_with_the_scale_it_was_trained_under(trainer,
     torch.set_rng_state(torch_state)
 
 
-def test_a_run_that_bends_at_the_hips_saves_and_exports_the_share_it_trained_with(trainer, tmp_path):
-    from ulc_teleop.controller.training.config import CPU_BEND_AT_HIPS
-    from ulc_teleop.controller.training.trainer import Trainer
-
-    trainer.save()
-    payload = torch.load(trainer.checkpoint_path, weights_only=False)
-    assert payload["bend_at_hips"] == CPU_BEND_AT_HIPS > 0.0  # the cpu task's
-    del payload["bend_at_hips"]  # saved before the key existed
-    bending = Trainer(tmp_path / "bending", num_envs=8, nthread=1)
-    torch.save(payload, bending.checkpoint_path)
-    torch_state = torch.get_rng_state()
-    bending.load()
-    assert "bend_posture" not in json.loads(bending.export(tmp_path, "old").with_suffix(".json").read_text())
-    bending.env.cfg.actions.bend_at_hips = 0.4  # raised since
-    bending.ppo(1, critic_warmup=0)
-    assert json.loads(bending.export(tmp_path, "new").with_suffix(".json").read_text())["bend_posture"]["gain"] == 0.4
-    bending.save()
-    assert torch.load(bending.checkpoint_path, weights_only=False)["bend_at_hips"] == 0.4
-    torch.set_rng_state(torch_state)
-
-
-def test_bending_at_the_hips_adds_the_bow_posture_to_the_leg_targets_only():
-    from ulc_teleop.controller.training.posture import training_bend_posture
-
-    env = UlcEnv(task_cfg("cpu", 2), seed=0, nthread=1)
-    command = np.tile(C.default_command(), (2, 1))
-    command[:, C.index("torso_pitch")] = [0.3, 1.2]
-    actions = np.random.default_rng(0).normal(size=(2, 29))
-    env.cfg.actions.bend_at_hips = 0.0
-    upright = env.joint_targets(actions, command)
-    env.cfg.actions.bend_at_hips = 0.5
-    bent = env.joint_targets(actions, command)
-    np.testing.assert_allclose(bent - upright, training_bend_posture(0.5).leg_offsets(command), atol=1e-12)
-    assert np.all(bent[0] == upright[0]) and (bent[1] - upright[1]).min() < -0.15  # the waist reaches 0.3 alone
-    env.close()
-
-
 def test_a_checkpoint_from_before_the_tilt_compensation_exports_without_it_until_trained_with_it(trainer, tmp_path):
     from ulc_teleop.controller.training.trainer import Trainer
 

@@ -65,12 +65,6 @@ class ActionsCfg:
     # made walking while squatting worse (docs/results.md, item 45).  In each policy's metadata
     # (``compensate_pelvis_tilt``; older policies ran without).
     compensate_pelvis_tilt: bool = False
-    # The share (0-1) of the balanced posture of a bow past the waist's 0.52 rad reach (the pelvis
-    # pitched forward, the hips pushed back; ``bend_posture.BendPosture``) the legs' targets carry.
-    # The policy never found it from the torso rewards (the pelvis stayed at +0.27 rad whatever the
-    # bend asked, deep bends missing by 0.27-0.29 rad; docs/results.md, item 46).  In each policy's
-    # metadata (``bend_posture``; older policies ran without, as 0 does).
-    bend_at_hips: float = 0.0
 
 
 @dataclass
@@ -275,7 +269,6 @@ PROFILES = {"paper": 8192, "cpu": 256}  # envs: 256 is where 2 cores peak (5,600
 # The cpu profile's scale on the waist-yaw action (the paper's: ``ACTION_SCALE``, 0.25); see ``task_cfg``.
 CPU_WAIST_YAW_ACTION_SCALE = 0.05
 CPU_WAIST_TILT_ACTION_SCALE = 0.1  # the waist roll's and pitch's
-CPU_BEND_AT_HIPS = 0.3  # the share of a deep bow's leg posture fed forward (``ActionsCfg.bend_at_hips``); see ``task_cfg``
 
 
 def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
@@ -458,12 +451,9 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     steps, session 23; ``CommandsCfg.lean_for_squat``), as the runtime does with
     every command: held at 0.35 m with the torso upright, the 442.2 M policy
     walked backwards at 0.44 m/s, the reward's best answer to a pose it cannot
-    balance in.  The legs' targets carry 0.3 of the balanced posture of a bow
-    past the waist's reach (``ActionsCfg.bend_at_hips``, since 463.9 M steps,
-    session 24; ``CPU_BEND_AT_HIPS``): the pelvis stayed at +0.27 rad whatever
-    the bend asked, and run untrained on the 461.8 M policy (whole space, 4
-    seeds) the whole posture made it fall in 28 % of the episodes, 0.6 of it in
-    19 %, 0.3 in none.
+    balance in.  Feeding the legs' targets 0.3 of a deep bow's balanced posture
+    was tried from 463.9 M to 478.3 M steps (session 24) and undone: held at a
+    1.2 rad bow that policy ran backwards at 1.1-1.4 m/s (results item 48).
     Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
@@ -488,7 +478,6 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.actions.waist_action_scale = (CPU_WAIST_YAW_ACTION_SCALE, CPU_WAIST_TILT_ACTION_SCALE, CPU_WAIST_TILT_ACTION_SCALE)
         cfg.actions.compensate_pelvis_tilt = True
         cfg.commands.lean_for_squat = True
-        cfg.actions.bend_at_hips = CPU_BEND_AT_HIPS
         # T3's gates as set at the 4 s cadence (arms 0.4, torso 0.7), times what the 2 s cadence did to
         # the same policy's kernels at the switch (arms 0.46 -> 0.234, torso 0.670 -> 0.612).
         cfg.curriculum.upper = round(0.4 * 0.234 / 0.46, 2)

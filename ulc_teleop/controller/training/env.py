@@ -20,7 +20,7 @@ from ulc_teleop.controller.processing import CommandProcessor
 from ulc_teleop.controller.training import rewards as R
 from ulc_teleop.controller.training.config import TaskCfg
 from ulc_teleop.controller.training.physics import FEET, BatchedPhysics
-from ulc_teleop.controller.training.posture import lowest_torso_pitch_table, pelvis_pitch_allowance, training_bend_posture
+from ulc_teleop.controller.training.posture import lowest_torso_pitch_table, pelvis_pitch_allowance
 from ulc_teleop.controller.training.posture import pelvis_pitch as squat_pelvis_pitch
 from ulc_teleop.controller.ulc_policy import (
     FRAME_DIM,
@@ -208,11 +208,9 @@ class UlcEnv:
 
     def joint_targets(self, actions: np.ndarray, command: np.ndarray) -> np.ndarray:
         """PD targets (num_envs, 29) for ``actions`` under ``command``: the configured action
-        scales, on the waist angles that undo the pelvis's tilt where the task compensates it, and
-        with the legs' share of deep bows where it bends at the hips."""
+        scales, on the waist angles that undo the pelvis's tilt where the task compensates it."""
         pelvis_quat = self.physics.qpos[:, 3:7] if self.cfg.actions.compensate_pelvis_tilt else None
-        bend = training_bend_posture(self.cfg.actions.bend_at_hips) if self.cfg.actions.bend_at_hips else None
-        return joint_targets(actions, command, scale=self.action_scale, pelvis_quat=pelvis_quat, bend=bend)
+        return joint_targets(actions, command, scale=self.action_scale, pelvis_quat=pelvis_quat)
 
     def _torso_angles(self):
         return torso_yaw_roll_pitch(self.physics.qpos[:, 3:7], self.physics.sensor("torso_quat"))

@@ -23,7 +23,6 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.bend_posture import BendPosture
 from ulc_teleop.controller.training.physics import FEET, build_training_model
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 
@@ -35,16 +34,12 @@ _WAIST_PITCH = G1_JOINTS.index["waist_pitch_joint"]
 _ANKLE_MARGIN = 0.05  # rad inside the ankle and waist pitch limits
 
 
-def _joints(pelvis_pitch: float, hip: float, knee: float, waist_pitch: float | None = None) -> np.ndarray:
-    """The legs' pitch chains folded (soles flat under a pitched pelvis) and the waist at ``waist_pitch``
-    (None: pitched back against the pelvis, keeping the torso upright until the waist's limit)."""
+def _joints(pelvis_pitch: float, hip: float, knee: float) -> np.ndarray:
     q = G1_JOINTS.default.copy()
     flat = sum(G1_JOINTS.default[i] for i in _PITCH_CHAINS[0])  # default hip + knee + ankle pitch (≈ 0: flat soles)
     for h, k, a in _PITCH_CHAINS:
         q[h], q[k], q[a] = hip, knee, flat - pelvis_pitch - hip - knee
-    if waist_pitch is None:
-        waist_pitch = max(-pelvis_pitch, G1_JOINTS.lower[_WAIST_PITCH] + _ANKLE_MARGIN)  # the torso leans once the waist is at its limit
-    q[_WAIST_PITCH] = waist_pitch
+    q[_WAIST_PITCH] = max(-pelvis_pitch, G1_JOINTS.lower[_WAIST_PITCH] + _ANKLE_MARGIN)  # the torso leans once the waist is at its limit
     return q
 
 
@@ -53,10 +48,8 @@ def _pelvis_quat(pitch: float) -> np.ndarray:
 
 
 @cache
-def _balance():
-    """The training model's kinematics and a residual that is zero where a posture stands balanced at a height:
-    ``residual(q, pelvis_pitch, height)`` = (sole height error, centre of mass ahead of the soles' middle, ankle
-    pitch beyond its limits less the margin)."""
+def posture_table() -> np.ndarray:
+    """Joint positions (len(HEIGHT_GRID), 29) of the balanced squat at each grid height."""
     model = build_training_model()
     data = mujoco.MjData(model)
     joint_qpos = np.array([model.joint(n).qposadr[0] for n in G1_JOINTS.names])
@@ -66,10 +59,11 @@ def _balance():
     ankle = _PITCH_CHAINS[0][2]
     ankle_low, ankle_high = G1_JOINTS.lower[ankle] + _ANKLE_MARGIN, G1_JOINTS.upper[ankle] - _ANKLE_MARGIN
 
-    def residual(q: np.ndarray, pelvis_pitch: float, height: float) -> np.ndarray:
+    def residual(x: np.ndarray, height: float) -> np.ndarray:
+        q = _joints(*x)
         data.qpos[:] = model.key("default").qpos
         data.qpos[0:3] = 0.0
-        data.qpos[3:7] = _pelvis_quat(pelvis_pitch)
+        data.qpos[3:7] = _pelvis_quat(x[0])
         data.qpos[joint_qpos] = q
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
@@ -77,28 +71,13 @@ def _balance():
         foot_x = np.mean(data.xpos[feet, 0] + 0.035)  # middle of the sole, ahead of the ankle
         com_x = data.subtree_com[pelvis, 0]
         ankle_excess = max(ankle_low - q[ankle], 0.0) + max(q[ankle] - ankle_high, 0.0)
-        return np.array([-sole_z - height, 2.0 * (com_x - foot_x), 10.0 * ankle_excess])
+        return np.array([-sole_z - height, 2.0 * (com_x - foot_x), 10.0 * ankle_excess, 0.05 * x[0]])
 
-    return residual
-
-
-_CHAIN = _PITCH_CHAINS[0]
-_HIP_KNEE_LOWER = [G1_JOINTS.lower[_CHAIN[0]], G1_JOINTS.lower[_CHAIN[1]]]
-_HIP_KNEE_UPPER = [G1_JOINTS.upper[_CHAIN[0]], G1_JOINTS.upper[_CHAIN[1]]]
-_HIP_KNEE_DEFAULT = np.array([G1_JOINTS.default[_CHAIN[0]], G1_JOINTS.default[_CHAIN[1]]])
-
-
-@cache
-def posture_table() -> np.ndarray:
-    """Joint positions (len(HEIGHT_GRID), 29) of the balanced squat at each grid height, and its pelvis pitch (last column)."""
-    balance = _balance()
-
-    def residual(x: np.ndarray, height: float) -> np.ndarray:
-        return np.concatenate([balance(_joints(*x), x[0], height), [0.05 * x[0]]])
-
-    lower, upper = [0.0, *_HIP_KNEE_LOWER], [1.2, *_HIP_KNEE_UPPER]
+    chain = _PITCH_CHAINS[0]
+    lower = [0.0, G1_JOINTS.lower[chain[0]], G1_JOINTS.lower[chain[1]]]
+    upper = [1.2, G1_JOINTS.upper[chain[0]], G1_JOINTS.upper[chain[1]]]
     table = []
-    guess = np.concatenate([[0.0], _HIP_KNEE_DEFAULT])
+    guess = np.array([0.0, G1_JOINTS.default[chain[0]], G1_JOINTS.default[chain[1]]])
     for height in HEIGHT_GRID[::-1]:  # from standing down, each solution seeding the next
         guess = least_squares(residual, guess, args=(height,), bounds=(lower, upper)).x
         table.append(np.concatenate([_joints(*guess), [guess[0]]]))
@@ -139,51 +118,3 @@ def posture(height: np.ndarray) -> np.ndarray:
     table = posture_table()
     height = np.clip(np.asarray(height, dtype=np.float64), HEIGHT_GRID[0], HEIGHT_GRID[-1])
     return np.stack([np.interp(height, HEIGHT_GRID, table[:, j]) for j in range(G1_JOINTS.count)], axis=-1)
-
-
-BEND_PELVIS_GRID = np.linspace(0.0, 1.1, 12)
-
-
-@cache
-def bend_posture_table() -> np.ndarray:
-    """Hip, knee and ankle pitch (len(HEIGHT_GRID), len(BEND_PELVIS_GRID), 3) that hold the pelvis at each grid
-    height and forward pitch, soles flat and the centre of mass over them, with the waist bent forward to its
-    limit: the posture of a bow past the waist's reach, whose hips go back as the torso goes forward.
-
-    Where no such posture exists (an upright pelvis in a deep squat: the ankle
-    limit) the solve's least-squares compromise stands; the runtime interpolates
-    only from the squat's own pelvis pitch up (``bend_posture.BendPosture``).
-    """
-    balance = _balance()
-    waist = G1_JOINTS.upper[_WAIST_PITCH]
-
-    def residual(x: np.ndarray, pitch: float, height: float) -> np.ndarray:
-        return balance(_joints(pitch, *x, waist), pitch, height)
-
-    table = np.zeros((len(HEIGHT_GRID), len(BEND_PELVIS_GRID), 3))
-    for i, height in enumerate(HEIGHT_GRID):
-        guess = _HIP_KNEE_DEFAULT
-        for j, pitch in enumerate(BEND_PELVIS_GRID):  # from upright forward, each solution seeding the next
-            guess = least_squares(residual, guess, args=(pitch, height), bounds=(_HIP_KNEE_LOWER, _HIP_KNEE_UPPER)).x
-            table[i, j] = _joints(pitch, *guess, waist)[list(_CHAIN)]
-    return table
-
-
-@cache
-def training_bend_posture(gain: float) -> BendPosture:
-    """The runtime's :class:`BendPosture` from this table, as an exported policy's metadata gives it."""
-    return BendPosture(bend_posture_metadata(gain))
-
-
-def bend_posture_metadata(gain: float = 1.0) -> dict:
-    """:func:`bend_posture_table` as a policy's metadata carries it (``bend_posture``), ``gain`` the share of
-    it fed forward (``bend_posture.BendPosture``)."""
-    chains = [list(chain) for chain in zip(*_PITCH_CHAINS)]  # hips, knees, ankles: both sides each
-    return {
-        "height": [round(float(h), 4) for h in HEIGHT_GRID],
-        "pelvis_pitch": [round(float(p), 4) for p in BEND_PELVIS_GRID],
-        "squat_pelvis_pitch": [round(float(p), 4) for p in pelvis_pitch(HEIGHT_GRID)],
-        "joints": [[G1_JOINTS.names[i] for i in pair] for pair in chains],
-        "angles": np.round(bend_posture_table(), 4).tolist(),
-        "gain": float(gain),
-    }

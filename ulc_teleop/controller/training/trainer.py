@@ -30,7 +30,7 @@ from ulc_teleop.controller.training import normalization, recentre
 from ulc_teleop.controller.training.config import NO_SYMMETRY, SymmetryCfg, ppo_cfg, task_cfg
 from ulc_teleop.controller.training.env import UlcEnv
 from ulc_teleop.controller.training.kickstart import HolosomaTargets
-from ulc_teleop.controller.training.posture import bend_posture_metadata, lowest_torso_pitch_table
+from ulc_teleop.controller.training.posture import lowest_torso_pitch_table
 from ulc_teleop.controller.ulc_policy import NUM_ACTIONS, POLICY_DIR, metadata_for_export
 from ulc_teleop.robots.g1.joints import ARM_JOINTS
 
@@ -70,7 +70,6 @@ class Trainer:
         """Record the action space the weights are now trained under, which the config may later change."""
         self.trained_action_scale = self.env.action_scale.copy()
         self.trained_tilt_compensation = self.env.cfg.actions.compensate_pelvis_tilt
-        self.trained_bend_at_hips = self.env.cfg.actions.bend_at_hips
 
     @property
     def actor(self):
@@ -99,7 +98,6 @@ class Trainer:
             "symmetry": asdict(self.symmetry),  # a resume keeps it unless told otherwise
             "action_scale": self.trained_action_scale.tolist(),
             "compensate_pelvis_tilt": self.trained_tilt_compensation,
-            "bend_at_hips": self.trained_bend_at_hips,
         }
         writer = _WRITERS.get(str(self.run_dir / "tb"))
         if writer is not None:
@@ -125,7 +123,6 @@ class Trainer:
         # (a checkpoint saved before it was kept: the config's, the best guess there is)
         self.trained_action_scale = np.asarray(payload.get("action_scale", self.env.action_scale), dtype=np.float64)
         self.trained_tilt_compensation = bool(payload.get("compensate_pelvis_tilt", False))  # older: trained before it existed
-        self.trained_bend_at_hips = float(payload.get("bend_at_hips", 0.0))
 
     def log(self, **fields) -> None:
         record = {"time": time.time(), **self.state.__dict__, "alpha2": self.env.curriculum.alpha2,
@@ -245,7 +242,6 @@ class Trainer:
             arm_integral_gain=self.env.cfg.actions.arm_integral_gain, torso_integral_gain=self.env.cfg.actions.torso_integral_gain,
             torso_integral_limit=self.env.cfg.actions.torso_integral_limit, compensate_pelvis_tilt=self.trained_tilt_compensation,
             lowest_torso_pitch=lowest_torso_pitch_table(),
-            **({"bend_posture": bend_posture_metadata(self.trained_bend_at_hips)} if self.trained_bend_at_hips else {}),
         )
         (directory / f"{name}.json").write_text(json.dumps(meta, indent=1))
         return directory / f"{name}.onnx"
