@@ -541,7 +541,9 @@ def test_the_cpu_profile_steps_below_rsl_rls_learning_rate_floor_and_leaves_the_
     from ulc_teleop.controller.training.kickstart import RSL_RL_MIN_LEARNING_RATE
     from ulc_teleop.controller.training.trainer import Trainer
 
-    alg = Trainer(tmp_path, num_envs=2, nthread=1).runner.alg
+    trainer = Trainer(tmp_path, num_envs=2, nthread=1)
+    alg = trainer.runner.alg
+    assert alg.learning_rate * alg.step_scale == pytest.approx(trainer.cfg["algorithm"]["learning_rate"])  # a fresh run starts as configured
     parameter = next(alg.actor.parameters())
     before = parameter.detach().clone()
     for group in alg.optimizer.param_groups:

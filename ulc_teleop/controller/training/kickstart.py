@@ -124,13 +124,17 @@ class KickstartPPO(PPO):
         exceeds twice the target, but never below a fixed 1e-5.  Scaling each
         step leaves the schedule as it is (it still sets the rate by the KL,
         which sees the scaled steps) and moves that floor to ``scale`` × 1e-5;
-        the logged ``learning_rate`` stays the schedule's.
+        the logged ``learning_rate`` stays the schedule's.  A fresh run's first
+        steps are still at the configured rate (the schedule starts at it / scale).
         """
         if not (np.isfinite(scale) and 0.0 < scale <= 1.0):
             raise ValueError(f"min_learning_rate must be in (0, {RSL_RL_MIN_LEARNING_RATE}], not {scale * RSL_RL_MIN_LEARNING_RATE!r}")
         self.step_scale = float(scale)
         if scale == 1.0:
             return
+        self.learning_rate /= scale
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.learning_rate
         unscaled_step = self.optimizer.step
 
         def scaled_step(*args, **kwargs):
@@ -188,7 +192,7 @@ class KickstartPPO(PPO):
             sample_weight = self.sample_weights(obs["policy"])
         optimizer = self._imitation_optimizer
         for group in optimizer.param_groups:
-            group["lr"] = self.learning_rate * weight
+            group["lr"] = self.learning_rate * self.step_scale * weight  # PPO's step, not its schedule's rate
         total = 0.0
         for idx in torch.randperm(len(target)).chunk(self.num_mini_batches):
             prediction = self.actor(obs[idx])[:, IMITATED_JOINTS]
