@@ -536,27 +536,6 @@ def test_ppo_starts_with_less_exploration_noise_on_the_residual_arms(tmp_path):
     np.testing.assert_allclose(std[LEG_JOINTS], 0.25, rtol=1e-6)
 
 
-def test_the_cpu_profile_steps_below_rsl_rls_learning_rate_floor_and_leaves_the_schedule_alone(tmp_path):
-    from ulc_teleop.controller.training.config import CPU_MIN_LEARNING_RATE
-    from ulc_teleop.controller.training.kickstart import RSL_RL_MIN_LEARNING_RATE
-    from ulc_teleop.controller.training.trainer import Trainer
-
-    trainer = Trainer(tmp_path, num_envs=2, nthread=1)
-    alg = trainer.runner.alg
-    assert alg.learning_rate * alg.step_scale == pytest.approx(trainer.cfg["algorithm"]["learning_rate"])  # a fresh run starts as configured
-    parameter = next(alg.actor.parameters())
-    before = parameter.detach().clone()
-    for group in alg.optimizer.param_groups:
-        group["lr"] = RSL_RL_MIN_LEARNING_RATE  # the schedule at its floor
-    alg.optimizer.zero_grad()
-    parameter.grad = torch.ones_like(parameter)
-    alg.optimizer.step()  # Adam's first step moves each weight by its learning rate
-    np.testing.assert_allclose((before - parameter.detach()).numpy(), CPU_MIN_LEARNING_RATE, rtol=1e-4)
-    assert [group["lr"] for group in alg.optimizer.param_groups] == [RSL_RL_MIN_LEARNING_RATE] * len(alg.optimizer.param_groups)
-    with pytest.raises(ValueError, match="min_learning_rate"):
-        alg._scale_steps(2.0)
-
-
 def test_the_cpu_profile_holds_the_residual_joints_and_legs_noise_under_their_ceilings_through_updates_and_loads(tmp_path):
     from ulc_teleop.controller.training.trainer import Trainer
     from ulc_teleop.robots.g1.joints import LEG_JOINTS

@@ -232,13 +232,6 @@ CPU_RESIDUAL_STD_MAX = 0.2
 # the ceiling its whole-space E_ω was 0.229 at 273.4 M (v8; docs/results.md item 37).
 CPU_LEG_STD_MAX = 0.3
 
-# Floor under the KL-adaptive learning rate (the cpu profile's, since 467.6 M steps, session 25;
-# rsl-rl's own is 1e-5).  On 2 cores' 6,144-sample updates, with the action noise at its ceilings
-# (0.2-0.3), the rate ended 33-47 % of the iterations at rsl-rl's floor (TensorBoard, 250-476 M
-# steps; median 1.5-2.3e-5): there the KL stays above twice the target and the floor, not the KL,
-# sets the step (``kickstart.KickstartPPO._scale_steps``).
-CPU_MIN_LEARNING_RATE = 2.5e-6
-
 
 def ppo_cfg(profile: str, symmetry: SymmetryCfg = NO_SYMMETRY) -> dict:
     """rsl-rl runner config: the paper's hyperparameters, or what 2 CPU cores afford (symmetry: see ``SymmetryCfg``)."""
@@ -253,7 +246,6 @@ def ppo_cfg(profile: str, symmetry: SymmetryCfg = NO_SYMMETRY) -> dict:
     if not paper:
         algorithm["residual_std_max"] = CPU_RESIDUAL_STD_MAX
         algorithm["leg_std_max"] = CPU_LEG_STD_MAX
-        algorithm["min_learning_rate"] = CPU_MIN_LEARNING_RATE
     if symmetry.mode != "off":
         algorithm["symmetry_cfg"] = {"data_augmentation_func": "ulc_teleop.controller.training.symmetry:augment",
                                      "use_data_augmentation": symmetry.mode == "augment",

@@ -48,7 +48,6 @@ PLANAR_VELOCITY_INDICES = (HISTORY - 1) * FRAME_DIM + _COMMAND_OFFSET + np.arang
 RESIDUAL_INDICES = torch.as_tensor(RESIDUAL_JOINTS)
 LEG_INDICES = torch.as_tensor(LEG_JOINTS)
 IMITATED_JOINTS = torch.as_tensor([i for i in range(G1_JOINTS.count) if i not in set(ARM_JOINTS)])
-RSL_RL_MIN_LEARNING_RATE = 1e-5  # the floor rsl-rl's PPO.update puts under its adaptive learning rate
 
 
 def squat_shift(height_command_offset: torch.Tensor) -> torch.Tensor:
@@ -103,11 +102,10 @@ class KickstartPPO(PPO):
     _imitation_optimizer: torch.optim.Optimizer | None = None
 
     def __init__(self, *args, symmetry_cfg: dict | None = None, residual_std_max: float | None = None,
-                 leg_std_max: float | None = None, min_learning_rate: float = RSL_RL_MIN_LEARNING_RATE, **kwargs):
+                 leg_std_max: float | None = None, **kwargs):
         """rsl-rl's PPO; a mirror loss is the sampled one (``symmetry.SampledMirrorLoss``, its share in
         ``mirror_loss_fraction``); ``residual_std_max`` and ``leg_std_max`` cap the action noise of the
-        residual joints and of the legs (``cap_exploration``; None: no ceiling); ``min_learning_rate``
-        is the adaptive schedule's floor (``config.CPU_MIN_LEARNING_RATE``)."""
+        residual joints and of the legs (``cap_exploration``; None: no ceiling)."""
         self.residual_std_max = residual_std_max
         self.leg_std_max = leg_std_max
         symmetry_cfg = dict(symmetry_cfg) if symmetry_cfg else None
@@ -115,38 +113,6 @@ class KickstartPPO(PPO):
         super().__init__(*args, symmetry_cfg=symmetry_cfg, **kwargs)
         if symmetry_cfg and symmetry_cfg.get("use_mirror_loss"):
             self.symmetry = SampledMirrorLoss(**symmetry_cfg, sample_fraction=fraction)
-        self._scale_steps(min_learning_rate / RSL_RL_MIN_LEARNING_RATE)
-
-    def _scale_steps(self, scale: float) -> None:
-        """Every optimizer step at ``scale`` times the schedule's learning rate.
-
-        rsl-rl's KL-adaptive schedule divides the rate by 1.5 while the KL
-        exceeds twice the target, but never below a fixed 1e-5.  Scaling each
-        step leaves the schedule as it is (it still sets the rate by the KL,
-        which sees the scaled steps) and moves that floor to ``scale`` × 1e-5;
-        the logged ``learning_rate`` stays the schedule's.  A fresh run's first
-        steps are still at the configured rate (the schedule starts at it / scale).
-        """
-        if not (np.isfinite(scale) and 0.0 < scale <= 1.0):
-            raise ValueError(f"min_learning_rate must be in (0, {RSL_RL_MIN_LEARNING_RATE}], not {scale * RSL_RL_MIN_LEARNING_RATE!r}")
-        self.step_scale = float(scale)
-        if scale == 1.0:
-            return
-        self.learning_rate /= scale
-        for group in self.optimizer.param_groups:
-            group["lr"] = self.learning_rate
-        unscaled_step = self.optimizer.step
-
-        def scaled_step(*args, **kwargs):
-            for group in self.optimizer.param_groups:
-                group["lr"] *= scale
-            try:
-                return unscaled_step(*args, **kwargs)
-            finally:
-                for group in self.optimizer.param_groups:
-                    group["lr"] /= scale
-
-        self.optimizer.step = scaled_step
 
     def set_teacher(self, actor: torch.nn.Module) -> None:
         self.teacher = copy.deepcopy(actor).eval()
@@ -192,7 +158,7 @@ class KickstartPPO(PPO):
             sample_weight = self.sample_weights(obs["policy"])
         optimizer = self._imitation_optimizer
         for group in optimizer.param_groups:
-            group["lr"] = self.learning_rate * self.step_scale * weight  # PPO's step, not its schedule's rate
+            group["lr"] = self.learning_rate * weight
         total = 0.0
         for idx in torch.randperm(len(target)).chunk(self.num_mini_batches):
             prediction = self.actor(obs[idx])[:, IMITATED_JOINTS]
