@@ -452,7 +452,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     every command: held at 0.35 m with the torso upright, the 442.2 M policy
     walked backwards at 0.44 m/s, the reward's best answer to a pose it cannot
     balance in.  Feeding the legs' targets 0.3 of a deep bow's balanced posture
-    was tried from 463.9 M to 478.3 M steps (session 24) and undone: held at a
+    was tried from 463.9 M to 478.3 M steps (sessions 24-25) and undone: held at a
     1.2 rad bow that policy ran backwards at 1.1-1.4 m/s (results item 48).
     Every other threshold and weight is the paper's.
     """
