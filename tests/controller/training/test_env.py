@@ -282,6 +282,37 @@ def test_a_share_of_resets_loads_both_wrists_with_the_heaviest_payload():
     assert np.ptp(payloads[~heavy]) > 0.8 * (high - low)  # the rest stays uniform over the range
 
 
+def test_a_share_of_resets_starts_in_a_held_bow_past_the_waists_reach():
+    cfg = TaskCfg(num_envs=64)
+    cfg.events.bow_start_fraction = 0.5
+    env = UlcEnv(cfg, seed=0, nthread=1)
+    pitch = C.index("torso_pitch")
+    assert np.allclose(env.commands.effective, C.DEFAULT)  # α3 = 0: every start stands
+    env.curriculum.alpha3 = 0.8
+    env._reset_envs(np.arange(64))
+    command = env.commands.effective
+    bowed = command[:, pitch] > 0
+    assert 0.3 < bowed.mean() < 0.7
+    deepest = C.DEFAULT[pitch] + 0.8 * (C.UPPER[pitch] - C.DEFAULT[pitch])
+    reach = G1_JOINTS.upper[G1_JOINTS.index["waist_pitch_joint"]]
+    assert np.all(command[bowed, pitch] >= reach) and np.all(command[bowed, pitch] <= deepest)
+    others = np.arange(C.DIM) != pitch
+    np.testing.assert_allclose(command[:, others], np.tile(C.DEFAULT[others], (64, 1)))  # standing still, arms down
+    m = env._measure()
+    np.testing.assert_allclose(m["torso"][:, 2], command[:, pitch], atol=0.08)  # the torso starts at its goal (joint noise)
+    feet_z = m["feet_pos"][..., 2]
+    assert np.all(np.abs(feet_z[bowed] - feet_z[~bowed].mean()) < 0.01)  # on the floor like a standing start's
+    # The start's last action is the one that holds its posture: the PD targets are the start's joints.
+    targets = env.joint_targets(env.action, command)
+    assert np.abs(targets - m["q"]).max() < 1.5 * cfg.events.reset_joint_noise
+    assert np.all(np.abs(env.action[~bowed]) == 0.0)
+    hips = [G1_JOINTS.index["left_hip_pitch_joint"], G1_JOINTS.index["right_hip_pitch_joint"]]
+    assert np.all(m["q"][bowed][:, hips] < G1_JOINTS.default[hips] - 0.05)  # the hips flexed for the bow
+    obs, _, done, _ = env.step(torch.as_tensor(env.action, dtype=torch.float32))
+    assert not done.any()
+    env.close()
+
+
 @pytest.mark.parametrize("part", ["arm", "torso"])
 def test_the_env_adds_the_integrators_offsets_to_the_targets(part):
     """Arms: ∫(commanded − measured joint angle); waist: ∫(torso command − measured torso angle)."""

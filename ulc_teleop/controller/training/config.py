@@ -144,6 +144,11 @@ class EventsCfg:
     heavy_load_fraction: float = 0.25
     base_mass: tuple[float, float] = (-5.0, 5.0)
     reset_joint_noise: float = 0.05
+    # Share of resets that start in a balanced bow past the waist's reach (our choice; the
+    # paper starts every episode standing), its torso pitch goal held for the first goal's
+    # time: reference-state initialisation (``posture.bow_posture``), so PPO sees the states
+    # a deep bow holds in, which a policy that stops at the waist's reach never visits.
+    bow_start_fraction: float = 0.0
 
 
 @dataclass
@@ -454,6 +459,11 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     balance in.  Feeding the legs' targets 0.3 of a deep bow's balanced posture
     was tried from 463.9 M to 478.3 M steps (sessions 24-25) and undone: held at a
     1.2 rad bow that policy ran backwards at 1.1-1.4 m/s (results item 48).
+    Half the resets start in a balanced bow past the waist's reach with that
+    bow as the first goal (``EventsCfg.bow_start_fraction``, session 26):
+    started so, in bows of 0.53-1.13 rad, the 463.9 M policy stood up to
+    0.69-0.75 rad within a second, without falling, as from standing it
+    stops there; PPO had never seen a deep bow held.
     Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
@@ -478,6 +488,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.actions.waist_action_scale = (CPU_WAIST_YAW_ACTION_SCALE, CPU_WAIST_TILT_ACTION_SCALE, CPU_WAIST_TILT_ACTION_SCALE)
         cfg.actions.compensate_pelvis_tilt = True
         cfg.commands.lean_for_squat = True
+        cfg.events.bow_start_fraction = 0.5
         # T3's gates as set at the 4 s cadence (arms 0.4, torso 0.7), times what the 2 s cadence did to
         # the same policy's kernels at the switch (arms 0.46 -> 0.234, torso 0.670 -> 0.612).
         cfg.curriculum.upper = round(0.4 * 0.234 / 0.46, 2)

@@ -20,7 +20,13 @@ from ulc_teleop.controller.processing import CommandProcessor
 from ulc_teleop.controller.training import rewards as R
 from ulc_teleop.controller.training.config import TaskCfg
 from ulc_teleop.controller.training.physics import FEET, BatchedPhysics
-from ulc_teleop.controller.training.posture import lowest_torso_pitch_table, pelvis_pitch_allowance
+from ulc_teleop.controller.training.posture import (
+    BOW_WAIST_PITCH,
+    bow_posture,
+    lowest_torso_pitch_table,
+    pelvis_pitch_allowance,
+    pelvis_quat,
+)
 from ulc_teleop.controller.training.posture import pelvis_pitch as squat_pelvis_pitch
 from ulc_teleop.controller.ulc_policy import (
     FRAME_DIM,
@@ -38,6 +44,8 @@ _HIP_YAW_ANKLE_ROLL = G1_JOINTS.select(lambda n: "hip_yaw" in n or "ankle_roll" 
 _HIP_ROLL = G1_JOINTS.select(lambda n: "hip_roll" in n)
 _SOFT_LOWER = G1_JOINTS.lower + 0.05 * (G1_JOINTS.upper - G1_JOINTS.lower)
 _SOFT_UPPER = G1_JOINTS.upper - 0.05 * (G1_JOINTS.upper - G1_JOINTS.lower)
+_TORSO_PITCH = C.TORSO.start + 2
+_WAIST_REACH = G1_JOINTS.upper[G1_JOINTS.index["waist_pitch_joint"]]
 
 
 # The critic's privileged observation: (term, size), in order.
@@ -212,6 +220,12 @@ class UlcEnv:
         pelvis_quat = self.physics.qpos[:, 3:7] if self.cfg.actions.compensate_pelvis_tilt else None
         return joint_targets(actions, command, scale=self.action_scale, pelvis_quat=pelvis_quat)
 
+    def actions_for(self, targets: np.ndarray, command: np.ndarray) -> np.ndarray:
+        """The actions (num_envs, 29) whose PD targets under ``command`` are ``targets`` (0 on unscaled joints)."""
+        residual = targets - self.joint_targets(np.zeros((self.num_envs, NUM_ACTIONS)), command)
+        scale = self.action_scale
+        return np.divide(residual, scale, out=np.zeros_like(residual), where=scale > 0)
+
     def _torso_angles(self):
         return torso_yaw_roll_pitch(self.physics.qpos[:, 3:7], self.physics.sensor("torso_quat"))
 
@@ -303,17 +317,32 @@ class UlcEnv:
             self._randomise(env)
         k = len(env_ids)
         qpos = np.tile(self._default_qpos, (k, 1))
-        qpos[:, self.physics.joint_qpos] += self.rng.uniform(-1, 1, (k, NUM_ACTIONS)) * self.cfg.events.reset_joint_noise
+        joints = np.tile(G1_JOINTS.default, (k, 1))
+        joint_noise = self.rng.uniform(-1, 1, (k, NUM_ACTIONS)) * self.cfg.events.reset_joint_noise
         yaw = self.rng.uniform(-np.pi, np.pi, k)
-        qpos[:, 3:7] = np.stack([np.cos(yaw / 2), np.zeros(k), np.zeros(k), np.sin(yaw / 2)], -1)
+        pelvis_pitch = np.zeros(k)
+        bowed, bow_goal = self._bow_starts(k)
+        if bowed.any():
+            pelvis_pitch[bowed] = bow_goal[bowed, _TORSO_PITCH] - BOW_WAIST_PITCH
+            joints[bowed] = bow_posture(pelvis_pitch[bowed])
+            qpos[bowed, 2] = C.DEFAULT[C.HEIGHT]  # the bow's soles are on the floor at the commanded height
+        qpos[:, self.physics.joint_qpos] = joints + joint_noise
+        qpos[:, 3:7] = np.stack([pelvis_quat(p, y) for p, y in zip(pelvis_pitch, yaw)])
         self.physics.set_state(env_ids, qpos, np.zeros((k, self.physics.model.nv)))
         self.commands.reset(C.DEFAULT, env_ids)
         self.gait.reset(env_ids)
         self.arm_integrator.reset(env_ids)
         self.torso_integrator.reset(env_ids)
         self._resample(env_ids)
+        if bowed.any():
+            self.commands.reset(bow_goal[bowed], env_ids[bowed])  # the bow is the first goal, already reached
+        # The last action seen is the one that holds the start's posture (zero for a standing start).
         self.action[env_ids] = 0.0
-        self.previous_action[env_ids] = 0.0
+        if bowed.any():
+            held = np.tile(G1_JOINTS.default, (self.num_envs, 1))
+            held[env_ids[bowed]] = joints[bowed]
+            self.action[env_ids[bowed]] = self.actions_for(held, self.commands.effective)[env_ids[bowed]]
+        self.previous_action[env_ids] = self.action[env_ids]
         self.air_time[env_ids] = 0.0
         self.previous_contact[env_ids] = True
         self.previous_joint_vel[env_ids] = 0.0
@@ -322,6 +351,16 @@ class UlcEnv:
         frame = self._observation_frame(m)
         self.history[env_ids] = frame[env_ids, None, :]
         return m
+
+    def _bow_starts(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Which of ``k`` resets start bowed (``EventsCfg.bow_start_fraction``), and their goals (k, C.DIM):
+        the default command with the torso pitched past the waist's reach, within α3's range."""
+        deepest = C.DEFAULT[_TORSO_PITCH] + self.curriculum.alpha3 * (C.UPPER[_TORSO_PITCH] - C.DEFAULT[_TORSO_PITCH])
+        goals = np.tile(C.DEFAULT, (k, 1))
+        if self.cfg.events.bow_start_fraction <= 0.0 or deepest <= _WAIST_REACH:
+            return np.zeros(k, dtype=bool), goals
+        goals[:, _TORSO_PITCH] = self.rng.uniform(_WAIST_REACH, deepest, k)
+        return self.rng.random(k) < self.cfg.events.bow_start_fraction, goals
 
     # ---- step ----------------------------------------------------------------------------------
     def step(self, actions: torch.Tensor):

@@ -88,9 +88,7 @@ class HolosomaTargets:
             m = measurement if measurement is not None else env._measure()
             command = env.commands.effective
             targets = self.policy.act(m["q"], m["dq"], m["gyro"], m["gravity"], command[:, C.VELOCITY])
-            residual = targets - env.joint_targets(np.zeros_like(targets), command)
-            scale = env.action_scale
-            self._actions = np.divide(residual, scale, out=np.zeros_like(residual), where=scale > 0)  # 0 on unscaled joints
+            self._actions = env.actions_for(targets, command)
             self._step = env.steps_taken
         return self._actions
 

@@ -34,22 +34,30 @@ _WAIST_PITCH = G1_JOINTS.index["waist_pitch_joint"]
 _ANKLE_MARGIN = 0.05  # rad inside the ankle and waist pitch limits
 
 
-def _joints(pelvis_pitch: float, hip: float, knee: float) -> np.ndarray:
+def _joints(pelvis_pitch: float, hip: float, knee: float, waist_pitch: float | None = None) -> np.ndarray:
+    """The legs' pitch chains folded (soles flat under a pitched pelvis) and the waist at ``waist_pitch``
+    (None: pitched back against the pelvis, keeping the torso upright until the waist's limit)."""
     q = G1_JOINTS.default.copy()
     flat = sum(G1_JOINTS.default[i] for i in _PITCH_CHAINS[0])  # default hip + knee + ankle pitch (≈ 0: flat soles)
     for h, k, a in _PITCH_CHAINS:
         q[h], q[k], q[a] = hip, knee, flat - pelvis_pitch - hip - knee
-    q[_WAIST_PITCH] = max(-pelvis_pitch, G1_JOINTS.lower[_WAIST_PITCH] + _ANKLE_MARGIN)  # the torso leans once the waist is at its limit
+    if waist_pitch is None:
+        waist_pitch = max(-pelvis_pitch, G1_JOINTS.lower[_WAIST_PITCH] + _ANKLE_MARGIN)  # the torso leans once the waist is at its limit
+    q[_WAIST_PITCH] = waist_pitch
     return q
 
 
-def _pelvis_quat(pitch: float) -> np.ndarray:
-    return np.array([np.cos(pitch / 2), 0.0, np.sin(pitch / 2), 0.0])
+def pelvis_quat(pitch: float, yaw: float = 0.0) -> np.ndarray:
+    """The pelvis quaternion (w, x, y, z) turned by ``yaw`` and then pitched forward by ``pitch``."""
+    cy, sy, cp, sp = np.cos(yaw / 2), np.sin(yaw / 2), np.cos(pitch / 2), np.sin(pitch / 2)
+    return np.array([cy * cp, -sy * sp, cy * sp, sy * cp])
 
 
 @cache
-def posture_table() -> np.ndarray:
-    """Joint positions (len(HEIGHT_GRID), 29) of the balanced squat at each grid height."""
+def _balance():
+    """A residual that is zero where a posture stands balanced: ``residual(q, pelvis_pitch, height)`` =
+    (sole height error, centre of mass ahead of the soles' middle, ankle pitch beyond its limits less the
+    margin), on the training model's kinematics."""
     model = build_training_model()
     data = mujoco.MjData(model)
     joint_qpos = np.array([model.joint(n).qposadr[0] for n in G1_JOINTS.names])
@@ -59,11 +67,10 @@ def posture_table() -> np.ndarray:
     ankle = _PITCH_CHAINS[0][2]
     ankle_low, ankle_high = G1_JOINTS.lower[ankle] + _ANKLE_MARGIN, G1_JOINTS.upper[ankle] - _ANKLE_MARGIN
 
-    def residual(x: np.ndarray, height: float) -> np.ndarray:
-        q = _joints(*x)
+    def residual(q: np.ndarray, pitch: float, height: float) -> np.ndarray:
         data.qpos[:] = model.key("default").qpos
         data.qpos[0:3] = 0.0
-        data.qpos[3:7] = _pelvis_quat(x[0])
+        data.qpos[3:7] = pelvis_quat(pitch)
         data.qpos[joint_qpos] = q
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
@@ -71,13 +78,28 @@ def posture_table() -> np.ndarray:
         foot_x = np.mean(data.xpos[feet, 0] + 0.035)  # middle of the sole, ahead of the ankle
         com_x = data.subtree_com[pelvis, 0]
         ankle_excess = max(ankle_low - q[ankle], 0.0) + max(q[ankle] - ankle_high, 0.0)
-        return np.array([-sole_z - height, 2.0 * (com_x - foot_x), 10.0 * ankle_excess, 0.05 * x[0]])
+        return np.array([-sole_z - height, 2.0 * (com_x - foot_x), 10.0 * ankle_excess])
 
-    chain = _PITCH_CHAINS[0]
-    lower = [0.0, G1_JOINTS.lower[chain[0]], G1_JOINTS.lower[chain[1]]]
-    upper = [1.2, G1_JOINTS.upper[chain[0]], G1_JOINTS.upper[chain[1]]]
+    return residual
+
+
+_CHAIN = _PITCH_CHAINS[0]
+_HIP_KNEE_LOWER = [G1_JOINTS.lower[_CHAIN[0]], G1_JOINTS.lower[_CHAIN[1]]]
+_HIP_KNEE_UPPER = [G1_JOINTS.upper[_CHAIN[0]], G1_JOINTS.upper[_CHAIN[1]]]
+_HIP_KNEE_DEFAULT = np.array([G1_JOINTS.default[_CHAIN[0]], G1_JOINTS.default[_CHAIN[1]]])
+
+
+@cache
+def posture_table() -> np.ndarray:
+    """Joint positions (len(HEIGHT_GRID), 29) of the balanced squat at each grid height, and its pelvis pitch (last column)."""
+    balance = _balance()
+
+    def residual(x: np.ndarray, height: float) -> np.ndarray:
+        return np.concatenate([balance(_joints(*x), x[0], height), [0.05 * x[0]]])
+
+    lower, upper = [0.0, *_HIP_KNEE_LOWER], [1.2, *_HIP_KNEE_UPPER]
     table = []
-    guess = np.array([0.0, G1_JOINTS.default[chain[0]], G1_JOINTS.default[chain[1]]])
+    guess = np.concatenate([[0.0], _HIP_KNEE_DEFAULT])
     for height in HEIGHT_GRID[::-1]:  # from standing down, each solution seeding the next
         guess = least_squares(residual, guess, args=(height,), bounds=(lower, upper)).x
         table.append(np.concatenate([_joints(*guess), [guess[0]]]))
@@ -118,3 +140,31 @@ def posture(height: np.ndarray) -> np.ndarray:
     table = posture_table()
     height = np.clip(np.asarray(height, dtype=np.float64), HEIGHT_GRID[0], HEIGHT_GRID[-1])
     return np.stack([np.interp(height, HEIGHT_GRID, table[:, j]) for j in range(G1_JOINTS.count)], axis=-1)
+
+
+BOW_PELVIS_GRID = np.linspace(0.0, 1.0, 11)
+BOW_WAIST_PITCH = G1_JOINTS.upper[_WAIST_PITCH] - _ANKLE_MARGIN  # the waist's share of a bow past its reach
+
+
+@cache
+def bow_table(height: float = float(C.DEFAULT[C.HEIGHT])) -> np.ndarray:
+    """Joint positions (len(BOW_PELVIS_GRID), 29) of a balanced bow at pelvis ``height`` for each forward
+    pelvis pitch of the grid: the waist bent forward to ``BOW_WAIST_PITCH``, soles flat, and the hips
+    pushed back (knees, ankles) to keep the centre of mass over the feet as the torso goes forward."""
+    balance = _balance()
+
+    def residual(x: np.ndarray, pitch: float) -> np.ndarray:
+        return balance(_joints(pitch, *x, BOW_WAIST_PITCH), pitch, height)
+
+    table, guess = [], _HIP_KNEE_DEFAULT
+    for pitch in BOW_PELVIS_GRID:  # from upright forward, each solution seeding the next
+        guess = least_squares(residual, guess, args=(pitch,), bounds=(_HIP_KNEE_LOWER, _HIP_KNEE_UPPER)).x
+        table.append(_joints(pitch, *guess, BOW_WAIST_PITCH))
+    return np.array(table)
+
+
+def bow_posture(pelvis_pitch: np.ndarray, height: float = float(C.DEFAULT[C.HEIGHT])) -> np.ndarray:
+    """Balanced bow joint positions (…, 29) for forward pelvis pitches (…) at pelvis ``height``, interpolated."""
+    table = bow_table(height)
+    pitch = np.clip(np.asarray(pelvis_pitch, dtype=np.float64), BOW_PELVIS_GRID[0], BOW_PELVIS_GRID[-1])
+    return np.stack([np.interp(pitch, BOW_PELVIS_GRID, table[:, j]) for j in range(G1_JOINTS.count)], axis=-1)
