@@ -14,6 +14,7 @@ from ulc_teleop.controller.training.posture import (
     lowest_torso_pitch_table,
     pelvis_pitch,
     pelvis_quat,
+    place,
     posture,
 )
 from ulc_teleop.robots.g1.joints import G1_JOINTS
@@ -24,15 +25,9 @@ def _assert_balanced(q: np.ndarray, pitch: float, height: float) -> None:
     mass over their middle."""
     model = build_training_model()
     data = mujoco.MjData(model)
-    joint_qpos = np.array([model.joint(n).qposadr[0] for n in G1_JOINTS.names])
     soles = [model.site(s).id for s in ("left_ankle_sole_ref", "right_ankle_sole_ref")]
     assert np.all(q >= G1_JOINTS.lower) and np.all(q <= G1_JOINTS.upper)
-    data.qpos[:] = model.key("default").qpos
-    data.qpos[0:3] = 0.0
-    data.qpos[3:7] = pelvis_quat(pitch)
-    data.qpos[joint_qpos] = q
-    mujoco.mj_kinematics(model, data)
-    mujoco.mj_comPos(model, data)
+    place(model, data, q, pitch)
     assert abs(-data.site_xpos[soles, 2].mean() - height) < 0.01  # pelvis this high above the soles
     for foot in FEET:
         sole_up = data.xmat[model.body(foot).id].reshape(3, 3)[:, 2]

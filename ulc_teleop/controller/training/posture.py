@@ -53,6 +53,17 @@ def pelvis_quat(pitch: float, yaw: float = 0.0) -> np.ndarray:
     return np.array([cy * cp, -sy * sp, cy * sp, sy * cp])
 
 
+def place(model: mujoco.MjModel, data: mujoco.MjData, q: np.ndarray, pitch: float) -> None:
+    """Put ``data`` in a posture: the pelvis at the origin pitched forward by ``pitch``, the joints at ``q``
+    (DDS order); its kinematics and centres of mass computed."""
+    data.qpos[:] = model.key("default").qpos
+    data.qpos[0:3] = 0.0
+    data.qpos[3:7] = pelvis_quat(pitch)
+    data.qpos[[model.joint(n).qposadr[0] for n in G1_JOINTS.names]] = q
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_comPos(model, data)
+
+
 @cache
 def _balance():
     """A residual that is zero where a posture stands balanced: ``residual(q, pelvis_pitch, height)`` =
@@ -60,7 +71,6 @@ def _balance():
     margin), on the training model's kinematics."""
     model = build_training_model()
     data = mujoco.MjData(model)
-    joint_qpos = np.array([model.joint(n).qposadr[0] for n in G1_JOINTS.names])
     feet = [model.body(f).id for f in FEET]
     pelvis = model.body("pelvis").id
     soles = [model.site(s).id for s in ("left_ankle_sole_ref", "right_ankle_sole_ref")]
@@ -68,12 +78,7 @@ def _balance():
     ankle_low, ankle_high = G1_JOINTS.lower[ankle] + _ANKLE_MARGIN, G1_JOINTS.upper[ankle] - _ANKLE_MARGIN
 
     def residual(q: np.ndarray, pitch: float, height: float) -> np.ndarray:
-        data.qpos[:] = model.key("default").qpos
-        data.qpos[0:3] = 0.0
-        data.qpos[3:7] = pelvis_quat(pitch)
-        data.qpos[joint_qpos] = q
-        mujoco.mj_kinematics(model, data)
-        mujoco.mj_comPos(model, data)
+        place(model, data, q, pitch)
         sole_z = np.mean(data.site_xpos[soles, 2])
         foot_x = np.mean(data.xpos[feet, 0] + 0.035)  # middle of the sole, ahead of the ankle
         com_x = data.subtree_com[pelvis, 0]
