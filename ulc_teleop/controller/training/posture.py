@@ -12,6 +12,10 @@ with the training model's kinematics and interpolated.
 Used as guidance while the policy learns stage T2: the kickstarting teacher
 (the distilled walker) knows only standing height, so its targets are shifted
 by ``posture(h) − posture(h_default)`` for a commanded height h.
+
+The same balance solved for a bow past the waist's reach (``bow_posture``:
+waist bent to its limit, pelvis pitched forward, hips pushed back) is where
+the training env's bow starts put the robot (``EventsCfg.bow_start_fraction``).
 """
 
 from __future__ import annotations
