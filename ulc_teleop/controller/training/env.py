@@ -22,6 +22,7 @@ from ulc_teleop.controller.training.config import TaskCfg
 from ulc_teleop.controller.training.physics import FEET, BatchedPhysics
 from ulc_teleop.controller.training.posture import (
     BOW_WAIST_PITCH,
+    WAIST_REACH,
     bow_posture,
     lowest_torso_pitch_table,
     pelvis_pitch_allowance,
@@ -44,8 +45,7 @@ _HIP_YAW_ANKLE_ROLL = G1_JOINTS.select(lambda n: "hip_yaw" in n or "ankle_roll" 
 _HIP_ROLL = G1_JOINTS.select(lambda n: "hip_roll" in n)
 _SOFT_LOWER = G1_JOINTS.lower + 0.05 * (G1_JOINTS.upper - G1_JOINTS.lower)
 _SOFT_UPPER = G1_JOINTS.upper - 0.05 * (G1_JOINTS.upper - G1_JOINTS.lower)
-_TORSO_PITCH = C.TORSO.start + 2
-_WAIST_REACH = G1_JOINTS.upper[G1_JOINTS.index["waist_pitch_joint"]]
+_TORSO_PITCH = C.index("torso_pitch")
 
 
 # The critic's privileged observation: (term, size), in order.
@@ -357,9 +357,9 @@ class UlcEnv:
         the default command with the torso pitched past the waist's reach, within α3's range."""
         deepest = C.DEFAULT[_TORSO_PITCH] + self.curriculum.alpha3 * (C.UPPER[_TORSO_PITCH] - C.DEFAULT[_TORSO_PITCH])
         goals = np.tile(C.DEFAULT, (k, 1))
-        if self.cfg.events.bow_start_fraction <= 0.0 or deepest <= _WAIST_REACH:
+        if self.cfg.events.bow_start_fraction <= 0.0 or deepest <= WAIST_REACH:
             return np.zeros(k, dtype=bool), goals
-        goals[:, _TORSO_PITCH] = self.rng.uniform(_WAIST_REACH, deepest, k)
+        goals[:, _TORSO_PITCH] = self.rng.uniform(WAIST_REACH, deepest, k)
         return self.rng.random(k) < self.cfg.events.bow_start_fraction, goals
 
     # ---- step ----------------------------------------------------------------------------------
@@ -431,7 +431,7 @@ class UlcEnv:
         # With ``pelvis_pitch_by_need`` the allowance also covers a torso bend past the waist's
         # reach, and pelvis pitch is charged whatever the torso command.
         forward_pitch = np.arctan2(m["gravity"][:, 0], -m["gravity"][:, 2])
-        torso_pitch_cmd = cmd[:, C.TORSO.start + 2]
+        torso_pitch_cmd = cmd[:, _TORSO_PITCH]
         if w.pelvis_pitch_by_need:
             allowance, pitch_mask = pelvis_pitch_allowance(cmd[:, C.HEIGHT], torso_pitch_cmd), np.ones(self.num_envs)
         else:

@@ -36,6 +36,7 @@ HEIGHT_GRID = np.linspace(C.LOWER[C.HEIGHT], C.UPPER[C.HEIGHT], 19)
 
 _WAIST_PITCH = G1_JOINTS.index["waist_pitch_joint"]
 _ANKLE_MARGIN = 0.05  # rad inside the ankle and waist pitch limits
+WAIST_REACH = G1_JOINTS.upper[_WAIST_PITCH]  # rad: the deepest torso bend the waist makes alone
 
 
 def _joints(pelvis_pitch: float, hip: float, knee: float, waist_pitch: float | None = None) -> np.ndarray:
@@ -140,8 +141,7 @@ def pelvis_pitch_allowance(height: np.ndarray, torso_pitch: np.ndarray) -> np.nd
     torso untwisted it is about pelvis pitch + waist pitch; the waist reaches
     ``G1_JOINTS.upper`` of waist pitch, and a deeper bend is the hips' to make.
     """
-    waist_reach = G1_JOINTS.upper[_WAIST_PITCH]
-    return np.maximum(pelvis_pitch(height), np.asarray(torso_pitch, dtype=np.float64) - waist_reach)
+    return np.maximum(pelvis_pitch(height), np.asarray(torso_pitch, dtype=np.float64) - WAIST_REACH)
 
 
 def posture(height: np.ndarray) -> np.ndarray:
@@ -152,7 +152,7 @@ def posture(height: np.ndarray) -> np.ndarray:
 
 
 BOW_PELVIS_GRID = np.linspace(0.0, 1.0, 11)
-BOW_WAIST_PITCH = G1_JOINTS.upper[_WAIST_PITCH] - _ANKLE_MARGIN  # the waist's share of a bow past its reach
+BOW_WAIST_PITCH = WAIST_REACH - _ANKLE_MARGIN  # the waist's share of a bow past its reach
 
 
 @cache
