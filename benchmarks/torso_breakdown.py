@@ -10,9 +10,10 @@ sorts every upright step's torso errors by the intended goal:
   torso twisted or not (twisted, a hip pitch tilts the torso sideways), and
   squatting or not (E_p, E_r are measured in the pelvis heading frame, so a
   squat's forward pelvis tilt is the waist's to undo).
-* ``cap``: what a robot that tracks perfectly, but only inside the ranges the
-  policy was trained on (its commands are clamped there at run time), would
-  score on the same steps.  The rest of each error is tracking.
+* ``cap``: what a robot that tracks perfectly the command the runtime gives the
+  policy (``shape_command``: clamped into the ranges it was trained on, the
+  torso pitch raised to the squat's floor) would score on the same steps.  The
+  rest of each error is tracking.
 * ``share``: the bin's share of the upright steps.
 * ``pelvis`` / ``waist``: the mean pelvis pitch (roll, on E_r rows) in its
   heading frame, and the mean waist pitch (roll) joint angle; on E_r rows
@@ -41,9 +42,9 @@ TWISTED = 0.8  # rad of |yaw| that counts as twisted
 SQUAT_HEIGHT = 0.55  # m of commanded pelvis height below which the goal counts as a squat (the pelvis tips forward)
 
 
-def perfect_within(intended: np.ndarray, low: np.ndarray, high: np.ndarray) -> Measurement:
-    """Robots that reach every command exactly, once clamped into [low, high]."""
-    reached = np.clip(intended, low, high)
+def perfect_within(intended: np.ndarray, shape_command) -> Measurement:
+    """Robots that reach exactly the command the runtime gives the policy, ``shape_command(intended)``."""
+    reached = shape_command(intended)
     n = len(intended)
     return Measurement(velocity_xy=reached[:, 0:2], yaw_rate=reached[:, 2], height=reached[:, C.HEIGHT],
                        torso=reached[:, [YAW, ROLL, PITCH]], arms=reached[:, C.ARMS], tilt=np.zeros(n))
@@ -53,13 +54,13 @@ class Recorder:
     """Collects, for the upright envs of ``env``, per-step torso errors, the capped tracker's,
     the goals, and the pelvis and waist angles (yaw, roll, pitch columns)."""
 
-    def __init__(self, env: VectorEnv, low: np.ndarray, high: np.ndarray):
-        self.env, self.low, self.high = env, low, high
+    def __init__(self, env: VectorEnv, shape_command):
+        self.env, self.shape_command = env, shape_command
         self.goals, self.errors, self.capped, self.pelvis, self.waist = [], [], [], [], []
 
     def __call__(self, intended, measurement, upright) -> None:
         achieved = step_errors(measurement, intended)
-        capped = step_errors(perfect_within(intended, self.low, self.high), intended)
+        capped = step_errors(perfect_within(intended, self.shape_command), intended)
         pelvis = np.array([robot.data.qpos[3:7] for robot in self.env.robots])
         self.goals.append(intended[upright])
         self.errors.append(np.column_stack([achieved[m][upright] for m in ("E_y", "E_p", "E_r")]))
@@ -115,8 +116,9 @@ def main() -> None:
     env = VectorEnv(functools.partial(make_controller, args.controller, args.policy), profile.envs)
     try:
         controller = env.controllers[0]
-        low, high = getattr(controller, "trained_low", C.LOWER), getattr(controller, "trained_high", C.UPPER)
-        recorder = Recorder(env, low, high)
+        high = getattr(controller, "trained_high", C.UPPER)
+        shape_command = getattr(controller, "shape_command", lambda command: np.clip(command, C.LOWER, C.UPPER))
+        recorder = Recorder(env, shape_command)
         for seed in range(args.seeds):
             run_seed(env, SCENARIOS["whole"], profile.steps, profile.episode_steps, seed, observe=recorder)
     finally:

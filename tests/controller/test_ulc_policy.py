@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.frames import waist_angles_for_torso
 from ulc_teleop.controller.gait import CONTROL_HZ
 from ulc_teleop.controller.integral_action import TORSO_INTEGRAL_LIMIT
 from ulc_teleop.controller.ulc_policy import (
@@ -315,24 +316,49 @@ def test_the_runtime_compensates_the_pelvis_tilt_only_for_policies_trained_with_
     np.testing.assert_array_equal(targets["compensated"][others], targets["older"][others])
 
 
+SQUAT = {"height": [0.3, 0.5, 0.75], "pelvis_pitch": [0.77, 0.47, 0.0], "pelvis_pitch_max": 1.0, "waist_pitch_low": -0.47}
+
+
+def _squat_commands(height, yaw, pitch, roll=0.0):
+    commands = np.tile(C.default_command(), (len(pitch), 1))
+    commands[:, C.HEIGHT] = height
+    commands[:, C.index("torso_yaw")], commands[:, C.index("torso_roll")] = yaw, roll
+    commands[:, C.index("torso_pitch")] = pitch
+    return commands
+
+
 def test_lean_for_squat_raises_only_a_torso_pitch_below_what_the_squat_allows():
-    table = {"height": [0.3, 0.5, 0.75], "pitch": [0.3, 0.0, -0.47]}
-    commands = np.tile(C.default_command(), (3, 1))
-    commands[:, C.HEIGHT] = [0.3, 0.4, 0.75]
-    commands[:, C.index("torso_pitch")] = [0.0, 0.5, -0.3]
-    leaned = lean_for_squat(commands, table)
-    np.testing.assert_allclose(leaned[:, C.index("torso_pitch")], [0.3, 0.5, -0.3])
+    commands = _squat_commands([0.3, 0.4, 0.75], 0.0, [0.0, 0.5, -0.3])
+    leaned = lean_for_squat(commands, SQUAT)
+    np.testing.assert_allclose(leaned[:, C.index("torso_pitch")], [0.77 - 0.47, 0.5, -0.3])
     np.testing.assert_array_equal(np.delete(leaned, C.index("torso_pitch"), axis=1), np.delete(commands, C.index("torso_pitch"), axis=1))
+
+
+@pytest.mark.parametrize("yaw, roll", [(0.5, 0.0), (1.0, 0.3), (-1.2, -0.2)])
+def test_lean_for_squat_puts_a_twisted_torso_where_the_waist_pitches_back_to_its_limit(yaw, roll):
+    """Twisted less than 90°, a floored command needs exactly the waist's back limit over the squat's pelvis."""
+    leaned = lean_for_squat(_squat_commands(0.3, yaw, [-0.52], roll), SQUAT)
+    assert leaned[0, C.index("torso_pitch")] > -0.52
+    pelvis = np.array([np.cos(0.77 / 2), 0.0, np.sin(0.77 / 2), 0.0])  # pitched forward 0.77 rad
+    waist = waist_angles_for_torso(pelvis, leaned[0, C.TORSO])
+    np.testing.assert_allclose(waist[2], -0.47, atol=1e-9)
+
+
+def test_lean_for_squat_leaves_a_torso_turned_back_to_lean_back():
+    """Turned past 90°, the squat's forward pelvis pitches the torso backwards in its own frame: no floor."""
+    commands = _squat_commands(0.3, [2.0, -2.6], [-0.52, -0.52])
+    np.testing.assert_array_equal(lean_for_squat(commands, SQUAT), commands)
+    np.testing.assert_allclose(lean_for_squat(_squat_commands(0.3, 1.5708, [-0.52]), SQUAT)[0, C.index("torso_pitch")], -0.47, atol=1e-3)
 
 
 def test_the_runtime_runs_an_upright_deep_squat_as_the_lean_its_policy_carries(exported, tmp_path, robot):
     meta = json.loads(exported.with_suffix(".json").read_text())
-    lowest = meta["lowest_torso_pitch"]  # written at export
+    squat = meta["squat_torso_reach"]  # written at export
     state = robot.read_state()
     upright = C.default_command()
     upright[C.HEIGHT] = 0.35
     leaning = upright.copy()
-    leaning[C.index("torso_pitch")] = float(np.interp(0.35, lowest["height"], lowest["pitch"]))
+    leaning[C.index("torso_pitch")] = float(np.interp(0.35, squat["height"], squat["pelvis_pitch"])) + squat["waist_pitch_low"]
     assert leaning[C.index("torso_pitch")] > 0.25
     targets = []
     for command in (upright, leaning):

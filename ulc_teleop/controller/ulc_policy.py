@@ -41,7 +41,7 @@ import numpy as np
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.base import Controller
-from ulc_teleop.controller.frames import projected_gravity, torso_yaw_roll_pitch, waist_angles_for_torso
+from ulc_teleop.controller.frames import projected_gravity, rot_x, rot_y, rot_z, torso_yaw_roll_pitch, waist_angles_for_torso
 from ulc_teleop.controller.gait import GaitClock
 from ulc_teleop.controller.integral_action import TORSO_INTEGRAL_LIMIT, ArmIntegrator, TorsoIntegrator
 from ulc_teleop.robots.base import LowState
@@ -158,20 +158,36 @@ def residual_joints_of(meta: dict) -> tuple[int, ...]:
     return tuple(sorted(G1_JOINTS.index[n] for n in names))
 
 
-def lean_for_squat(command: np.ndarray, lowest_pitch: dict) -> np.ndarray:
-    """``command`` (…, 21) with its torso pitch raised to at least the lowest the balanced squat at its height allows.
+def lean_for_squat(command: np.ndarray, squat: dict) -> np.ndarray:
+    """``command`` (…, 21) with its torso pitch raised to the most backward the waist reaches over the balanced squat at its height.
 
     Below ~0.53 m the ankles' dorsiflexion limit pitches the pelvis forward further
     than the waist can pitch back (``training.posture``), so an upright torso puts the
     centre of mass behind the feet and the robot steps backwards to stay up: held at
     0.35 m and upright, the 442.2 M-step policy moved back at 0.44 m/s, and at the
-    squat's 0.30 rad lean at 0.18 m/s (docs/results.md, item 46).  ``lowest_pitch``:
-    a policy metadata's ``lowest_torso_pitch``, ``{"height": [...], "pitch": [...]}``.
+    squat's 0.30 rad lean at 0.18 m/s (docs/results.md, item 46).
+
+    The torso command is in the pelvis heading frame and the waist pitches about the
+    twisted torso's own axis, so what the squat's forward pelvis pitch does to the
+    torso's pitch depends on the twist: untwisted it adds to it, twisted 90° it is a
+    roll, turned back it subtracts.  With the pelvis pitched φ the waist pitch the
+    command needs is exactly ``p − β(φ)``, β = atan2(A₂₀, A₂₂) for A =
+    Ry(−φ)·Rz(yaw)·Rx(roll); the floor is the lowest pitch the waist's back limit
+    reaches with the pelvis anywhere from the squat's pitch to ``pelvis_pitch_max``
+    (a bow pitches it further).  Only the floor: lowering deep bows the twist puts out
+    of reach, too, made ulc_g1_v8's E_p worse (0.308 against 0.273; item 50).
+    ``squat``: a policy metadata's ``squat_torso_reach``, ``{"height": [...],
+    "pelvis_pitch": [...], "pelvis_pitch_max": φ_max, "waist_pitch_low": w}``.
     """
     command = np.array(command, dtype=np.float64)
     pitch = C.index("torso_pitch")
-    lowest = np.interp(command[..., C.HEIGHT], lowest_pitch["height"], lowest_pitch["pitch"])
-    command[..., pitch] = np.maximum(command[..., pitch], lowest)
+    yaw, roll = command[..., C.index("torso_yaw")], command[..., C.index("torso_roll")]
+    squat_pitch = np.interp(command[..., C.HEIGHT], squat["height"], squat["pelvis_pitch"])
+    betas = []
+    for pelvis in (squat_pitch, np.full_like(squat_pitch, squat["pelvis_pitch_max"])):
+        a = rot_y(-pelvis) @ rot_z(yaw) @ rot_x(roll)
+        betas.append(np.arctan2(a[..., 2, 0], a[..., 2, 2]))
+    command[..., pitch] = np.maximum(command[..., pitch], np.minimum(*betas) + squat["waist_pitch_low"])
     return command
 
 
@@ -273,7 +289,7 @@ class UlcController(Controller):
         self.torso_integrator = TorsoIntegrator(1, float(self.metadata.get("torso_integral_gain", 0.0)),
                                                 float(self.metadata.get("torso_integral_limit", TORSO_INTEGRAL_LIMIT)))
         self.compensate_pelvis_tilt = bool(self.metadata.get("compensate_pelvis_tilt", False))
-        self.lowest_torso_pitch = self.metadata.get("lowest_torso_pitch")  # older policies: none
+        self.squat_torso_reach = self.metadata.get("squat_torso_reach")  # older policies: none
 
     @classmethod
     def load_default(cls) -> UlcController:
@@ -305,11 +321,17 @@ class UlcController(Controller):
             self._history[-1] = frame
         return self._history.reshape(1, -1)
 
-    def compute(self, state: LowState, command: np.ndarray) -> np.ndarray:
+    def shape_command(self, command: np.ndarray) -> np.ndarray:
+        """The command (…, 21) the policy is given for ``command``: clamped into the ranges it was
+        trained on, each arm's excursion limited, and the torso pitch raised to the squat's floor."""
         command = limit_arm_excursion(np.clip(command, self.trained_low, self.trained_high), self.trained_low, self.trained_high,
                                       self.arm_excursion_limit)
-        if self.lowest_torso_pitch is not None:
-            command = lean_for_squat(command, self.lowest_torso_pitch)
+        if self.squat_torso_reach is not None:
+            command = lean_for_squat(command, self.squat_torso_reach)
+        return command
+
+    def compute(self, state: LowState, command: np.ndarray) -> np.ndarray:
+        command = self.shape_command(command)
         obs = self.observation(state, command).astype(np.float32)
         action = self.session.run(None, {"obs": obs})[0][0].astype(np.float64)
         self._last_action = action

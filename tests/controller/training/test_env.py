@@ -47,14 +47,14 @@ def test_a_share_of_goals_sits_on_the_faces_and_corners_of_the_alpha_box():
 
 
 def test_cpu_goals_lean_the_torso_as_far_as_their_squat_needs():
-    from ulc_teleop.controller.training.posture import lowest_torso_pitch
+    from ulc_teleop.controller.ulc_policy import lean_for_squat
 
     env = UlcEnv(task_cfg("cpu", 64), seed=0, nthread=1)
     env.curriculum.alpha2 = env.curriculum.alpha3 = 1.0
     env._resample(np.arange(64))
     goals = env.commands.interpolator.goal
-    assert np.all(goals[:, C.index("torso_pitch")] >= lowest_torso_pitch(goals[:, C.HEIGHT]) - 1e-3)
-    deep = goals[:, C.HEIGHT] < 0.4
+    np.testing.assert_array_equal(lean_for_squat(goals, env.squat_torso_reach), goals)
+    deep = (goals[:, C.HEIGHT] < 0.4) & (np.abs(goals[:, C.index("torso_yaw")]) < 0.5)  # untwisted: leaning forward
     assert deep.any() and np.all(goals[deep, C.index("torso_pitch")] > 0.2)
     env.close()
     assert not TaskCfg().commands.lean_for_squat  # the paper task's goals are as sampled

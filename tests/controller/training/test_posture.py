@@ -11,11 +11,11 @@ from ulc_teleop.controller.training.posture import (
     HEIGHT_GRID,
     bow_posture,
     lowest_torso_pitch,
-    lowest_torso_pitch_table,
     pelvis_pitch,
     pelvis_quat,
     place,
     posture,
+    squat_torso_reach_table,
 )
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 
@@ -74,5 +74,6 @@ def test_the_lowest_torso_pitch_leans_forward_only_in_a_deep_squat():
     leaning = lowest > 0  # where the squat posture has its waist at the limit, its torso pitch is the lowest
     torso = pelvis_pitch(HEIGHT_GRID) + posture(HEIGHT_GRID)[:, waist_pitch]
     np.testing.assert_allclose(torso[leaning], lowest[leaning], atol=1e-9)
-    table = lowest_torso_pitch_table()
-    np.testing.assert_allclose(np.interp(0.4, table["height"], table["pitch"]), lowest_torso_pitch(0.4), atol=1e-3)
+    table = squat_torso_reach_table(1.0)  # untwisted, its floor is the lowest torso pitch
+    untwisted_floor = np.interp(0.4, table["height"], table["pelvis_pitch"]) + table["waist_pitch_low"]
+    np.testing.assert_allclose(untwisted_floor, lowest_torso_pitch(0.4), atol=1e-3)

@@ -24,9 +24,9 @@ from ulc_teleop.controller.training.posture import (
     BOW_WAIST_PITCH,
     WAIST_REACH,
     bow_posture,
-    lowest_torso_pitch_table,
     pelvis_pitch_allowance,
     pelvis_quat,
+    squat_torso_reach_table,
 )
 from ulc_teleop.controller.training.posture import pelvis_pitch as squat_pelvis_pitch
 from ulc_teleop.controller.ulc_policy import (
@@ -188,7 +188,7 @@ class UlcEnv:
         self.arm_integrator = ArmIntegrator(self.num_envs, self.cfg.actions.arm_integral_gain)
         self.torso_integrator = TorsoIntegrator(self.num_envs, self.cfg.actions.torso_integral_gain, self.cfg.actions.torso_integral_limit)
         self.action_scale = action_scales(self.cfg.actions.waist_action_scale)
-        self.lowest_torso_pitch = lowest_torso_pitch_table() if self.cfg.commands.lean_for_squat else None
+        self.squat_torso_reach = squat_torso_reach_table(self.cfg.terminations.max_tilt) if self.cfg.commands.lean_for_squat else None
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
         self._steps_to_resample = np.zeros(self.num_envs, dtype=np.int64)
         self.action = np.zeros((self.num_envs, NUM_ACTIONS))
@@ -294,8 +294,8 @@ class UlcEnv:
         goals = sample_goals(self.rng, len(env_ids), self.curriculum.alpha2, self.curriculum.alpha3,
                              self.cfg.commands.standing_fraction, self.cfg.commands.extreme_fraction,
                              self.cfg.commands.locomotion_fraction)
-        if self.lowest_torso_pitch is not None:
-            goals = lean_for_squat(goals, self.lowest_torso_pitch)
+        if self.squat_torso_reach is not None:
+            goals = lean_for_squat(goals, self.squat_torso_reach)
         self.commands.set_goal(goals, env_ids)
         self._steps_to_resample[env_ids] = int(round(self.cfg.commands.resample_seconds / DT))
 

@@ -129,9 +129,14 @@ def lowest_torso_pitch(height: np.ndarray) -> np.ndarray:
     return pelvis_pitch(height) + G1_JOINTS.lower[_WAIST_PITCH] + _ANKLE_MARGIN
 
 
-def lowest_torso_pitch_table() -> dict[str, list[float]]:
-    """:func:`lowest_torso_pitch` on the grid, as a policy's metadata carries it (``ulc_policy.lean_for_squat``)."""
-    return {"height": [round(float(h), 4) for h in HEIGHT_GRID], "pitch": [round(float(p), 4) for p in lowest_torso_pitch(HEIGHT_GRID)]}
+def squat_torso_reach_table(pelvis_pitch_max: float) -> dict:
+    """What a policy's metadata carries for ``ulc_policy.lean_for_squat``: the balanced squat's pelvis
+    pitch on the grid, the most the pelvis may pitch (a bow's; ``pelvis_pitch_max``, the tilt the
+    episode ends at), and the waist's back pitch limit less the posture's margin."""
+    return {"height": [round(float(h), 4) for h in HEIGHT_GRID],
+            "pelvis_pitch": [round(float(p), 4) for p in pelvis_pitch(HEIGHT_GRID)],
+            "pelvis_pitch_max": float(pelvis_pitch_max),
+            "waist_pitch_low": round(float(G1_JOINTS.lower[_WAIST_PITCH] + _ANKLE_MARGIN), 4)}
 
 
 def pelvis_pitch_allowance(height: np.ndarray, torso_pitch: np.ndarray) -> np.ndarray:

@@ -30,7 +30,7 @@ from ulc_teleop.controller.training import normalization, recentre
 from ulc_teleop.controller.training.config import NO_SYMMETRY, SymmetryCfg, ppo_cfg, task_cfg
 from ulc_teleop.controller.training.env import UlcEnv
 from ulc_teleop.controller.training.kickstart import HolosomaTargets
-from ulc_teleop.controller.training.posture import lowest_torso_pitch_table
+from ulc_teleop.controller.training.posture import squat_torso_reach_table
 from ulc_teleop.controller.ulc_policy import NUM_ACTIONS, POLICY_DIR, metadata_for_export
 from ulc_teleop.robots.g1.joints import ARM_JOINTS
 
@@ -241,7 +241,7 @@ class Trainer:
             git_commit=_git_commit(), command_ranges_reached=ranges_reached(alpha2, alpha3),
             arm_integral_gain=self.env.cfg.actions.arm_integral_gain, torso_integral_gain=self.env.cfg.actions.torso_integral_gain,
             torso_integral_limit=self.env.cfg.actions.torso_integral_limit, compensate_pelvis_tilt=self.trained_tilt_compensation,
-            lowest_torso_pitch=lowest_torso_pitch_table(),
+            squat_torso_reach=squat_torso_reach_table(self.env.cfg.terminations.max_tilt),
         )
         (directory / f"{name}.json").write_text(json.dumps(meta, indent=1))
         return directory / f"{name}.onnx"
