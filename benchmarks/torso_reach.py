@@ -19,11 +19,13 @@ For each intended command (the evaluation's sampling: every field uniform over
 the ULC controller's range, a new goal every ``RESAMPLE_SECONDS``, reached
 through the ``INTERPOLATION_SECONDS`` quintic ramp, sampled at a uniformly
 random time of the goal) the pelvis tilt and waist angles inside those bounds
-that minimise |e_y| + |e_r| + |e_p| (``--weights`` weigh them) are found (a grid, then Nelder-Mead from its best point), and the errors of that
-pose are averaged.  The result is a
-floor under the evaluation's torso errors on this robot model: a policy scores
-at least that, whatever it learns.  ``--no-squat-floor`` drops the squat's
-pitch bound, to show what it costs.
+that minimise |e_y| + |e_r| + |e_p| (``--weights`` weigh them) are found (a
+coarse grid, then ever finer local ones around its best point), and the errors
+of that pose are averaged.  The weighted sum of those means is a floor under
+the same weighted sum of a policy's E_y, E_r and E_p on this robot model,
+whatever it learns; one error alone can go lower only by trading the others
+(a heavier weight shows how far).  ``--no-squat-floor`` drops the squat's pitch
+bound, to show what it costs.
 """
 
 from __future__ import annotations
@@ -32,7 +34,6 @@ import argparse
 import itertools
 
 import numpy as np
-from scipy.optimize import minimize
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.frames import rot_x, rot_y, rot_z, wrap_angle, zxy_angles
@@ -83,17 +84,26 @@ class Bounds:
         return poses[self.excess(poses) == 0]
 
 
+ZOOM_STEPS = np.linspace(-1.0, 1.0, 5)  # a local 5⁵ grid around the best pose so far
+ZOOM_ROUNDS = 8  # each halves the local grid's span
+
+
 def best_errors(goal: np.ndarray, bounds: Bounds, weights: np.ndarray) -> np.ndarray:
     """|e_y|, |e_r|, |e_p| of the reachable pose closest to the torso goal (yaw, roll, pitch), closeness
-    being the ``weights``-weighted sum of those errors."""
+    being the ``weights``-weighted sum of those errors: the best of a coarse grid, then of local
+    grids around it, each half the span of the one before."""
     def errors(pose):
         return np.abs(wrap_angle(torso_angles(pose) - goal))
 
     poses = bounds.grid(goal[0])
-    start = poses[np.argmin(errors(poses) @ weights)]
-    result = minimize(lambda p: errors(p) @ weights + 10.0 * bounds.excess(p), start, method="Nelder-Mead",
-                      options={"xatol": 1e-4, "fatol": 1e-6, "maxiter": 1000})
-    best = result.x if bounds.excess(result.x) == 0 and errors(result.x) @ weights < errors(start) @ weights else start
+    best = poses[np.argmin(errors(poses) @ weights)]
+    span = (bounds.high - bounds.low) / 8
+    offsets = np.array(list(itertools.product(ZOOM_STEPS, repeat=5)))
+    for _ in range(ZOOM_ROUNDS):
+        poses = np.clip(best + offsets * span, bounds.low, bounds.high)
+        poses = np.vstack([poses[bounds.excess(poses) == 0], best])
+        best = poses[np.argmin(errors(poses) @ weights)]
+        span = span / 2
     return errors(best)
 
 
@@ -116,7 +126,7 @@ def main() -> None:
     pitch, yaw, squat = commands[:, TORSO[2]], np.abs(commands[:, TORSO[0]]), commands[:, C.HEIGHT] < 0.55
     print(f"{args.samples} intended whole-space commands; pelvis roll ±{args.pelvis_roll}, tilt ≤ {FALL_TILT}, "
           f"back {args.pelvis_back}, squat floor {'off' if args.no_squat_floor else 'on'}, weights {tuple(args.weights)}")
-    print(f"floor: E_y {e_y.mean():.3f}  E_p {e_p.mean():.3f}  E_r {e_r.mean():.3f}")
+    print(f"floor: E_y {e_y.mean():.3f}  E_p {e_p.mean():.3f}  E_r {e_r.mean():.3f}  (weighted sum {np.array(args.weights) @ [e_y.mean(), e_r.mean(), e_p.mean()]:.3f})")
     for label, mask in (("pitch < 0, height < 0.55", (pitch < 0) & squat),
                         ("pitch > 0.52, |yaw| >= 0.8", (pitch > 0.52) & (yaw >= 0.8)),
                         ("pitch > 0.52, |yaw| < 0.8", (pitch > 0.52) & (yaw < 0.8))):

@@ -28,9 +28,9 @@ class CommandsCfg:
     # of the default height and 0.1 rad of the upright torso, the operator's most common command
     # (docs/results.md, item 28).
     locomotion_fraction: float = 0.0
-    # Goals' torso pitch raised to the lowest the balanced squat at their height allows
-    # (``ulc_policy.lean_for_squat``), as the runtime raises every command: below ~0.53 m an
-    # upright torso is not balanced, and the policy stepped backwards to hold it (item 46).
+    # Goals' torso pitch raised to the lowest the balanced squat at their height allows for their
+    # twist (``ulc_policy.lean_for_squat``), as the runtime raises every command: below ~0.53 m an
+    # upright torso is not balanced, and the policy stepped backwards to hold it (items 46, 50).
     lean_for_squat: bool = False
 
 
@@ -456,7 +456,9 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     steps, session 23; ``CommandsCfg.lean_for_squat``), as the runtime does with
     every command: held at 0.35 m with the torso upright, the 442.2 M policy
     walked backwards at 0.44 m/s, the reward's best answer to a pose it cannot
-    balance in.  Feeding the legs' targets 0.3 of a deep bow's balanced posture
+    balance in; since 493.6 M steps (session 27) that lean follows the torso's twist, as
+    the squat's forward pelvis pitches a torso turned sideways or back by less or not at all
+    (results item 50).  Feeding the legs' targets 0.3 of a deep bow's balanced posture
     was tried from 463.9 M to 478.3 M steps (sessions 24-25) and undone: held at a
     1.2 rad bow that policy ran backwards at 1.1-1.4 m/s (results item 48).
     Half the resets start in a balanced bow past the waist's reach with that
