@@ -37,6 +37,7 @@ HEIGHT_GRID = np.linspace(C.LOWER[C.HEIGHT], C.UPPER[C.HEIGHT], 19)
 _WAIST_PITCH = G1_JOINTS.index["waist_pitch_joint"]
 _ANKLE_MARGIN = 0.05  # rad inside the ankle and waist pitch limits
 WAIST_REACH = G1_JOINTS.upper[_WAIST_PITCH]  # rad: the deepest torso bend the waist makes alone
+WAIST_PITCH_LOW = G1_JOINTS.lower[_WAIST_PITCH] + _ANKLE_MARGIN  # rad: how far back a balanced posture pitches the waist
 
 
 def _joints(pelvis_pitch: float, hip: float, knee: float, waist_pitch: float | None = None) -> np.ndarray:
@@ -126,7 +127,7 @@ def lowest_torso_pitch(height: np.ndarray) -> np.ndarray:
     """The most backward torso pitch (rad, pelvis heading frame) the balanced squat at pelvis heights (…)
     allows: its pelvis pitch with the waist pitched back to its limit (less the margin).  It is
     above zero below ~0.53 m: there the squat has the torso lean forward."""
-    return pelvis_pitch(height) + G1_JOINTS.lower[_WAIST_PITCH] + _ANKLE_MARGIN
+    return pelvis_pitch(height) + WAIST_PITCH_LOW
 
 
 def squat_torso_reach_table(pelvis_pitch_max: float) -> dict:
@@ -136,7 +137,7 @@ def squat_torso_reach_table(pelvis_pitch_max: float) -> dict:
     return {"height": [round(float(h), 4) for h in HEIGHT_GRID],
             "pelvis_pitch": [round(float(p), 4) for p in pelvis_pitch(HEIGHT_GRID)],
             "pelvis_pitch_max": float(pelvis_pitch_max),
-            "waist_pitch_low": round(float(G1_JOINTS.lower[_WAIST_PITCH] + _ANKLE_MARGIN), 4)}
+            "waist_pitch_low": round(float(WAIST_PITCH_LOW), 4)}
 
 
 def pelvis_pitch_allowance(height: np.ndarray, torso_pitch: np.ndarray) -> np.ndarray:
