@@ -42,7 +42,7 @@ TWISTED = 0.8  # rad of |yaw| that counts as twisted
 SQUAT_HEIGHT = 0.55  # m of commanded pelvis height below which the goal counts as a squat (the pelvis tips forward)
 
 
-def perfect_within(intended: np.ndarray, shape_command) -> Measurement:
+def perfect_on_shaped(intended: np.ndarray, shape_command) -> Measurement:
     """Robots that reach exactly the command the runtime gives the policy, ``shape_command(intended)``."""
     reached = shape_command(intended)
     n = len(intended)
@@ -60,7 +60,7 @@ class Recorder:
 
     def __call__(self, intended, measurement, upright) -> None:
         achieved = step_errors(measurement, intended)
-        capped = step_errors(perfect_within(intended, self.shape_command), intended)
+        capped = step_errors(perfect_on_shaped(intended, self.shape_command), intended)
         pelvis = np.array([robot.data.qpos[3:7] for robot in self.env.robots])
         self.goals.append(intended[upright])
         self.errors.append(np.column_stack([achieved[m][upright] for m in ("E_y", "E_p", "E_r")]))
