@@ -36,3 +36,15 @@ def test_camera_thread_publishes_stereo_frames_of_the_snapshotted_pose():
     image = left[-1].image
     assert image.shape == (240, 320, 3) and float(image.std()) > 1.0  # a rendering, not a blank frame
     assert np.all(np.diff([f.time for f in left]) > 0)
+
+
+def test_closing_the_node_leaves_the_motors_damping():
+    robot = MujocoG1()
+    robot.connect()
+    with Bus() as bus:
+        node = RobotNode(bus, robot, BaselineController(), NodeConfig(camera_fps=0.0))
+        node.run(seconds=0.1, realtime=False)
+        assert np.all(robot.model.actuator_biasprm[:, 1] < 0.0)  # stiff while running
+        node.close()
+    assert np.all(robot.model.actuator_biasprm[:, 1] == 0.0) and np.all(robot.model.actuator_biasprm[:, 2] < 0.0)
+    robot.disconnect()

@@ -95,3 +95,59 @@ def test_estop_damps_and_stays_until_rearmed(loop):
     assert run(loop, 0.2, C.default_command()).mode is Mode.DAMP
     loop.safety.rearm(loop.state)
     assert run(loop, 0.04, C.default_command()).mode is Mode.RUN
+
+
+class _Failing(BaselineController):
+    """The baseline, until ``fail`` is set: then it raises, or returns NaN targets."""
+
+    fail: str | None = None
+
+    def compute(self, state, command):
+        if self.fail == "raise":
+            raise RuntimeError("policy runtime lost")
+        targets = super().compute(state, command)
+        return np.full_like(targets, np.nan) if self.fail == "nan" else targets
+
+
+def damping_sent(loop) -> bool:
+    return bool(np.all(loop.robot.model.actuator_biasprm[:, 1] == 0.0))
+
+
+def test_non_finite_state_damps_and_the_ulc_policy_recovers_after_rearm():
+    from ulc_teleop.controller.ulc_policy import UlcController
+
+    robot = MujocoG1()
+    robot.connect()
+    events = []
+    loop = ControlLoop(robot, UlcController.load_default(), SafetyLayer(on_event=events.append))
+    try:
+        run(loop, 0.2, C.default_command())
+        loop.state.dq[3] = np.nan  # one glitched joint-velocity sample
+        result = run(loop, 0.02, C.default_command())
+        assert result.mode is Mode.DAMP and damping_sent(loop)
+        assert events[-1].kind == "non_finite_state" and "dq" in events[-1].detail
+        assert run(loop, 0.2, C.default_command()).mode is Mode.DAMP  # stays until re-armed
+        loop.safety.rearm(loop.state)
+        result = run(loop, 0.2, C.default_command())
+        assert result.mode is Mode.RUN and np.all(np.isfinite(result.targets)) and not damping_sent(loop)
+    finally:
+        robot.disconnect()
+
+
+@pytest.mark.parametrize("failure, event", [("nan", "non_finite_targets"), ("raise", "controller_error")])
+def test_a_failing_controller_damps_and_the_loop_keeps_commanding(failure, event):
+    robot = MujocoG1()
+    robot.connect()
+    events = []
+    controller = _Failing()
+    loop = ControlLoop(robot, controller, SafetyLayer(on_event=events.append))
+    try:
+        run(loop, 0.2, C.default_command())
+        controller.fail = failure
+        assert run(loop, 0.2, C.default_command()).mode is Mode.DAMP and damping_sent(loop)
+        assert [e.kind for e in events] == [event]
+        controller.fail = None
+        loop.safety.rearm(loop.state)
+        assert run(loop, 0.1, C.default_command()).mode is Mode.RUN and not damping_sent(loop)
+    finally:
+        robot.disconnect()

@@ -20,6 +20,7 @@ import numpy as np
 from ulc_teleop.controller.base import Controller
 from ulc_teleop.controller.loop import ControlLoop, TickResult
 from ulc_teleop.controller.safety import SafetyEvent, SafetyLayer
+from ulc_teleop.robots.base import LowCmd
 from ulc_teleop.robots.mujoco_backend import MujocoG1
 from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
@@ -179,22 +180,29 @@ class RobotNode:
 
     # ---- run -------------------------------------------------------------------------------------
     def run(self, seconds: float | None = None, realtime: bool = True) -> None:
-        """Tick until ``stop()`` (or for ``seconds`` of robot time), paced to wall time when ``realtime``."""
+        """Tick until ``stop()`` (or for ``seconds`` of robot time), paced to wall time when
+        ``realtime``.  Whatever ends it abnormally, the motors are left damping."""
         start_wall, start_sim = time.perf_counter(), self.loop.state.time
-        while not self._stop.is_set():
-            result = self.tick()
-            elapsed_sim = result.state.time - start_sim
-            if seconds is not None and elapsed_sim >= seconds:
-                break
-            if realtime:
-                lag = elapsed_sim - (time.perf_counter() - start_wall)
-                if lag > 0:
-                    time.sleep(lag)
+        try:
+            while not self._stop.is_set():
+                result = self.tick()
+                elapsed_sim = result.state.time - start_sim
+                if seconds is not None and elapsed_sim >= seconds:
+                    break
+                if realtime:
+                    lag = elapsed_sim - (time.perf_counter() - start_wall)
+                    if lag > 0:
+                        time.sleep(lag)
+        except BaseException:
+            self.robot.send_command(LowCmd.damping())
+            raise
 
     def stop(self) -> None:
         self._stop.set()
 
     def close(self) -> None:
+        """Leave the motors damping (not stiff at the last target) and leave the bus."""
+        self.robot.send_command(LowCmd.damping())
         if self._camera_worker is not None:
             self._camera_worker.close()
         self._request_sub.undeclare()

@@ -3,7 +3,10 @@
 The loop owns nothing but the wiring.  Commands arrive through
 :meth:`ControlLoop.submit` (from the bus or a script), pass the validator
 (NaN rejected, ranges clamped) and are timestamped in robot time for the
-watchdog.  Stepping the sim as fast as possible makes a run deterministic.
+watchdog.  A controller that raises damps the robot (``controller_error``)
+instead of ending the loop, so the motors keep getting commands and an e-stop
+or re-arm still reaches them.  Stepping the sim as fast as possible makes a run
+deterministic.
 """
 
 from __future__ import annotations
@@ -64,8 +67,11 @@ class ControlLoop:
             if previous is Mode.DAMP:
                 self.controller.reset(self.state)
             command = self.command if mode is Mode.RUN else hold_command(self.command)
-            targets = self.controller.compute(self.state, command)
+            try:
+                targets = self.controller.compute(self.state, command)
+            except Exception as error:  # noqa: BLE001 - any controller failure must end in damping, not a dead loop
+                self.safety.trip("controller_error", Mode.DAMP, self.state, f"{type(error).__name__}: {error}")
         low_cmd = self.safety.command(self.state, targets)
         self.robot.send_command(low_cmd)
         self.state = self.robot.step(CONTROL_DT)
-        return TickResult(self.state, self.command.copy(), np.asarray(low_cmd.q), mode)
+        return TickResult(self.state, self.command.copy(), np.asarray(low_cmd.q), self.safety.mode)

@@ -12,7 +12,9 @@ and (3) decides the mode:
 
 A stale command stream (watchdog) or an operator hold request puts the robot in
 HOLD; after ``hold_seconds`` in HOLD without recovery, or on an e-stop or a base
-tilt beyond ``max_tilt``, it goes to DAMP.  Fresh commands bring HOLD (not DAMP)
+tilt beyond ``max_tilt``, it goes to DAMP.  So does a state or a controller
+output that is not finite: a glitched sensor sample or a poisoned policy must
+never become a stiff target (NaN passes every clamp).  Fresh commands bring HOLD (not DAMP)
 back to RUN.  Leaving DAMP needs an explicit :meth:`SafetyLayer.rearm`.  Every
 trip is reported through ``on_event`` (the bus publishes it).
 """
@@ -38,7 +40,7 @@ class Mode(enum.Enum):
 
 @dataclass(frozen=True)
 class SafetyEvent:
-    kind: str  # watchdog, tilt, estop, hold_timeout, nan_command, rearm
+    kind: str  # watchdog, tilt, estop, hold_timeout, nan_command, non_finite_state, non_finite_targets, controller_error, rearm
     mode: Mode
     detail: str
     time: float
@@ -50,6 +52,15 @@ class SafetyConfig:
     hold_seconds: float = 5.0
     max_tilt: float = 1.0  # rad between the pelvis z axis and vertical
     limit_margin: float = 0.02  # rad kept clear of the hard joint limits
+
+
+def non_finite_fields(state: LowState) -> list[str]:
+    """The names of ``state``'s readings that hold a NaN or an infinity."""
+    readings = {"q": state.q, "dq": state.dq, "tau_est": state.tau_est}
+    for imu in ("pelvis_imu", "torso_imu"):
+        for reading in ("quaternion", "gyroscope", "accelerometer"):
+            readings[f"{imu}.{reading}"] = getattr(getattr(state, imu), reading)
+    return [name for name, value in readings.items() if not np.all(np.isfinite(value))]
 
 
 @dataclass
@@ -92,7 +103,11 @@ class SafetyLayer:
         self.on_event(SafetyEvent("rearm", Mode.RUN, "operator re-armed", state.time))
 
     def update(self, state: LowState, command_age: float) -> Mode:
-        """Advance the mode for this tick from tilt, command age and hold time."""
+        """Advance the mode for this tick from the state's finiteness, tilt, command age and hold time."""
+        bad = non_finite_fields(state)
+        if bad:
+            self.trip("non_finite_state", Mode.DAMP, state, "non-finite " + ", ".join(bad))
+            return self.mode
         gravity = projected_gravity(state.pelvis_imu.quaternion)
         tilt = float(np.arccos(np.clip(-gravity[2], -1.0, 1.0)))
         if tilt > self.config.max_tilt:
@@ -113,4 +128,8 @@ class SafetyLayer:
             return LowCmd.damping()
         if targets is None:
             return LowCmd.hold(self._hold_q if self._hold_q is not None else np.clip(state.q, self._lower, self._upper))
+        if not np.all(np.isfinite(targets)):
+            bad = np.flatnonzero(~np.isfinite(targets))
+            self.trip("non_finite_targets", Mode.DAMP, state, f"controller gave non-finite targets at motors {bad.tolist()}")
+            return LowCmd.damping()
         return LowCmd.hold(self.clamp_targets(targets, state.q))

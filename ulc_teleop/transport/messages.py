@@ -286,7 +286,7 @@ class EpisodeControl(Message):
 
 
 class SafetyEvent(Message):
-    """A safety reaction, e.g. kind ``watchdog``, ``tilt``, ``estop`` or ``nan_command``."""
+    """A safety reaction, e.g. kind ``watchdog``, ``tilt``, ``estop``, ``nan_command`` or ``non_finite_state`` (all kinds: ``controller.safety.SafetyEvent``)."""
 
     kind: str
     mode: str
