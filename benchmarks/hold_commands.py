@@ -1,6 +1,6 @@
 """Hold constant commands and print what the robot reaches: the shape behind the mean errors.
 
-    python benchmarks/hold_commands.py --controller ulc [--policy PATH]
+    python benchmarks/hold_commands.py --controller ulc [--policy PATH] [--probes velocity]
     python benchmarks/hold_commands.py --controller baseline
 
 Every probe starts from the standing pose and holds one command for 5 s in
@@ -9,7 +9,10 @@ Printed: the mean pelvis velocity and yaw rate over the last 3 s (walking
 probes; on the others, the drift), the pelvis height after 1, 2, 3 and 5 s, and the torso yaw, roll
 and pitch at 5 s; for a ULC policy also, at 5 s, what its waist residual and
 its torso integrator add to the waist's yaw, roll and pitch targets (a residual
-of the other sign than a torso command works against it).  A ULC policy sees
+of the other sign than a torso command works against it).  ``--probes
+velocity`` holds a sweep of walking and turning speeds instead, small to the
+command space's largest on each axis, and prints each reached speed beside its
+command: the steady response an operator feels, deadband included.  A ULC policy sees
 its commands clamped into the ranges it was trained on, as at run time.
 """
 
@@ -40,15 +43,24 @@ PROBES: dict[str, dict[str, float]] = {
     "arms fwd -1.0": {f"{side}_{joint}": value for side in ("left", "right")
                       for joint, value in (("shoulder_pitch_joint", -1.0), ("elbow_joint", 0.9))},
 }
+# From the smallest speeds an operator asks for to the command space's ends, on one axis at a time.
+VELOCITY_SWEEP: dict[str, dict[str, float]] = {
+    f"{axis} {value:+.2f}": {axis: value}
+    for axis, values in (("vx", (-0.45, -0.25, -0.15, -0.08, 0.08, 0.15, 0.25, 0.4, 0.55)),
+                         ("vy", (-0.45, -0.25, -0.15, -0.08, 0.08, 0.15, 0.25, 0.35, 0.45)),
+                         ("wz", (-1.2, -0.3, -0.15, 0.15, 0.3, 1.2)))
+    for value in values
+}
+PROBE_SETS = {"default": PROBES, "velocity": {"stand": {}, **VELOCITY_SWEEP}}
 SECONDS = 5.0
 HEIGHT_SAMPLES = (1.0, 2.0, 3.0, 5.0)
 
 
-def run(controller: str, policy: str | None) -> None:
-    names = list(PROBES)
+def run(controller: str, policy: str | None, probes: dict[str, dict[str, float]]) -> None:
+    names = list(probes)
     commands = np.tile(C.DEFAULT, (len(names), 1))
     for row, name in enumerate(names):
-        for field, value in PROBES[name].items():
+        for field, value in probes[name].items():
             commands[row, C.index(field)] = value
     env = VectorEnv(lambda: make_controller(controller, policy), len(names))
     steps = int(round(SECONDS / CONTROL_DT))
@@ -70,6 +82,9 @@ def run(controller: str, policy: str | None) -> None:
         env.close()
     mean_velocity = np.mean(velocity, axis=0)
     print(f"controller {controller}{f' ({policy})' if policy else ''}: {SECONDS:.0f} s per probe from standing")
+    if probes is PROBE_SETS["velocity"]:
+        print_velocity_response(names, commands, mean_velocity)
+        return
     print(f"{'probe':18s} {'vx':>6s} {'vy':>6s} {'wz':>6s}   height at " + "/".join(f"{t:g}" for t in HEIGHT_SAMPLES)
           + " s      torso yaw/roll/pitch at 5 s" + ("   waist residual / integrator y/r/p" if waist[0] is not None else ""))
     for row, name in enumerate(names):
@@ -79,12 +94,30 @@ def run(controller: str, policy: str | None) -> None:
               + ("" if waist[row] is None else "   " + " / ".join(" ".join(f"{a:+.2f}" for a in part) for part in waist[row])))
 
 
+def print_velocity_response(names: list[str], commands: np.ndarray, mean_velocity: np.ndarray) -> None:
+    """Each probe's commanded speed on its axis, the speed reached there, their ratio, and the
+    other two axes' drift."""
+    axes = ("vx", "vy", "wz")
+    print(f"{'probe':12s} {'reached':>8s} {'ratio':>6s}   drift vx/vy/wz")
+    for row, name in enumerate(names):
+        axis = name.split()[0]
+        if axis not in axes:
+            print(f"{name:12s} {'':8s} {'':6s}   " + " ".join(f"{v:+.3f}" for v in mean_velocity[row]))
+            continue
+        i = axes.index(axis)
+        commanded, reached = commands[row, C.index(axis)], mean_velocity[row, i]
+        others = " ".join("   .  " if j == i else f"{mean_velocity[row, j]:+.3f}" for j in range(3))
+        print(f"{name:12s} {reached:+8.3f} {reached / commanded:6.2f}   {others}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--controller", default="ulc", choices=("ulc", "baseline"))
     parser.add_argument("--policy", default=None, help="ULC: an exported ONNX (default: the newest shipped policy)")
+    parser.add_argument("--probes", default="default", choices=tuple(PROBE_SETS),
+                        help="default: walking, squatting, torso and arm probes; velocity: the speed sweep")
     args = parser.parse_args()
-    run(args.controller, args.policy)
+    run(args.controller, args.policy, PROBE_SETS[args.probes])
 
 
 if __name__ == "__main__":
