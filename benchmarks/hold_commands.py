@@ -12,7 +12,11 @@ its torso integrator add to the waist's yaw, roll and pitch targets (a residual
 of the other sign than a torso command works against it).  ``--probes
 velocity`` holds a sweep of walking and turning speeds instead, small to the
 command space's largest on each axis, and prints each reached speed beside its
-command: the steady response an operator feels, deadband included.  A ULC policy sees
+command: the steady response an operator feels, deadband included.  Beside
+them the evaluation's errors over the same 3 s (E_v = mean ‖v_xy − v*_xy‖,
+E_ω = mean |ω − ω*|, instantaneous, so the gait's sway counts), and what
+standing still would score (the command's size): at small speeds a swaying
+gait can score worse than not stepping.  A ULC policy sees
 its commands clamped into the ranges it was trained on, as at run time.
 """
 
@@ -83,7 +87,7 @@ def run(controller: str, policy: str | None, probes: dict[str, dict[str, float]]
     mean_velocity = np.mean(velocity, axis=0)
     print(f"controller {controller}{f' ({policy})' if policy else ''}: {SECONDS:.0f} s per probe from standing")
     if probes is PROBE_SETS["velocity"]:
-        print_velocity_response(names, commands, mean_velocity)
+        print_velocity_response(names, commands, np.stack(velocity, axis=1))
         return
     print(f"{'probe':18s} {'vx':>6s} {'vy':>6s} {'wz':>6s}   height at " + "/".join(f"{t:g}" for t in HEIGHT_SAMPLES)
           + " s      torso yaw/roll/pitch at 5 s" + ("   waist residual / integrator y/r/p" if waist[0] is not None else ""))
@@ -94,20 +98,27 @@ def run(controller: str, policy: str | None, probes: dict[str, dict[str, float]]
               + ("" if waist[row] is None else "   " + " / ".join(" ".join(f"{a:+.2f}" for a in part) for part in waist[row])))
 
 
-def print_velocity_response(names: list[str], commands: np.ndarray, mean_velocity: np.ndarray) -> None:
-    """Each probe's commanded speed on its axis, the speed reached there, their ratio, and the
-    other two axes' drift."""
+def print_velocity_response(names: list[str], commands: np.ndarray, velocity: np.ndarray) -> None:
+    """Each probe's commanded speed on its axis, the speed reached there, their ratio, its E_v and
+    E_ω against standing still's, and the other two axes' drift; ``velocity`` (probes, steps, 3):
+    vx, vy, ωz per measured step."""
     axes = ("vx", "vy", "wz")
-    print(f"{'probe':12s} {'reached':>8s} {'ratio':>6s}   drift vx/vy/wz")
+    wanted = commands[:, [C.index(axis) for axis in axes]]
+    error_v = np.linalg.norm(velocity[..., :2] - wanted[:, None, :2], axis=-1).mean(axis=1)
+    error_w = np.abs(velocity[..., 2] - wanted[:, None, 2]).mean(axis=1)
+    standing_v, standing_w = np.linalg.norm(wanted[:, :2], axis=-1), np.abs(wanted[:, 2])
+    mean_velocity = velocity.mean(axis=1)
+    print(f"{'probe':12s} {'reached':>8s} {'ratio':>6s}   E_v (standing)  E_w (standing)   drift vx/vy/wz")
     for row, name in enumerate(names):
         axis = name.split()[0]
+        errors = f"{error_v[row]:.3f} ({standing_v[row]:.3f})   {error_w[row]:.3f} ({standing_w[row]:.3f})"
         if axis not in axes:
-            print(f"{name:12s} {'':8s} {'':6s}   " + " ".join(f"{v:+.3f}" for v in mean_velocity[row]))
+            print(f"{name:12s} {'':8s} {'':6s}   {errors}   " + " ".join(f"{v:+.3f}" for v in mean_velocity[row]))
             continue
         i = axes.index(axis)
-        commanded, reached = commands[row, C.index(axis)], mean_velocity[row, i]
+        reached = mean_velocity[row, i]
         others = " ".join("   .  " if j == i else f"{mean_velocity[row, j]:+.3f}" for j in range(3))
-        print(f"{name:12s} {reached:+8.3f} {reached / commanded:6.2f}   {others}")
+        print(f"{name:12s} {reached:+8.3f} {reached / wanted[row, i]:6.2f}   {errors}   {others}")
 
 
 def main() -> None:
