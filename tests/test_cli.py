@@ -7,7 +7,6 @@ import subprocess
 import sys
 
 import mujoco
-import pytest
 
 from ulc_teleop.cli import main
 
@@ -34,10 +33,9 @@ def test_model_export_writes_plain_loadable_files(tmp_path):
     assert (tmp_path / "g1.urdf").read_text().startswith("<?xml")
 
 
-@pytest.mark.parametrize("command", ["real"])
-def test_unbuilt_subcommands_say_so_and_exit_2(command, capsys):
-    assert main([command]) == 2
-    assert "not built yet" in capsys.readouterr().err
+def test_real_without_a_robot_says_what_is_missing_and_exits_1(capsys):
+    assert main(["real", "--interface", "lo", "--domain", "61", "--headless"]) == 1
+    assert "no rt/lowstate within" in capsys.readouterr().err
 
 
 def test_episode_control_from_the_shell_reaches_the_bus():

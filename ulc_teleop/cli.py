@@ -3,20 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from pathlib import Path
 
 from ulc_teleop.controller.training.config import SYMMETRY_MODES, SymmetryCfg
 
 NOT_BUILT_EXIT = 2
-
-
-def _not_built(name: str):
-    def run(_args) -> int:
-        print(f"ulc-teleop {name}: not built yet", file=sys.stderr)
-        return NOT_BUILT_EXIT
-
-    return run
 
 
 def _cmd_model_export(args) -> int:
@@ -144,6 +137,56 @@ def _cmd_episode(args) -> int:
     return 0
 
 
+def _cmd_real(args) -> int:
+    from ulc_teleop.robots.unitree.backend import DdsConfig, UnitreeG1, move_to_default
+    from ulc_teleop.sim_runner import make_controller
+
+    robot = UnitreeG1(DdsConfig(interface=args.interface, domain_id=args.domain))
+    try:
+        robot.connect()
+    except ConnectionError as error:
+        print(f"ulc-teleop real: {error}", file=sys.stderr)
+        return 1
+    try:
+        print(f"connected; moving to the default pose over {args.stand_seconds:.1f} s", flush=True)
+        move_to_default(robot, args.stand_seconds)
+        if not args.headless:
+            from ulc_teleop.ui.console import run as run_console
+
+            return run_console(port=args.port, host=args.host, controller=args.controller, connect=args.connect,
+                               listen=args.listen, record_repo_id=args.record, dataset_root=args.dataset_root, robot=robot)
+        from ulc_teleop.app.robot_node import NodeConfig, RobotNode
+        from ulc_teleop.transport.bus import Bus
+
+        with Bus(connect=args.connect, listen=args.listen) as bus:
+            node = RobotNode(bus, robot, make_controller(args.controller, trained_ranges=True), NodeConfig(camera_fps=0.0))
+            print("robot node on the bus; Ctrl-C damps the motors and stops", flush=True)
+            try:
+                with contextlib.suppress(KeyboardInterrupt):
+                    node.run(realtime=False)  # the backend paces each tick on the robot's clock
+            finally:
+                node.close()
+        return 0
+    finally:
+        robot.disconnect()
+
+
+def _cmd_dds_sim(args) -> int:
+    from ulc_teleop.robots.mujoco_backend import MujocoG1
+    from ulc_teleop.robots.unitree.backend import DdsConfig
+    from ulc_teleop.robots.unitree.sim_bridge import SimBridge
+
+    sim = MujocoG1(realtime=True)
+    sim.connect()
+    with SimBridge(sim, DdsConfig(interface=args.interface, domain_id=args.domain)) as bridge:
+        print(f"simulated G1 on DDS domain {args.domain}, interface {args.interface}; Ctrl-C stops", flush=True)
+        with contextlib.suppress(KeyboardInterrupt):
+            bridge.wait(args.seconds)
+        print(f"{bridge.applied} commands applied, {bridge.rejected} rejected (CRC)", flush=True)
+    sim.disconnect()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ulc-teleop", description="Teleoperate a Unitree G1 with the ULC controller and record LeRobot datasets.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -259,10 +302,25 @@ def build_parser() -> argparse.ArgumentParser:
     add_replay_arguments(replay)
     replay.set_defaults(func=_cmd_replay)
 
-    for name, text in (
-        ("real", "drive the real G1 over Unitree DDS"),
-    ):
-        sub.add_parser(name, help=f"{text} (not built yet)").set_defaults(func=_not_built(name))
+    real = sub.add_parser("real", help="drive the real G1 over Unitree DDS (browser console, or --headless)")
+    real.add_argument("--interface", required=True, help="network interface on the robot's network (lo: a `dds-sim` stand-in here)")
+    real.add_argument("--domain", type=int, default=0, help="DDS domain id (the robot's: 0)")
+    real.add_argument("--controller", default="ulc", choices=("baseline", "ulc"))
+    real.add_argument("--stand-seconds", type=float, default=3.0, help="time to move from the current pose to the default one")
+    real.add_argument("--headless", action="store_true", help="no UI: the robot node on the bus until Ctrl-C")
+    real.add_argument("--port", type=int, default=8080)
+    real.add_argument("--host", default="127.0.0.1")
+    real.add_argument("--connect", action="append", help="zenoh endpoint to connect to (repeatable)")
+    real.add_argument("--listen", action="append", help="zenoh endpoint to listen on (default: loopback only)")
+    real.add_argument("--record", metavar="REPO_ID", help="record episodes from the console's Recording panel into this LeRobot dataset")
+    real.add_argument("--dataset-root", help="dataset directory for --record (default datasets/<repo-id>)")
+    real.set_defaults(func=_cmd_real)
+
+    dds_sim = sub.add_parser("dds-sim", help="the simulated G1 behind Unitree DDS topics, a stand-in for the robot (until Ctrl-C)")
+    dds_sim.add_argument("--interface", default="lo")
+    dds_sim.add_argument("--domain", type=int, default=0)
+    dds_sim.add_argument("--seconds", type=float, default=None, help="stop after this long (default: Ctrl-C)")
+    dds_sim.set_defaults(func=_cmd_dds_sim)
     return parser
 
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ulc_teleop.robots.base import LowCmd
+from ulc_teleop.robots.base import InvalidLowCmd, LowCmd
 from ulc_teleop.robots.g1.joints import G1_JOINTS
-from ulc_teleop.robots.mujoco_backend import InvalidLowCmd, MujocoG1
+from ulc_teleop.robots.mujoco_backend import MujocoG1
 
 
 @pytest.fixture

@@ -5,7 +5,9 @@ reset), runs the 50 Hz control loop, and publishes ``state`` every tick, the
 head cameras at ``camera_fps``, ``safety`` events as they happen and
 ``controller`` status once a second.  The watchdog runs on robot time since
 the last command arrived, so a silent operator makes the robot stand still,
-then damp.
+then damp.  Any :class:`~ulc_teleop.robots.base.RobotBackend` drives it: on a
+real robot (no ``sim``) the state carries no simulator ground truth, there are
+no rendered cameras, and a ``reset`` request only re-arms.
 """
 
 from __future__ import annotations
@@ -13,15 +15,14 @@ from __future__ import annotations
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ulc_teleop.controller.base import Controller
 from ulc_teleop.controller.loop import ControlLoop, TickResult
 from ulc_teleop.controller.safety import SafetyEvent, SafetyLayer
-from ulc_teleop.robots.base import LowCmd
-from ulc_teleop.robots.mujoco_backend import MujocoG1
+from ulc_teleop.robots.base import LowCmd, RobotBackend
 from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
 
@@ -91,8 +92,10 @@ class CameraWorker:
 
 
 class RobotNode:
-    def __init__(self, bus: Bus, robot: MujocoG1, controller: Controller, config: NodeConfig | None = None):
+    def __init__(self, bus: Bus, robot: RobotBackend, controller: Controller, config: NodeConfig | None = None):
         self.bus, self.robot, self.config = bus, robot, config or NodeConfig()
+        if robot.sim is None:
+            self.config = replace(self.config, camera_fps=0.0)  # the cameras here are the simulator's renderings
         self.loop = ControlLoop(robot, controller, SafetyLayer(on_event=self._on_safety))
         self._commands = bus.latest("cmd")
         self._handled_commands = 0
@@ -124,8 +127,9 @@ class RobotNode:
                 self.loop.safety.rearm(self.loop.state)
                 self.loop.controller.reset(self.loop.state)
             elif request.action == "reset":
-                self.robot.reset()
-                self.loop.state = self.robot.read_state()
+                if self.robot.sim is not None:  # a real robot is put back by hand
+                    self.robot.reset()
+                    self.loop.state = self.robot.read_state()
                 self.loop.safety.rearm(self.loop.state)
                 self.loop.controller.reset(self.loop.state)
 
@@ -156,12 +160,13 @@ class RobotNode:
 
     def _publish_state(self, result: TickResult) -> None:
         s, sim = result.state, self.robot.sim
+        truth = {} if sim is None else dict(base_pos=sim.base_position(), base_quat=sim.base_quaternion(),
+                                             base_lin_vel=sim.base_linear_velocity(), object_poses=sim.object_poses())
         self.bus.publish("state", M.RobotState(
             tick=s.tick, time=s.time, q=s.q, dq=s.dq, tau_est=s.tau_est,
             pelvis_quat=s.pelvis_imu.quaternion, pelvis_gyro=s.pelvis_imu.gyroscope, pelvis_accel=s.pelvis_imu.accelerometer,
             torso_quat=s.torso_imu.quaternion, torso_gyro=s.torso_imu.gyroscope, stamp=time.time(),
-            base_pos=sim.base_position(), base_quat=sim.base_quaternion(), base_lin_vel=sim.base_linear_velocity(),
-            joint_targets=result.targets, command=result.command, object_poses=sim.object_poses(),
+            joint_targets=result.targets, command=result.command, **truth,
         ))
 
     def _publish_cameras(self, robot_time: float) -> None:

@@ -24,6 +24,22 @@ def quat_to_matrix(quat: np.ndarray) -> np.ndarray:
     )
 
 
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of (..., 4) w, x, y, z quaternions: the rotation ``b`` then ``a``."""
+    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
+    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
+    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], -1)
+
+
+def axis_quat(axis: int, angle: np.ndarray) -> np.ndarray:
+    """The quaternion (..., 4) of a rotation by ``angle`` about body axis ``axis`` (0 x, 1 y, 2 z)."""
+    angle = np.asarray(angle, dtype=np.float64)
+    quat = np.zeros(angle.shape + (4,))
+    quat[..., 0], quat[..., 1 + axis] = np.cos(angle / 2), np.sin(angle / 2)
+    return quat
+
+
 def projected_gravity(quat: np.ndarray) -> np.ndarray:
     """World gravity direction (0, 0, −1) in the body frame: −(third row of R)."""
     return -quat_to_matrix(quat)[..., 2, :]

@@ -61,6 +61,23 @@ class LowCmd:
         return cls(q=np.zeros(NUM_MOTORS), kp=np.zeros(NUM_MOTORS), kd=G1_JOINTS.kd * kd_scale)
 
 
+class InvalidLowCmd(ValueError):
+    """A motor command with wrong shapes or non-finite numbers; never applied."""
+
+
+def validate_low_cmd(command: LowCmd) -> None:
+    """Raise :class:`InvalidLowCmd` unless every field of ``command`` is a finite (29,) vector
+    and the gains are non-negative: what every backend checks before a command reaches a motor."""
+    for name in ("q", "dq", "kp", "kd", "tau"):
+        value = np.asarray(getattr(command, name))
+        if value.shape != (NUM_MOTORS,):
+            raise InvalidLowCmd(f"LowCmd.{name} must have shape ({NUM_MOTORS},), got {value.shape}")
+        if not np.all(np.isfinite(value)):
+            raise InvalidLowCmd(f"LowCmd.{name} has non-finite values at motors {np.flatnonzero(~np.isfinite(value)).tolist()}")
+    if np.any(np.asarray(command.kp) < 0) or np.any(np.asarray(command.kd) < 0):
+        raise InvalidLowCmd("LowCmd gains kp and kd must be non-negative")
+
+
 class RobotBackend(ABC):
     """A G1 that can be read and commanded at the motor level."""
 

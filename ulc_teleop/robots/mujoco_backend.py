@@ -14,28 +14,13 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from ulc_teleop.robots.base import NUM_MOTORS, ImuState, LowCmd, LowState, RobotBackend
+from ulc_teleop.robots.base import ImuState, LowCmd, LowState, RobotBackend, validate_low_cmd
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 from ulc_teleop.robots.g1.mjcf import HEAD_CAMERAS, build_model
 from ulc_teleop.robots.scenes import object_qpos_addresses
 
 WRIST_BODIES = ("left_wrist_yaw_link", "right_wrist_yaw_link")
 FOOT_BODIES = ("left_ankle_roll_link", "right_ankle_roll_link")
-
-
-class InvalidLowCmd(ValueError):
-    """A motor command with wrong shapes or non-finite numbers; never applied."""
-
-
-def validate_low_cmd(command: LowCmd) -> None:
-    for field in ("q", "dq", "kp", "kd", "tau"):
-        value = np.asarray(getattr(command, field))
-        if value.shape != (NUM_MOTORS,):
-            raise InvalidLowCmd(f"LowCmd.{field} must have shape ({NUM_MOTORS},), got {value.shape}")
-        if not np.all(np.isfinite(value)):
-            raise InvalidLowCmd(f"LowCmd.{field} has non-finite values at motors {np.flatnonzero(~np.isfinite(value)).tolist()}")
-    if np.any(np.asarray(command.kp) < 0) or np.any(np.asarray(command.kd) < 0):
-        raise InvalidLowCmd("LowCmd gains kp and kd must be non-negative")
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,7 @@ import viser
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.frames import quat_to_matrix, torso_yaw_roll_pitch, world_to_heading
+from ulc_teleop.robots.base import RobotBackend
 from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
 from ulc_teleop.ui.operator import PRESETS, WALK_KEYS, Operator, Posture
@@ -387,18 +388,24 @@ class Console:
 
 
 class SimConsole:
-    """Everything in one process: loopback bus, the simulated robot node (thread, real time) and the console."""
+    """Everything in one process: loopback bus, the robot node (thread, real time) and the console.
+
+    The robot is the simulated G1, or ``robot``, a connected backend to drive instead (the real
+    G1 over DDS: ``ulc-teleop real``).
+    """
 
     def __init__(self, *, port: int = 8080, host: str = "127.0.0.1", controller: str = "ulc", scene: str = "flat",
-                 connect: list[str] | None = None, listen: list[str] | None = None):
+                 connect: list[str] | None = None, listen: list[str] | None = None, robot: RobotBackend | None = None):
         from ulc_teleop.app.robot_node import NodeConfig, RobotNode
         from ulc_teleop.robots.mujoco_backend import MujocoG1
         from ulc_teleop.sim_runner import make_controller
 
         control = make_controller(controller, trained_ranges=True)  # a ULC policy's sliders span what it was trained on
         self.bus = Bus(connect=connect, listen=listen)  # loopback only unless endpoints are given (e.g. a recorder elsewhere)
-        self.robot = MujocoG1(scene=scene)
-        self.robot.connect()
+        if robot is None:
+            robot = MujocoG1(scene=scene)
+            robot.connect()
+        self.robot = robot
         self.node = RobotNode(self.bus, self.robot, control, NodeConfig(render_thread=True))
         # Palm feedback for controllers that realise the IK's height and torso (ULC), not the decoupled baseline.
         self.console = Console(self.bus, host=host, port=port, scene=scene, command_range=getattr(control, "command_range", None),
@@ -409,6 +416,7 @@ class SimConsole:
         try:
             self.node.run()
         finally:
+            self.node.close()  # leaves the motors damping, so before the robot goes
             self.robot.disconnect()  # in this thread: it owns the camera renderers' GL context
 
     def palm_in_robot_frame(self, side: str) -> np.ndarray:
@@ -426,7 +434,6 @@ class SimConsole:
         self.node.stop()
         self._node_thread.join(timeout=5.0)
         self.console.close()
-        self.node.close()
         self.bus.close()
 
     def __enter__(self) -> SimConsole:
@@ -438,8 +445,9 @@ class SimConsole:
 
 def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "ulc", scene: str = "flat",
         connect: list[str] | None = None, listen: list[str] | None = None,
-        record_repo_id: str | None = None, dataset_root: str | None = None) -> int:
-    """``ulc-teleop sim``: serve the console until Ctrl-C (exit 2 when the controller cannot be built)."""
+        record_repo_id: str | None = None, dataset_root: str | None = None, robot: RobotBackend | None = None) -> int:
+    """``ulc-teleop sim`` (or, given ``robot``, ``ulc-teleop real``): serve the console until Ctrl-C
+    (exit 2 when the controller cannot be built)."""
     from ulc_teleop.sim_runner import make_controller
 
     try:
@@ -447,7 +455,7 @@ def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "ulc", scen
     except (ImportError, OSError, ValueError) as error:
         print(f"ulc-teleop sim: cannot build the {controller!r} controller: {error}", file=sys.stderr)
         return 2
-    with SimConsole(port=port, host=host, controller=controller, scene=scene, connect=connect, listen=listen) as sim:
+    with SimConsole(port=port, host=host, controller=controller, scene=scene, connect=connect, listen=listen, robot=robot) as sim:
         url = sim.console.url
         print(f"ULC teleop console: {url}" + ("  (listening on all interfaces)" if host in ("0.0.0.0", "::") else ""), flush=True)
         recording = _start_recorder(sim.bus, record_repo_id, dataset_root) if record_repo_id else None

@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 import viser
 
-from ulc_teleop.controller.frames import yaw_of
+from ulc_teleop.controller.frames import quat_mul, yaw_of
 from ulc_teleop.robots.g1.description import DEFAULT_PELVIS_HEIGHT
 from ulc_teleop.robots.g1.geometry import SHAPES, Shape
 from ulc_teleop.robots.g1.mjcf import build_model
@@ -78,14 +78,6 @@ def unit_cylinder(sectors: int = 24) -> tuple[np.ndarray, np.ndarray]:
 MESHES = {"box": unit_box(), "sphere": unit_sphere(), "cylinder": unit_cylinder()}
 
 # ----------------------------------------------------------------------------- quaternions
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of (..., 4) w, x, y, z quaternions."""
-    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
-    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
-    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], -1)
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -1,0 +1,182 @@
+"""The real-robot path over Unitree DDS: CRC, message layout, and the backend driving the MuJoCo G1
+through real cyclonedds participants on loopback (the stand-in `ulc-teleop dds-sim` runs)."""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import mujoco
+import numpy as np
+import pytest
+from cyclonedds.pub import DataWriter
+from cyclonedds.topic import Topic
+
+from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.baseline import BaselineController
+from ulc_teleop.controller.loop import ControlLoop
+from ulc_teleop.robots.base import ImuState
+from ulc_teleop.robots.g1.joints import G1_JOINTS, WAIST_JOINTS
+from ulc_teleop.robots.mujoco_backend import MujocoG1
+from ulc_teleop.robots.unitree import idl
+from ulc_teleop.robots.unitree.backend import (
+    DdsConfig,
+    RobotStateTimeout,
+    UnitreeG1,
+    move_to_default,
+    open_domain,
+    torso_imu_from_waist,
+)
+from ulc_teleop.robots.unitree.crc import LOW_CMD_WORDS, POLYNOMIAL, crc32_words, low_cmd_crc, low_cmd_words
+from ulc_teleop.robots.unitree.sim_bridge import SimBridge
+
+_domains = itertools.count(40)  # a fresh DDS domain per test: no samples leak between them
+
+
+def firmware_crc(words) -> int:
+    """The checksum as the firmware defines it: per word, 32 steps of shift-then-XOR, MSB first."""
+    crc = 0xFFFFFFFF
+    for word in words:
+        for bit in range(31, -1, -1):
+            top = crc & 0x80000000
+            crc = (crc << 1) & 0xFFFFFFFF
+            if top:
+                crc ^= POLYNOMIAL
+            if (word >> bit) & 1:
+                crc ^= POLYNOMIAL
+    return crc
+
+
+def test_crc_matches_the_firmwares_definition_over_the_c_layout():
+    rng = np.random.default_rng(0)
+    message = idl.LowCmd_(mode_machine=5)
+    for motor in message.motor_cmd[:29]:
+        motor.mode, motor.q, motor.kp, motor.kd = 1, float(rng.normal()), 60.0, 1.5
+    words = low_cmd_words(message)
+    assert LOW_CMD_WORDS == len(words) == (4 + 35 * 28 + 16) // 4  # the C struct without its crc word
+    assert low_cmd_crc(message) == firmware_crc(words)
+    assert crc32_words([0]) == firmware_crc([0]) and crc32_words([0xDEADBEEF, 7]) == firmware_crc([0xDEADBEEF, 7])
+    before = low_cmd_crc(message)
+    message.motor_cmd[28].kd = 1.25
+    assert low_cmd_crc(message) != before
+
+
+def test_torso_imu_from_the_waist_joints_matches_the_models_torso_imu():
+    robot = MujocoG1()
+    robot.connect()
+    try:
+        data, waist = robot.data, list(WAIST_JOINTS)
+        qpos = robot._index.qpos
+        data.qpos[3:7] = [0.96, 0.1, -0.2, 0.15]
+        data.qpos[3:7] /= np.linalg.norm(data.qpos[3:7])
+        data.qpos[qpos[waist]] = [0.6, -0.3, 0.4]
+        data.qvel[3:6] = [0.2, -0.4, 0.7]
+        data.qvel[robot._index.qvel[waist]] = [1.1, -0.8, 0.5]
+        mujoco.mj_forward(robot.model, data)
+        state = robot.read_state()
+        derived = torso_imu_from_waist(state.pelvis_imu, state.q, state.dq)
+    finally:
+        robot.disconnect()
+    assert abs(abs(np.dot(derived.quaternion, state.torso_imu.quaternion)) - 1.0) < 1e-9
+    np.testing.assert_allclose(derived.gyroscope, state.torso_imu.gyroscope, atol=1e-9)
+
+
+@pytest.fixture
+def dds_robot():
+    """The MuJoCo G1 behind Unitree DDS and the backend connected to it, on a domain of their own."""
+    config = DdsConfig(domain_id=next(_domains))
+    sim = MujocoG1(realtime=True)
+    sim.connect()
+    bridge = SimBridge(sim, config).start()
+    robot = UnitreeG1(config)
+    robot.connect()
+    yield sim, bridge, robot
+    robot.disconnect()
+    bridge.close()
+    sim.disconnect()
+
+
+def test_the_control_loop_stands_the_g1_over_dds_and_disconnect_leaves_it_damping(dds_robot):
+    sim, bridge, robot = dds_robot
+    state = robot.read_state()
+    assert np.allclose(state.q, G1_JOINTS.default, atol=1e-3) and isinstance(state.pelvis_imu, ImuState)
+    loop = ControlLoop(robot, BaselineController())
+    start = time.perf_counter()
+    for _ in range(100):
+        loop.submit(C.default_command())
+        result = loop.tick()
+    assert 1.8 < time.perf_counter() - start < 3.0  # paced at 50 Hz on the wall clock
+    assert sim.sim.base_position()[2] > 0.7 and result.mode.value == "run"
+    assert bridge.rejected == 0 and bridge.applied >= 90
+    np.testing.assert_allclose(bridge.last_command.q, result.targets, atol=1e-5)  # float32 on the wire
+    robot.disconnect()
+    time.sleep(0.05)
+    assert np.all(bridge.last_command.kp == 0.0) and np.all(bridge.last_command.kd > 0.0)
+
+
+def test_a_command_with_a_wrong_crc_is_dropped(dds_robot):
+    _, bridge, robot = dds_robot
+    participant = open_domain(robot.config)
+    writer = DataWriter(participant, Topic(participant, idl.LOW_CMD_TOPIC, idl.LowCmd_))
+    message = idl.LowCmd_()
+    for motor in message.motor_cmd[:29]:
+        motor.mode, motor.kp = 1, 500.0
+    message.crc = low_cmd_crc(message) ^ 1
+    writer.write(message)
+    deadline = time.monotonic() + 2.0
+    while bridge.rejected == 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert bridge.rejected == 1 and bridge.applied == 0 and bridge.last_command is None
+
+
+def test_a_robot_that_stops_reporting_raises_instead_of_being_commanded_blind(dds_robot):
+    _, bridge, robot = dds_robot
+    robot.step(0.02)
+    bridge.close()
+    with pytest.raises(RobotStateTimeout, match="no rt/lowstate for"):
+        for _ in range(10):
+            robot.step(0.02)
+
+
+def test_move_to_default_brings_the_joints_to_the_default_pose():
+    config = DdsConfig(domain_id=next(_domains))
+    sim = MujocoG1(realtime=True)
+    sim.connect()
+    sim.model.opt.gravity[:] = 0.0  # weightless: the gantry a real robot hangs in while it gets into its pose
+    bent = G1_JOINTS.default.copy()
+    bent[[3, 9]] += 0.4  # knees; the stand-in holds its start pose until the first command
+    bent[[15, 22]] -= 0.8  # shoulder pitch
+    sim.data.qpos[sim._index.qpos] = bent
+    robot = UnitreeG1(config)
+    with SimBridge(sim, config):
+        robot.connect()
+        robot.step(0.5)
+        assert np.abs(robot.read_state().q - G1_JOINTS.default).max() > 0.3
+        move_to_default(robot, 1.0)
+        robot.step(0.3)
+        assert np.abs(robot.read_state().q - G1_JOINTS.default).max() < 0.03
+        robot.disconnect()
+    sim.disconnect()
+
+
+def test_the_robot_node_runs_the_dds_robot_without_simulator_ground_truth(dds_robot):
+    from ulc_teleop.app.robot_node import NodeConfig, RobotNode
+    from ulc_teleop.transport import messages as M
+    from ulc_teleop.transport.bus import Bus
+
+    _, _, robot = dds_robot
+    with Bus() as bus:
+        states = bus.latest("state")
+        node = RobotNode(bus, robot, BaselineController(), NodeConfig(camera_fps=15.0))
+        assert node.config.camera_fps == 0.0  # no simulator to render the head cameras
+        bus.publish("request", M.ControlRequest(action="estop", stamp=time.time()))
+        time.sleep(0.2)
+        node.run(seconds=0.2, realtime=False)
+        assert node.loop.safety.mode.value == "damp"
+        bus.publish("request", M.ControlRequest(action="reset", stamp=time.time()))  # on a real robot: re-arm only
+        time.sleep(0.2)
+        node.run(seconds=0.2, realtime=False)
+        node.close()
+        state = states.wait(2.0)
+    assert node.loop.safety.mode.value != "damp"
+    assert state is not None and state.base_pos is None and state.object_poses is None and state.joint_targets is not None

@@ -1,0 +1,100 @@
+"""The MuJoCo G1 on Unitree DDS, as a G1 in debug mode: the real-robot path, run without a robot.
+
+``ulc-teleop real`` (the :class:`~ulc_teleop.robots.unitree.backend.UnitreeG1` backend) cannot
+tell it from the robot: it publishes ``rt/lowstate`` every ``state_period`` of wall time, paced
+in real time, and applies the newest ``rt/lowcmd`` whose CRC checks out, as the motor board does
+(a command with a wrong CRC is dropped and counted in :attr:`SimBridge.rejected`; a motor slot
+not enabled gets no torque).  Until the first valid command it holds its start pose, as a robot
+hanging in its gantry waits for the operator.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+from cyclonedds.pub import DataWriter
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
+
+from ulc_teleop.robots.base import NUM_MOTORS, LowCmd, LowState
+from ulc_teleop.robots.mujoco_backend import MujocoG1
+from ulc_teleop.robots.unitree import idl
+from ulc_teleop.robots.unitree.backend import DdsConfig, Latest, open_domain
+from ulc_teleop.robots.unitree.crc import low_cmd_crc
+
+# The hardware type this stand-in reports in mode_machine; a backend echoes whatever it hears.
+MODE_MACHINE = 5
+
+
+def low_cmd_of(message: idl.LowCmd_) -> LowCmd:
+    """The motor command a LowCmd_ asks of the 29 motors (a disabled slot: no torque)."""
+    motors = message.motor_cmd[:NUM_MOTORS]
+    enabled = np.array([m.mode == idl.MOTOR_ENABLED for m in motors])
+    field = {name: np.array([getattr(m, name) for m in motors], dtype=np.float64) * enabled
+             for name in ("q", "dq", "tau", "kp", "kd")}
+    return LowCmd(**field)
+
+
+def low_state_message(state: LowState, tick: int) -> idl.LowState_:
+    message = idl.LowState_(mode_machine=MODE_MACHINE, tick=tick)
+    message.imu_state.quaternion = [float(v) for v in state.pelvis_imu.quaternion]
+    message.imu_state.gyroscope = [float(v) for v in state.pelvis_imu.gyroscope]
+    message.imu_state.accelerometer = [float(v) for v in state.pelvis_imu.accelerometer]
+    for i, motor in enumerate(message.motor_state[:NUM_MOTORS]):
+        motor.mode = idl.MOTOR_ENABLED
+        motor.q, motor.dq, motor.tau_est = float(state.q[i]), float(state.dq[i]), float(state.tau_est[i])
+    return message
+
+
+class SimBridge:
+    """Runs ``robot`` (a connected, real-time :class:`MujocoG1`) behind Unitree's DDS topics."""
+
+    def __init__(self, robot: MujocoG1, config: DdsConfig | None = None, state_period: float = 0.002):
+        self.robot, self.config, self.state_period = robot, config or DdsConfig(), state_period
+        self.rejected = 0
+        self.applied = 0
+        self.last_command: LowCmd | None = None
+        self._commands = Latest()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> SimBridge:
+        self._participant = participant = open_domain(self.config)
+        self._writer = DataWriter(participant, Topic(participant, idl.LOW_STATE_TOPIC, idl.LowState_))
+        self._reader = DataReader(participant, Topic(participant, idl.LOW_CMD_TOPIC, idl.LowCmd_), listener=self._commands)
+        self._thread = threading.Thread(target=self._run, name="dds-sim-bridge", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        robot, handled, tick = self.robot, 0, 0
+        robot.send_command(LowCmd.hold(robot.read_state().q))
+        while not self._stop.is_set():
+            if self._commands.count > handled:
+                handled, message = self._commands.count, self._commands.sample
+                if low_cmd_crc(message) == message.crc:
+                    self.last_command = low_cmd_of(message)
+                    robot.send_command(self.last_command)
+                    self.applied += 1
+                else:
+                    self.rejected += 1
+            state = robot.step(self.state_period)
+            tick += 1
+            self._writer.write(low_state_message(state, tick))
+
+    def wait(self, seconds: float | None = None) -> None:
+        """Serve for ``seconds`` (None: until interrupted)."""
+        self._stop.wait(seconds)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+        self._writer = self._reader = self._participant = None
+
+    def __enter__(self) -> SimBridge:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
