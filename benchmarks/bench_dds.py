@@ -4,8 +4,8 @@
 
 The MuJoCo G1 runs behind Unitree DDS (``SimBridge``, real time); the backend
 connects to it and, per tick, builds and writes one ``rt/lowcmd`` (29 motors,
-CRC) and converts the newest ``rt/lowstate``.  Printed: the median and p99 time
-of each, and how old the newest state is when a tick reads it.
+CRC) and takes and converts the newest ``rt/lowstate``.  Printed: the median
+and p99 time of each.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ def main() -> None:
     config = DdsConfig(domain_id=91)
     sim = MujocoG1(realtime=True)
     sim.connect()
-    send, read, age = [], [], []
+    send, read = [], []
     with SimBridge(sim, config) as bridge:
         robot = UnitreeG1(config)
         robot.connect()
@@ -37,17 +37,15 @@ def main() -> None:
         for _ in range(args.ticks):
             robot.step(0.02)
             start = time.perf_counter()
-            state = robot.read_state()
+            robot.read_state()
             read.append(time.perf_counter() - start)
-            age.append(time.monotonic() - robot._start - state.time)
             start = time.perf_counter()
             robot.send_command(command)
             send.append(time.perf_counter() - start)
         robot.disconnect()
         applied, rejected = bridge.applied, bridge.rejected
     sim.disconnect()
-    for name, values in (("send_command (fill + CRC + write)", send), ("read_state (convert + torso IMU)", read),
-                         ("age of the newest state at read", age)):
+    for name, values in (("send_command (fill + CRC + write)", send), ("read_state (take + convert + torso IMU)", read)):
         ms = np.array(values) * 1e3
         print(f"{name:36s} median {np.median(ms):.3f} ms, p99 {np.percentile(ms, 99):.3f} ms")
     print(f"{applied} commands applied by the stand-in, {rejected} rejected")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -34,7 +35,8 @@ def test_model_export_writes_plain_loadable_files(tmp_path):
 
 
 def test_real_without_a_robot_says_what_is_missing_and_exits_1(capsys):
-    assert main(["real", "--interface", "lo", "--domain", "61", "--headless"]) == 1
+    domain = str(200 + os.getpid() % 30)  # apart from another test run's
+    assert main(["real", "--interface", "lo", "--domain", domain, "--headless"]) == 1
     assert "no rt/lowstate within" in capsys.readouterr().err
 
 

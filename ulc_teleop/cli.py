@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import signal
 import sys
 from pathlib import Path
 
@@ -141,6 +142,11 @@ def _cmd_real(args) -> int:
     from ulc_teleop.robots.unitree.backend import DdsConfig, UnitreeG1, move_to_default
     from ulc_teleop.sim_runner import make_controller
 
+    def interrupt(signum, _frame):  # so that every finally below runs and the motors end damping
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    for signum in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, interrupt)
     robot = UnitreeG1(DdsConfig(interface=args.interface, domain_id=args.domain))
     try:
         robot.connect()

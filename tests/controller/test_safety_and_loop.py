@@ -151,3 +151,25 @@ def test_a_failing_controller_damps_and_the_loop_keeps_commanding(failure, event
         assert run(loop, 0.1, C.default_command()).mode is Mode.RUN and not damping_sent(loop)
     finally:
         robot.disconnect()
+
+
+def test_rearm_can_raise_the_stiffness_from_zero():
+    from dataclasses import replace
+
+    from ulc_teleop.controller.safety import SafetyConfig
+
+    robot = MujocoG1()
+    robot.connect()
+    try:
+        safety = SafetyLayer(SafetyConfig(rearm_ramp_seconds=1.0))
+        state = robot.read_state()
+        safety.estop(state)
+        safety.rearm(state)
+        stiffness = [float(np.max(safety.command(replace(state, time=state.time + dt), G1_JOINTS.default).kp / G1_JOINTS.kp))
+                     for dt in (0.0, 0.5, 1.0, 1.5)]
+        assert stiffness == pytest.approx([0.0, 0.5, 1.0, 1.0])
+        safety.estop(state)
+        safety.rearm(replace(state, time=state.time + 2.0))
+        assert np.max(safety.command(replace(state, time=state.time + 2.0), None).kp) == 0.0  # each re-arm ramps again
+    finally:
+        robot.disconnect()

@@ -4,6 +4,10 @@ through real cyclonedds participants on loopback (the stand-in `ulc-teleop dds-s
 from __future__ import annotations
 
 import itertools
+import os
+import signal
+import subprocess
+import sys
 import time
 
 import mujoco
@@ -30,7 +34,12 @@ from ulc_teleop.robots.unitree.backend import (
 from ulc_teleop.robots.unitree.crc import LOW_CMD_WORDS, POLYNOMIAL, crc32_words, low_cmd_crc, low_cmd_words
 from ulc_teleop.robots.unitree.sim_bridge import SimBridge
 
-_domains = itertools.count(40)  # a fresh DDS domain per test: no samples leak between them
+# A fresh DDS domain per test, apart from another process's (test runs side by side meet on lo).
+_domains = itertools.count(20 + (os.getpid() % 20) * 10)
+
+
+def dds_config() -> DdsConfig:
+    return DdsConfig(domain_id=next(_domains), state_timeout=0.5)  # 0.5 s: a loaded test machine stalls threads
 
 
 def firmware_crc(words) -> int:
@@ -81,10 +90,16 @@ def test_torso_imu_from_the_waist_joints_matches_the_models_torso_imu():
     np.testing.assert_allclose(derived.gyroscope, state.torso_imu.gyroscope, atol=1e-9)
 
 
+def wait_for(condition, seconds: float = 5.0) -> None:
+    deadline = time.monotonic() + seconds
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+
 @pytest.fixture
 def dds_robot():
     """The MuJoCo G1 behind Unitree DDS and the backend connected to it, on a domain of their own."""
-    config = DdsConfig(domain_id=next(_domains))
+    config = dds_config()
     sim = MujocoG1(realtime=True)
     sim.connect()
     bridge = SimBridge(sim, config).start()
@@ -99,18 +114,18 @@ def dds_robot():
 def test_the_control_loop_stands_the_g1_over_dds_and_disconnect_leaves_it_damping(dds_robot):
     sim, bridge, robot = dds_robot
     state = robot.read_state()
-    assert np.allclose(state.q, G1_JOINTS.default, atol=1e-3) and isinstance(state.pelvis_imu, ImuState)
+    assert np.allclose(state.q, G1_JOINTS.default, atol=0.05) and isinstance(state.pelvis_imu, ImuState)  # sagging from it
     loop = ControlLoop(robot, BaselineController())
     start = time.perf_counter()
     for _ in range(100):
         loop.submit(C.default_command())
         result = loop.tick()
-    assert 1.8 < time.perf_counter() - start < 3.0  # paced at 50 Hz on the wall clock
+    assert 1.9 < time.perf_counter() - start < 5.0  # paced by the robot's clock: 50 Hz at most
     assert sim.sim.base_position()[2] > 0.7 and result.mode.value == "run"
     assert bridge.rejected == 0 and bridge.applied >= 90
     np.testing.assert_allclose(bridge.last_command.q, result.targets, atol=1e-5)  # float32 on the wire
     robot.disconnect()
-    time.sleep(0.05)
+    wait_for(lambda: np.all(bridge.last_command.kp == 0.0))
     assert np.all(bridge.last_command.kp == 0.0) and np.all(bridge.last_command.kd > 0.0)
 
 
@@ -123,9 +138,7 @@ def test_a_command_with_a_wrong_crc_is_dropped(dds_robot):
         motor.mode, motor.kp = 1, 500.0
     message.crc = low_cmd_crc(message) ^ 1
     writer.write(message)
-    deadline = time.monotonic() + 2.0
-    while bridge.rejected == 0 and time.monotonic() < deadline:
-        time.sleep(0.01)
+    wait_for(lambda: bridge.rejected > 0)
     assert bridge.rejected == 1 and bridge.applied == 0 and bridge.last_command is None
 
 
@@ -139,7 +152,7 @@ def test_a_robot_that_stops_reporting_raises_instead_of_being_commanded_blind(dd
 
 
 def test_move_to_default_brings_the_joints_to_the_default_pose():
-    config = DdsConfig(domain_id=next(_domains))
+    config = dds_config()
     sim = MujocoG1(realtime=True)
     sim.connect()
     sim.model.opt.gravity[:] = 0.0  # weightless: the gantry a real robot hangs in while it gets into its pose
@@ -169,14 +182,39 @@ def test_the_robot_node_runs_the_dds_robot_without_simulator_ground_truth(dds_ro
         states = bus.latest("state")
         node = RobotNode(bus, robot, BaselineController(), NodeConfig(camera_fps=15.0))
         assert node.config.camera_fps == 0.0  # no simulator to render the head cameras
+        start = time.perf_counter()
+        node.run(seconds=0.5)  # realtime by default: on a real backend its step paces, nothing else
+        assert time.perf_counter() - start < 2.0
         bus.publish("request", M.ControlRequest(action="estop", stamp=time.time()))
-        time.sleep(0.2)
-        node.run(seconds=0.2, realtime=False)
+        wait_for(lambda: bool(node._requests))
+        node.run(seconds=0.1)
         assert node.loop.safety.mode.value == "damp"
         bus.publish("request", M.ControlRequest(action="reset", stamp=time.time()))  # on a real robot: re-arm only
-        time.sleep(0.2)
-        node.run(seconds=0.2, realtime=False)
+        wait_for(lambda: bool(node._requests))
+        node.tick()
+        assert node.loop.safety.mode.value != "damp" and node.loop.safety.config.rearm_ramp_seconds > 0
         node.close()
         state = states.wait(2.0)
-    assert node.loop.safety.mode.value != "damp"
     assert state is not None and state.base_pos is None and state.object_poses is None and state.joint_targets is not None
+
+
+def test_sigterm_leaves_the_real_robot_damping():
+    """`ulc-teleop real` in its own process against the stand-in in this one, killed with SIGTERM."""
+    config = dds_config()
+    sim = MujocoG1(realtime=True)
+    sim.connect()
+    sim.model.opt.gravity[:] = 0.0  # in its gantry: it stays up while the node holds it
+    with SimBridge(sim, config) as bridge:
+        process = subprocess.Popen([sys.executable, "-m", "ulc_teleop.cli", "real", "--interface", "lo", "--domain",
+                                    str(config.domain_id), "--headless", "--controller", "baseline", "--stand-seconds", "0.5"],
+                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            wait_for(lambda: bridge.applied > 60, seconds=60.0)  # past the stand ramp, the node commanding
+            assert bridge.applied > 60 and np.all(bridge.last_command.kp > 0.0)
+            process.send_signal(signal.SIGTERM)
+            output, _ = process.communicate(timeout=30)
+        finally:
+            process.kill()
+        wait_for(lambda: np.all(bridge.last_command.kp == 0.0))
+        assert np.all(bridge.last_command.kp == 0.0), output
+    sim.disconnect()

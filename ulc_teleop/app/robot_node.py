@@ -7,7 +7,9 @@ head cameras at ``camera_fps``, ``safety`` events as they happen and
 the last command arrived, so a silent operator makes the robot stand still,
 then damp.  Any :class:`~ulc_teleop.robots.base.RobotBackend` drives it: on a
 real robot (no ``sim``) the state carries no simulator ground truth, there are
-no rendered cameras, and a ``reset`` request only re-arms.
+no rendered cameras, a ``reset`` request only re-arms, every re-arm raises the
+stiffness from zero over ``REAL_REARM_RAMP_SECONDS``, and the backend paces the
+ticks.
 """
 
 from __future__ import annotations
@@ -15,13 +17,13 @@ from __future__ import annotations
 import sys
 import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ulc_teleop.controller.base import Controller
 from ulc_teleop.controller.loop import ControlLoop, TickResult
-from ulc_teleop.controller.safety import SafetyEvent, SafetyLayer
+from ulc_teleop.controller.safety import SafetyConfig, SafetyEvent, SafetyLayer
 from ulc_teleop.robots.base import LowCmd, RobotBackend
 from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
@@ -36,6 +38,12 @@ class NodeConfig:
     # Render the head cameras in a thread of their own (from a snapshot of the pose), so
     # rendering never stalls the 50 Hz loop; a frame is skipped while the last one renders.
     render_thread: bool = False
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+
+
+# A real robot that damped down sank or lies in its gantry: re-armed, it stiffens over this long
+# instead of being pulled to the controller's targets at each motor's torque limit.
+REAL_REARM_RAMP_SECONDS = 2.0
 
 
 class CameraWorker:
@@ -94,9 +102,10 @@ class CameraWorker:
 class RobotNode:
     def __init__(self, bus: Bus, robot: RobotBackend, controller: Controller, config: NodeConfig | None = None):
         self.bus, self.robot, self.config = bus, robot, config or NodeConfig()
-        if robot.sim is None:
-            self.config = replace(self.config, camera_fps=0.0)  # the cameras here are the simulator's renderings
-        self.loop = ControlLoop(robot, controller, SafetyLayer(on_event=self._on_safety))
+        if robot.sim is None:  # the cameras here are the simulator's renderings
+            ramp = max(self.config.safety.rearm_ramp_seconds, REAL_REARM_RAMP_SECONDS)
+            self.config = replace(self.config, camera_fps=0.0, safety=replace(self.config.safety, rearm_ramp_seconds=ramp))
+        self.loop = ControlLoop(robot, controller, SafetyLayer(config=self.config.safety, on_event=self._on_safety))
         self._commands = bus.latest("cmd")
         self._handled_commands = 0
         self._requests: list[M.ControlRequest] = []
@@ -186,7 +195,9 @@ class RobotNode:
     # ---- run -------------------------------------------------------------------------------------
     def run(self, seconds: float | None = None, realtime: bool = True) -> None:
         """Tick until ``stop()`` (or for ``seconds`` of robot time), paced to wall time when
-        ``realtime``.  Whatever ends it abnormally, the motors are left damping."""
+        ``realtime`` and simulated (a real backend's step waits for the robot's clock).  Whatever
+        ends it abnormally, the motors are left damping."""
+        realtime = realtime and self.robot.sim is not None
         start_wall, start_sim = time.perf_counter(), self.loop.state.time
         try:
             while not self._stop.is_set():

@@ -15,7 +15,9 @@ HOLD; after ``hold_seconds`` in HOLD without recovery, or on an e-stop or a base
 tilt beyond ``max_tilt``, it goes to DAMP.  So does a state or a controller
 output that is not finite: a glitched sensor sample or a poisoned policy must
 never become a stiff target (NaN passes every clamp).  Fresh commands bring HOLD (not DAMP)
-back to RUN.  Leaving DAMP needs an explicit :meth:`SafetyLayer.rearm`.  Every
+back to RUN.  Leaving DAMP needs an explicit :meth:`SafetyLayer.rearm`, after
+which the stiffness can rise from zero over ``rearm_ramp_seconds`` (the real
+robot's path does), so a robot that sank is not snapped back to its targets.  Every
 trip is reported through ``on_event`` (the bus publishes it).
 """
 
@@ -28,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ulc_teleop.controller.frames import projected_gravity
+from ulc_teleop.controller.processing import quintic_blend
 from ulc_teleop.robots.base import LowCmd, LowState
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 
@@ -52,6 +55,7 @@ class SafetyConfig:
     hold_seconds: float = 5.0
     max_tilt: float = 1.0  # rad between the pelvis z axis and vertical
     limit_margin: float = 0.02  # rad kept clear of the hard joint limits
+    rearm_ramp_seconds: float = 0.0  # after a re-arm, kp rises from 0 to full along a quintic over this long
 
 
 def non_finite_fields(state: LowState) -> list[str]:
@@ -71,6 +75,7 @@ class SafetyLayer:
     trips: int = 0
     _hold_q: np.ndarray | None = None
     _hold_since: float = 0.0
+    _rearmed_at: float | None = None
 
     def __post_init__(self):
         self._lower = G1_JOINTS.lower + self.config.limit_margin
@@ -100,6 +105,7 @@ class SafetyLayer:
     def rearm(self, state: LowState) -> None:
         """Leave HOLD/DAMP on purpose; the controller must be reset by the caller."""
         self.mode = Mode.RUN
+        self._rearmed_at = state.time if self.config.rearm_ramp_seconds > 0 else None
         self.on_event(SafetyEvent("rearm", Mode.RUN, "operator re-armed", state.time))
 
     def update(self, state: LowState, command_age: float) -> Mode:
@@ -127,9 +133,16 @@ class SafetyLayer:
         if self.mode is Mode.DAMP:
             return LowCmd.damping()
         if targets is None:
-            return LowCmd.hold(self._hold_q if self._hold_q is not None else np.clip(state.q, self._lower, self._upper))
-        if not np.all(np.isfinite(targets)):
+            command = LowCmd.hold(self._hold_q if self._hold_q is not None else np.clip(state.q, self._lower, self._upper))
+        elif not np.all(np.isfinite(targets)):
             bad = np.flatnonzero(~np.isfinite(targets))
             self.trip("non_finite_targets", Mode.DAMP, state, f"controller gave non-finite targets at motors {bad.tolist()}")
             return LowCmd.damping()
-        return LowCmd.hold(self.clamp_targets(targets, state.q))
+        else:
+            command = LowCmd.hold(self.clamp_targets(targets, state.q))
+        if self._rearmed_at is not None:
+            stiffness = float(quintic_blend((state.time - self._rearmed_at) / self.config.rearm_ramp_seconds))
+            command.kp = command.kp * stiffness
+            if stiffness >= 1.0:
+                self._rearmed_at = None
+        return command

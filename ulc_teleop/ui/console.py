@@ -425,6 +425,10 @@ class SimConsole:
         offset = self.robot.data.site_xpos[self.robot.model.site(f"{side}_palm").id] - np.asarray(frame.position)
         return world_to_heading(offset, np.asarray(frame.wxyz))
 
+    @property
+    def node_running(self) -> bool:
+        return self._node_thread.is_alive()
+
     def start(self) -> SimConsole:
         self.console.start()  # commands flow before the robot's watchdog starts counting
         self._node_thread.start()
@@ -460,8 +464,10 @@ def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "ulc", scen
         print(f"ULC teleop console: {url}" + ("  (listening on all interfaces)" if host in ("0.0.0.0", "::") else ""), flush=True)
         recording = _start_recorder(sim.bus, record_repo_id, dataset_root) if record_repo_id else None
         try:
-            while True:
-                time.sleep(1.0)
+            while sim.node_running:
+                time.sleep(0.5)
+            print("the robot node stopped (above: why); the motors were left damping", file=sys.stderr, flush=True)
+            return 1
         except KeyboardInterrupt:
             print("stopping", flush=True)
         finally:

@@ -23,11 +23,12 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from cyclonedds.core import Listener
+from cyclonedds.core import DDSException, InstanceState, ReadCondition, SampleState, ViewState, WaitSet
 from cyclonedds.domain import Domain, DomainParticipant
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader, InvalidSample
 from cyclonedds.topic import Topic
+from cyclonedds.util import duration
 
 from ulc_teleop.controller.base import CONTROL_DT
 from ulc_teleop.controller.frames import axis_quat, quat_mul, quat_to_matrix
@@ -79,30 +80,38 @@ def open_domain(config: DdsConfig) -> DomainParticipant:
     return DomainParticipant(config.domain_id)
 
 
-class Latest(Listener):
-    """Keeps the newest sample a reader delivers, and when it came (monotonic clock)."""
+class Newest:
+    """The newest valid sample of ``topic``, taken when asked.
 
-    def __init__(self):
-        super().__init__()
-        self._arrived = threading.Condition()
+    No listener: a cyclonedds listener runs in the writer's thread for a writer in this process,
+    and deleting its reader while one runs deadlocked the two threads (seen in the tests).
+    """
+
+    def __init__(self, participant: DomainParticipant, topic: Topic):
+        self.reader = DataReader(participant, topic)
+        self._waitset = WaitSet(participant)
+        self._waitset.attach(ReadCondition(self.reader, SampleState.Any | ViewState.Any | InstanceState.Any))
         self.sample = None
-        self.count = 0
-        self.arrival = 0.0
+        self.count = 0  # samples taken so far
+        self.taken_at = 0.0  # monotonic time of the last take that found one
 
-    def on_data_available(self, reader: DataReader | None) -> None:
-        if reader is None:  # a delivery racing the reader's deletion
-            return
-        samples = [sample for sample in reader.take(N=64) if not isinstance(sample, InvalidSample)]  # not disposals
+    def poll(self) -> bool:
+        """Take whatever has arrived; True if there was a sample."""
+        samples = [sample for sample in self.reader.take(N=64) if not isinstance(sample, InvalidSample)]  # not disposals
         if samples:
-            with self._arrived:
-                self.sample, self.arrival = samples[-1], time.monotonic()
-                self.count += 1
-                self._arrived.notify_all()
+            self.sample, self.taken_at = samples[-1], time.monotonic()
+            self.count += len(samples)
+        return bool(samples)
 
-    def wait(self, after: int, timeout: float) -> bool:
-        """Block until more than ``after`` samples have arrived, at most ``timeout`` s."""
-        with self._arrived:
-            return self._arrived.wait_for(lambda: self.count > after, timeout)
+    def wait(self, timeout: float) -> bool:
+        """Take what has arrived, or block until something does, at most ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while not self.poll():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            self._waitset.wait(duration(seconds=remaining))
+        return True
 
 
 def torso_imu_from_waist(pelvis: ImuState, q: np.ndarray, dq: np.ndarray) -> ImuState:
@@ -146,52 +155,59 @@ class UnitreeG1(RobotBackend):
     def __init__(self, config: DdsConfig | None = None):
         self.config = config or DdsConfig()
         self._participant = None
-        self._state = Latest()
+        self._state: Newest | None = None
         self._writer: DataWriter | None = None
         self._message = idl.LowCmd_()
+        self._lock = threading.Lock()  # one reader or writer call at a time, none after the damping on disconnect
         self._stepped_at = 0.0
-        self._seen = 0
         self._start = 0.0
 
     def connect(self) -> None:
-        self._participant = open_domain(self.config)
-        participant = self._participant
-        self._reader = DataReader(participant, Topic(participant, idl.LOW_STATE_TOPIC, idl.LowState_), listener=self._state)
-        self._writer = DataWriter(participant, Topic(participant, idl.LOW_CMD_TOPIC, idl.LowCmd_))
-        if not self._state.wait(0, self.config.connect_timeout):
+        try:
+            self._participant = participant = open_domain(self.config)
+            self._state = Newest(participant, Topic(participant, idl.LOW_STATE_TOPIC, idl.LowState_))
+            self._writer = DataWriter(participant, Topic(participant, idl.LOW_CMD_TOPIC, idl.LowCmd_))
+        except DDSException as error:
+            raise ConnectionError(f"cannot open DDS domain {self.config.domain_id} on interface {self.config.interface!r}: {error}") from error
+        if not self._state.wait(self.config.connect_timeout):
             self.disconnect()
             raise ConnectionError(f"no {idl.LOW_STATE_TOPIC} within {self.config.connect_timeout:.1f} s on interface "
                                   f"{self.config.interface!r}, DDS domain {self.config.domain_id}: is the robot on, "
                                   "on this network, and in debug mode?")
         self._start = self._stepped_at = time.monotonic()
-        self._seen = self._state.count
 
     def disconnect(self) -> None:
-        if self._writer is not None and self._state.sample is not None:
-            damping = LowCmd.damping()
-            for _ in range(5):  # a lost datagram must not leave the last stiff command applied
-                self.send_command(damping)
-                time.sleep(0.002)
-        self._writer = self._reader = self._participant = None
+        with self._lock:
+            if self._writer is not None and self._state.sample is not None:
+                for _ in range(5):  # a lost datagram must not leave the last stiff command applied
+                    self._write(LowCmd.damping())
+                    time.sleep(0.002)
+            self._writer = self._state = self._participant = None
 
     def read_state(self) -> LowState:
-        message, arrival = self._state.sample, self._state.arrival
-        if message is None:
-            raise RobotStateTimeout(f"no {idl.LOW_STATE_TOPIC} received yet")
+        with self._lock:
+            if self._state is None or self._state.sample is None:
+                raise ConnectionError("UnitreeG1 is not connected to a robot")
+            self._state.poll()
+            message, taken_at = self._state.sample, self._state.taken_at
         motors = message.motor_state[:NUM_MOTORS]
         q = np.array([m.q for m in motors], dtype=np.float64)
         dq = np.array([m.dq for m in motors], dtype=np.float64)
         imu = message.imu_state
         pelvis = ImuState(np.array(imu.quaternion, np.float64), np.array(imu.gyroscope, np.float64),
                           np.array(imu.accelerometer, np.float64))
-        return LowState(tick=int(message.tick), time=arrival - self._start, q=q, dq=dq,
+        return LowState(tick=int(message.tick), time=taken_at - self._start, q=q, dq=dq,
                         tau_est=np.array([m.tau_est for m in motors], dtype=np.float64),
                         pelvis_imu=pelvis, torso_imu=torso_imu_from_waist(pelvis, q, dq))
 
     def send_command(self, command: LowCmd) -> None:
         validate_low_cmd(command)
-        if self._writer is None or self._state.sample is None:
-            raise ConnectionError("UnitreeG1 is not connected to a robot")
+        with self._lock:
+            if self._writer is None:
+                raise ConnectionError("UnitreeG1 is not connected to a robot")
+            self._write(command)
+
+    def _write(self, command: LowCmd) -> None:
         message = self._message
         message.mode_pr = idl.MODE_PR
         message.mode_machine = self._state.sample.mode_machine  # the robot rejects another hardware type's
@@ -211,7 +227,10 @@ class UnitreeG1(RobotBackend):
             time.sleep(delay)
         else:
             self._stepped_at = time.monotonic()  # late: do not try to catch up with a burst
-        if not self._state.wait(self._seen, self.config.state_timeout):
+        with self._lock:
+            if self._state is None:
+                raise ConnectionError("UnitreeG1 is not connected to a robot")
+            fresh = self._state.wait(self.config.state_timeout)
+        if not fresh:
             raise RobotStateTimeout(f"no {idl.LOW_STATE_TOPIC} for {self.config.state_timeout:.2f} s")
-        self._seen = self._state.count
         return self.read_state()

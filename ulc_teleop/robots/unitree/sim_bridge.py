@@ -14,13 +14,12 @@ import threading
 
 import numpy as np
 from cyclonedds.pub import DataWriter
-from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
 from ulc_teleop.robots.base import NUM_MOTORS, LowCmd, LowState
 from ulc_teleop.robots.mujoco_backend import MujocoG1
 from ulc_teleop.robots.unitree import idl
-from ulc_teleop.robots.unitree.backend import DdsConfig, Latest, open_domain
+from ulc_teleop.robots.unitree.backend import DdsConfig, Newest, open_domain
 from ulc_teleop.robots.unitree.crc import low_cmd_crc
 
 # The hardware type this stand-in reports in mode_machine; a backend echoes whatever it hears.
@@ -55,24 +54,24 @@ class SimBridge:
         self.rejected = 0
         self.applied = 0
         self.last_command: LowCmd | None = None
-        self._commands = Latest()
+        self._commands: Newest | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
     def start(self) -> SimBridge:
         self._participant = participant = open_domain(self.config)
         self._writer = DataWriter(participant, Topic(participant, idl.LOW_STATE_TOPIC, idl.LowState_))
-        self._reader = DataReader(participant, Topic(participant, idl.LOW_CMD_TOPIC, idl.LowCmd_), listener=self._commands)
+        self._commands = Newest(participant, Topic(participant, idl.LOW_CMD_TOPIC, idl.LowCmd_))
         self._thread = threading.Thread(target=self._run, name="dds-sim-bridge", daemon=True)
         self._thread.start()
         return self
 
     def _run(self) -> None:
-        robot, handled, tick = self.robot, 0, 0
+        robot, tick = self.robot, 0
         robot.send_command(LowCmd.hold(robot.read_state().q))
         while not self._stop.is_set():
-            if self._commands.count > handled:
-                handled, message = self._commands.count, self._commands.sample
+            if self._commands.poll():
+                message = self._commands.sample
                 if low_cmd_crc(message) == message.crc:
                     self.last_command = low_cmd_of(message)
                     robot.send_command(self.last_command)
@@ -91,7 +90,7 @@ class SimBridge:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(5.0)
-        self._writer = self._reader = self._participant = None
+        self._writer = self._commands = self._participant = None
 
     def __enter__(self) -> SimBridge:
         return self.start()
