@@ -193,6 +193,16 @@ def _cmd_dds_sim(args) -> int:
     return 0
 
 
+def _add_console_arguments(parser: argparse.ArgumentParser) -> None:
+    """Where the console serves, which bus endpoints it joins, and its recorder (``sim`` and ``real``)."""
+    parser.add_argument("--port", type=int, default=8080)
+    parser.add_argument("--host", default="127.0.0.1")
+    parser.add_argument("--connect", action="append", help="zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
+    parser.add_argument("--listen", action="append", help="zenoh endpoint to listen on (default: loopback only)")
+    parser.add_argument("--record", metavar="REPO_ID", help="record episodes from the console's Recording panel into this LeRobot dataset")
+    parser.add_argument("--dataset-root", help="dataset directory for --record (default datasets/<repo-id>)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ulc-teleop", description="Teleoperate a Unitree G1 with the ULC controller and record LeRobot datasets.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -203,12 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--scene", default="flat", choices=("flat", "tabletop"))
     sim.add_argument("--controller", default="ulc", choices=("baseline", "ulc"))
     sim.add_argument("--realtime", action="store_true", help="pace the headless sim to wall-clock time")
-    sim.add_argument("--port", type=int, default=8080)
-    sim.add_argument("--host", default="127.0.0.1")
-    sim.add_argument("--connect", action="append", help="zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
-    sim.add_argument("--listen", action="append", help="zenoh endpoint to listen on (default: loopback only)")
-    sim.add_argument("--record", metavar="REPO_ID", help="record episodes from the console's Recording panel into this LeRobot dataset")
-    sim.add_argument("--dataset-root", help="dataset directory for --record (default datasets/<repo-id>)")
+    _add_console_arguments(sim)
     sim.set_defaults(func=_cmd_sim)
 
     model = sub.add_parser("model", help="the generated G1 model files")
@@ -314,12 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
     real.add_argument("--controller", default="ulc", choices=("baseline", "ulc"))
     real.add_argument("--stand-seconds", type=float, default=3.0, help="time to move from the current pose to the default one")
     real.add_argument("--headless", action="store_true", help="no UI: the robot node on the bus until Ctrl-C")
-    real.add_argument("--port", type=int, default=8080)
-    real.add_argument("--host", default="127.0.0.1")
-    real.add_argument("--connect", action="append", help="zenoh endpoint to connect to (repeatable)")
-    real.add_argument("--listen", action="append", help="zenoh endpoint to listen on (default: loopback only)")
-    real.add_argument("--record", metavar="REPO_ID", help="record episodes from the console's Recording panel into this LeRobot dataset")
-    real.add_argument("--dataset-root", help="dataset directory for --record (default datasets/<repo-id>)")
+    _add_console_arguments(real)
     real.set_defaults(func=_cmd_real)
 
     dds_sim = sub.add_parser("dds-sim", help="the simulated G1 behind Unitree DDS topics, a stand-in for the robot (until Ctrl-C)")
