@@ -19,6 +19,7 @@ from cyclonedds.topic import Topic
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.baseline import BaselineController
 from ulc_teleop.controller.loop import ControlLoop
+from ulc_teleop.controller.safety import Mode, SafetyLayer
 from ulc_teleop.robots.base import ImuState
 from ulc_teleop.robots.g1.joints import G1_JOINTS, WAIST_JOINTS
 from ulc_teleop.robots.mujoco_backend import MujocoG1
@@ -218,3 +219,21 @@ def test_sigterm_leaves_the_real_robot_damping():
         wait_for(lambda: np.all(bridge.last_command.kp == 0.0))
         assert np.all(bridge.last_command.kp == 0.0), output
     sim.disconnect()
+
+
+def test_l2_and_b_on_the_robots_remote_is_an_e_stop(dds_robot):
+    _, bridge, robot = dds_robot
+    events = []
+    loop = ControlLoop(robot, BaselineController(), SafetyLayer(on_event=events.append))
+    for _ in range(10):
+        loop.submit(C.default_command())
+        assert loop.tick().mode is Mode.RUN
+    bridge.remote_buttons = idl.BUTTON_L2  # L2 alone: nothing
+    wait_for(robot.estop_pressed, seconds=0.2)
+    assert not robot.estop_pressed() and loop.tick().mode is Mode.RUN
+    bridge.remote_buttons = idl.BUTTON_L2 | idl.BUTTON_B
+    wait_for(robot.estop_pressed)
+    loop.submit(C.default_command())
+    assert loop.tick().mode is Mode.DAMP and events[-1].kind == "robot_estop"
+    wait_for(lambda: np.all(bridge.last_command.kp == 0.0))
+    assert np.all(bridge.last_command.kp == 0.0)

@@ -3,7 +3,7 @@
 The loop owns nothing but the wiring.  Commands arrive through
 :meth:`ControlLoop.submit` (from the bus or a script), pass the validator
 (NaN rejected, ranges clamped) and are timestamped in robot time for the
-watchdog.  A controller that raises damps the robot (``controller_error``)
+watchdog.  An e-stop held on the robot itself damps it.  A controller that raises damps the robot (``controller_error``)
 instead of ending the loop, so the motors keep getting commands and an e-stop
 or re-arm still reaches them.  Stepping the sim as fast as possible makes a run
 deterministic.
@@ -61,6 +61,8 @@ class ControlLoop:
 
     def tick(self) -> TickResult:
         previous = self.safety.mode
+        if self.robot.estop_pressed():
+            self.safety.trip("robot_estop", Mode.DAMP, self.state, "e-stop held on the robot")
         mode = self.safety.update(self.state, self.state.time - self.command_time)
         targets = None
         if mode is not Mode.DAMP:

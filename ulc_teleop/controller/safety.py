@@ -43,7 +43,7 @@ class Mode(enum.Enum):
 
 @dataclass(frozen=True)
 class SafetyEvent:
-    kind: str  # watchdog, tilt, estop, hold_timeout, nan_command, non_finite_state, non_finite_targets, controller_error, rearm
+    kind: str  # watchdog, tilt, estop, robot_estop, hold_timeout, nan_command, non_finite_state, non_finite_targets, controller_error, rearm
     mode: Mode
     detail: str
     time: float

@@ -97,6 +97,11 @@ class RobotBackend(ABC):
     def step(self, duration: float) -> LowState:
         """Let ``duration`` seconds of robot time pass (sim: physics; real: wait)."""
 
+    def estop_pressed(self) -> bool:
+        """Whether an e-stop on the robot itself is held (the real G1's remote: L2 + B); the
+        control loop damps while it is.  A backend without one: never."""
+        return False
+
     @property
     def sim(self):
         """Simulator-only extras; ``None`` on a real robot."""

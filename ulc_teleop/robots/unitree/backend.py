@@ -7,7 +7,8 @@ becomes one ``rt/lowcmd`` with the firmware's CRC and the ``mode_machine`` the r
 each :meth:`UnitreeG1.step` waits out the control period and returns the newest ``rt/lowstate``.
 
 What keeps it safe is layered: the control loop's :class:`~ulc_teleop.controller.safety.SafetyLayer`
-(joint and torque limits, watchdog, tilt, e-stop, non-finite values) decides every command; this
+(joint and torque limits, watchdog, tilt, e-stop, non-finite values) decides every command, and
+L2 + B on the robot's own remote is an e-stop (:meth:`UnitreeG1.estop_pressed`); this
 backend refuses malformed ones (:func:`~ulc_teleop.robots.base.validate_low_cmd`), raises
 :class:`RobotStateTimeout` when the robot stops reporting (the node then damps), and
 :meth:`UnitreeG1.disconnect` leaves every motor damping.
@@ -199,6 +200,20 @@ class UnitreeG1(RobotBackend):
         return LowState(tick=int(message.tick), time=taken_at - self._start, q=q, dq=dq,
                         tau_est=np.array([m.tau_est for m in motors], dtype=np.float64),
                         pelvis_imu=pelvis, torso_imu=torso_imu_from_waist(pelvis, q, dq))
+
+    def estop_pressed(self) -> bool:
+        """L2 + B held on the robot's remote: Unitree's own damping chord, here the e-stop."""
+        with self._lock:
+            if self._state is None:
+                return False
+            self._state.poll()
+            sample = self._state.sample
+        if sample is None:
+            return False
+        at = idl.REMOTE_BUTTONS_OFFSET
+        buttons = sample.wireless_remote[at] | sample.wireless_remote[at + 1] << 8
+        chord = idl.BUTTON_L2 | idl.BUTTON_B
+        return buttons & chord == chord
 
     def send_command(self, command: LowCmd) -> None:
         validate_low_cmd(command)

@@ -17,6 +17,11 @@ MOTOR_SLOTS = 35
 LOW_CMD_TOPIC, LOW_STATE_TOPIC, TORSO_IMU_TOPIC = "rt/lowcmd", "rt/lowstate", "rt/secondary_imu"
 MODE_PR = 0  # ankles and waist commanded as pitch/roll joints (not the parallel A/B motors)
 MOTOR_ENABLED = 1
+# LowState_.wireless_remote: the robot's remote, 2 header bytes, then a little-endian uint16 of
+# buttons (bit 0 R1, 1 L1, 2 start, 3 select, 4 R2, 5 L2, 6 F1, 7 F2, 8 A, 9 B, 10 X, 11 Y,
+# 12-15 up, right, down, left), then the sticks as float32 (lx, rx, ry, L2, ly).
+REMOTE_BUTTONS_OFFSET = 2
+BUTTON_L2, BUTTON_B = 1 << 5, 1 << 9
 
 
 def _zeros(n: int):

@@ -35,8 +35,10 @@ def low_cmd_of(message: idl.LowCmd_) -> LowCmd:
     return LowCmd(**field)
 
 
-def low_state_message(state: LowState, tick: int) -> idl.LowState_:
+def low_state_message(state: LowState, tick: int, remote_buttons: int = 0) -> idl.LowState_:
     message = idl.LowState_(mode_machine=MODE_MACHINE, tick=tick)
+    at = idl.REMOTE_BUTTONS_OFFSET
+    message.wireless_remote[at:at + 2] = [remote_buttons & 0xFF, remote_buttons >> 8]
     message.imu_state.quaternion = [float(v) for v in state.pelvis_imu.quaternion]
     message.imu_state.gyroscope = [float(v) for v in state.pelvis_imu.gyroscope]
     message.imu_state.accelerometer = [float(v) for v in state.pelvis_imu.accelerometer]
@@ -54,6 +56,7 @@ class SimBridge:
         self.rejected = 0
         self.applied = 0
         self.last_command: LowCmd | None = None
+        self.remote_buttons = 0  # the buttons held on the simulated remote (``idl.BUTTON_*``)
         self._commands: Newest | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -80,7 +83,7 @@ class SimBridge:
                     self.rejected += 1
             state = robot.step(self.state_period)
             tick += 1
-            self._writer.write(low_state_message(state, tick))
+            self._writer.write(low_state_message(state, tick, self.remote_buttons))
 
     def wait(self, seconds: float | None = None) -> None:
         """Serve for ``seconds`` (None: until interrupted)."""
