@@ -70,12 +70,13 @@ def _unit_quaternion(rng) -> np.ndarray:
 
 
 def make_state(tick: int, rng, time_s: float | None = None, stamp: float | None = None) -> RobotState:
+    height = 0.7 + 0.05 * rng.random()
     return RobotState(
         tick=tick, time=tick * 0.02 if time_s is None else time_s,
         q=rng.normal(size=29), dq=rng.normal(size=29), tau_est=rng.normal(size=29),
         pelvis_quat=_unit_quaternion(rng), pelvis_gyro=rng.normal(size=3), pelvis_accel=[0.0, 0.0, 9.81],
         torso_quat=_unit_quaternion(rng), torso_gyro=rng.normal(size=3), stamp=time.time() if stamp is None else stamp,
-        base_pos=[0.1, 0.2, 0.7 + 0.05 * rng.random()], base_quat=[1.0, 0.0, 0.0, 0.0], base_lin_vel=[0.0, 0.0, 0.0],
+        base_pos=[0.1, 0.2, height], base_quat=[1.0, 0.0, 0.0, 0.0], base_lin_vel=[0.0, 0.0, 0.0], root_height=height,
         joint_targets=rng.normal(size=29), command=rng.normal(size=commands.DIM),
     )
 
@@ -146,7 +147,7 @@ def test_features_follow_the_command_layout_and_joint_table():
     assert vector.dtype == np.float32 and vector.shape == (F.STATE_DIM,)
     np.testing.assert_array_equal(vector[F.Q], np.float32(state.q))
     np.testing.assert_array_equal(vector[F.PELVIS_QUAT], np.float32(state.pelvis_quat))
-    assert vector[F.ROOT_HEIGHT] == np.float32(state.base_pos[2])
+    assert vector[F.ROOT_HEIGHT] == np.float32(state.root_height)
     np.testing.assert_array_equal(vector[F.TORSO], np.float32(torso_yaw_roll_pitch(state.pelvis_quat, state.torso_quat)))
     latency, known = F.latency_values(float("nan"))
     assert latency[0] == 0.0 and known[0] == 0
@@ -226,8 +227,8 @@ def test_discard_mark_after_save_and_bad_input(tmp_path):
         recorder.start_episode("resized")
         state = make_state(0, rng)
         recorder.add_frame(state, make_image(0, size=(128, 96)), make_image(0, 1, size=(128, 96)))  # resized to 64x48
-        with pytest.raises(ValueError, match="base_pos"):
-            recorder.add_frame(RobotState(**{**{f: getattr(state, f) for f in state.__struct_fields__}, "base_pos": None}),
+        with pytest.raises(ValueError, match="root_height"):
+            recorder.add_frame(RobotState(**{**{f: getattr(state, f) for f in state.__struct_fields__}, "root_height": None}),
                                make_image(1), make_image(1, 1))
         assert recorder.episode_frames == 1
         recorder.save_episode()

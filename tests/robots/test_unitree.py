@@ -178,7 +178,7 @@ def test_the_robot_node_runs_the_dds_robot_without_simulator_ground_truth(dds_ro
     from ulc_teleop.transport import messages as M
     from ulc_teleop.transport.bus import Bus
 
-    _, _, robot = dds_robot
+    sim, _, robot = dds_robot
     with Bus() as bus:
         states = bus.latest("state")
         node = RobotNode(bus, robot, BaselineController(), NodeConfig(camera_fps=15.0))
@@ -197,6 +197,10 @@ def test_the_robot_node_runs_the_dds_robot_without_simulator_ground_truth(dds_ro
         node.close()
         state = states.wait(2.0)
     assert state is not None and state.base_pos is None and state.object_poses is None and state.joint_targets is not None
+    assert abs(state.root_height - sim.sim.base_position()[2]) < 0.03  # the kinematic estimate, not the sim's truth
+    from ulc_teleop.recording.features import state_vector
+
+    assert np.all(np.isfinite(state_vector(state)))  # what a recorder stores from the real robot
 
 
 def test_sigterm_leaves_the_real_robot_damping():

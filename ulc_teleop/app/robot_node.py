@@ -7,7 +7,8 @@ head cameras at ``camera_fps``, ``safety`` events as they happen and
 the last command arrived, so a silent operator makes the robot stand still,
 then damp.  Any :class:`~ulc_teleop.robots.base.RobotBackend` drives it: on a
 real robot (no ``sim``) the state carries no simulator ground truth, there are
-no rendered cameras, a ``reset`` request only re-arms, every re-arm raises the
+no rendered cameras (the root height is the kinematic estimate over the lower
+foot), a ``reset`` request only re-arms, every re-arm raises the
 stiffness from zero over ``REAL_REARM_RAMP_SECONDS``, and the backend paces the
 ticks.
 """
@@ -25,6 +26,7 @@ from ulc_teleop.controller.base import Controller
 from ulc_teleop.controller.loop import ControlLoop, TickResult
 from ulc_teleop.controller.safety import SafetyConfig, SafetyEvent, SafetyLayer
 from ulc_teleop.robots.base import LowCmd, RobotBackend
+from ulc_teleop.robots.kinematics import PelvisHeightEstimator
 from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
 
@@ -106,6 +108,7 @@ class RobotNode:
             ramp = max(self.config.safety.rearm_ramp_seconds, REAL_REARM_RAMP_SECONDS)
             self.config = replace(self.config, camera_fps=0.0, safety=replace(self.config.safety, rearm_ramp_seconds=ramp))
         self.loop = ControlLoop(robot, controller, SafetyLayer(config=self.config.safety, on_event=self._on_safety))
+        self._pelvis_height = PelvisHeightEstimator() if robot.sim is None else None
         self._commands = bus.latest("cmd")
         self._handled_commands = 0
         self._requests: list[M.ControlRequest] = []
@@ -169,8 +172,12 @@ class RobotNode:
 
     def _publish_state(self, result: TickResult) -> None:
         s, sim = result.state, self.robot.sim
-        truth = {} if sim is None else dict(base_pos=sim.base_position(), base_quat=sim.base_quaternion(),
-                                             base_lin_vel=sim.base_linear_velocity(), object_poses=sim.object_poses())
+        if sim is None:
+            truth = dict(root_height=self._pelvis_height(s.q, s.pelvis_imu.quaternion))
+        else:
+            base = sim.base_position()
+            truth = dict(base_pos=base, base_quat=sim.base_quaternion(), base_lin_vel=sim.base_linear_velocity(),
+                         object_poses=sim.object_poses(), root_height=float(base[2]))
         self.bus.publish("state", M.RobotState(
             tick=s.tick, time=s.time, q=s.q, dq=s.dq, tau_est=s.tau_est,
             pelvis_quat=s.pelvis_imu.quaternion, pelvis_gyro=s.pelvis_imu.gyroscope, pelvis_accel=s.pelvis_imu.accelerometer,

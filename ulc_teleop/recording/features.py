@@ -115,14 +115,14 @@ def schema_of(features: dict[str, dict]) -> dict[str, tuple]:
 def state_vector(state) -> np.ndarray:
     """``observation.state`` of a :class:`~ulc_teleop.transport.messages.RobotState` (float32).
 
-    The root height is the pelvis height ``base_pos[2]``: simulator ground
-    truth, or a real robot's state estimate.  A state without it cannot be
-    recorded (we do not invent a measurement).
+    The root height is ``root_height``: simulator ground truth, or a real
+    robot's kinematic estimate.  A state without it cannot be recorded (we do
+    not invent a measurement).
     """
-    if state.base_pos is None:
-        raise ValueError("RobotState.base_pos is missing: the measured root height cannot be recorded")
+    if state.root_height is None:
+        raise ValueError("RobotState.root_height is missing: the measured root height cannot be recorded")
     torso = torso_yaw_roll_pitch(np.asarray(state.pelvis_quat), np.asarray(state.torso_quat))
-    vector = np.concatenate([state.q, state.dq, state.pelvis_quat, state.pelvis_gyro, [state.base_pos[2]], torso])
+    vector = np.concatenate([state.q, state.dq, state.pelvis_quat, state.pelvis_gyro, [state.root_height], torso])
     return vector.astype(np.float32)
 
 

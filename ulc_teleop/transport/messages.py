@@ -176,7 +176,9 @@ class RobotState(Message):
     """One robot state sample; joint vectors in DDS motor order, quaternions w, x, y, z.
 
     The ``base_*`` fields are simulator ground truth and ``joint_targets`` what
-    the controller commanded; a real robot may leave them out.
+    the controller commanded; a real robot may leave them out.  ``root_height``
+    is the pelvis height above the ground: simulator truth, or a real robot's
+    kinematic estimate (``robots.kinematics``).
     """
 
     tick: int
@@ -193,6 +195,7 @@ class RobotState(Message):
     base_pos: Annotated[np.ndarray, Vector(3)] | None = None
     base_quat: Annotated[np.ndarray, Vector(4)] | None = None
     base_lin_vel: Annotated[np.ndarray, Vector(3)] | None = None
+    root_height: float | None = None
     joint_targets: Annotated[np.ndarray, Vector(NUM_JOINTS)] | None = None
     # The validated ULC command the controller was given this tick (the recorded action); a
     # ULC policy clamps it further into the ranges it was trained on.

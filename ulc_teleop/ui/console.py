@@ -312,7 +312,7 @@ class Console:
         if state is not None and state.command is not None:
             cmd = state.command
             measured_torso = torso_yaw_roll_pitch(state.pelvis_quat, state.torso_quat)
-            height = state.base_pos[2] if state.base_pos is not None else float("nan")
+            height = state.root_height if state.root_height is not None else float("nan")
             rows = [("height m", cmd[C.HEIGHT], height), *((f"torso {n}", cmd[C.TORSO][i], measured_torso[i])
                                                           for i, n in enumerate(("yaw", "roll", "pitch"))),
                     *((name, cmd[i], tel.velocity[i]) for i, name in enumerate(("vx m/s", "vy m/s", "wz rad/s")))]

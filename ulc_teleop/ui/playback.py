@@ -48,7 +48,7 @@ def state_message(row: np.ndarray, index: int, fps: float) -> M.RobotState:
     return M.RobotState(
         tick=index, time=index / fps, q=row[F.Q], dq=row[F.DQ], tau_est=_ZERO29, pelvis_quat=quat,
         pelvis_gyro=row[F.PELVIS_GYRO], pelvis_accel=_ZERO3, torso_quat=quat, torso_gyro=_ZERO3, stamp=0.0,
-        base_pos=np.array([0.0, 0.0, float(row[F.ROOT_HEIGHT])]), base_quat=quat,
+        base_pos=np.array([0.0, 0.0, float(row[F.ROOT_HEIGHT])]), base_quat=quat, root_height=float(row[F.ROOT_HEIGHT]),
     )
 
 

@@ -181,9 +181,11 @@ class RobotView:
     # ---- posing ----------------------------------------------------------------------------------
 
     def set_state(self, state: RobotState) -> None:
-        """Forward kinematics of the state: base pose (simulator truth, or the pelvis IMU at the default height) + joints."""
+        """Forward kinematics of the state: base pose (simulator truth, or the pelvis IMU at the measured
+        root height) + joints."""
         qpos = self.data.qpos
-        qpos[0:3] = state.base_pos if state.base_pos is not None else (0.0, 0.0, DEFAULT_PELVIS_HEIGHT)
+        height = state.root_height if state.root_height is not None else DEFAULT_PELVIS_HEIGHT
+        qpos[0:3] = state.base_pos if state.base_pos is not None else (0.0, 0.0, height)
         qpos[3:7] = state.base_quat if state.base_quat is not None else state.pelvis_quat
         qpos[self._qpos] = state.q
         if state.object_poses is not None and state.object_poses.size == self._object_qpos.size:
