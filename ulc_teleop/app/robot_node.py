@@ -15,6 +15,7 @@ ticks.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import threading
 import time
@@ -217,7 +218,8 @@ class RobotNode:
                     if lag > 0:
                         time.sleep(lag)
         except BaseException:
-            self.robot.send_command(LowCmd.damping())
+            with contextlib.suppress(Exception):  # a robot already gone cannot be damped; the cause is what matters
+                self.robot.send_command(LowCmd.damping())
             raise
 
     def stop(self) -> None:
