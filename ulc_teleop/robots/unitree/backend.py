@@ -93,7 +93,6 @@ class Newest:
         self._waitset = WaitSet(participant)
         self._waitset.attach(ReadCondition(self.reader, SampleState.Any | ViewState.Any | InstanceState.Any))
         self.sample = None
-        self.count = 0  # samples taken so far
         self.taken_at = 0.0  # monotonic time of the last take that found one
 
     def poll(self) -> bool:
@@ -101,7 +100,6 @@ class Newest:
         samples = [sample for sample in self.reader.take(N=64) if not isinstance(sample, InvalidSample)]  # not disposals
         if samples:
             self.sample, self.taken_at = samples[-1], time.monotonic()
-            self.count += len(samples)
         return bool(samples)
 
     def wait(self, timeout: float) -> bool:
