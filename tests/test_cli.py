@@ -40,6 +40,14 @@ def test_real_without_a_robot_says_what_is_missing_and_exits_1(capsys):
     assert "no rt/lowstate within" in capsys.readouterr().err
 
 
+def test_real_with_a_head_camera_that_is_not_there_exits_1_before_touching_the_robot(capsys, tmp_path):
+    missing = str(tmp_path / "video9")
+    assert main(["real", "--interface", "lo", "--headless", "--camera", missing]) == 1
+    assert f"cannot open {missing!r}" in capsys.readouterr().err
+    assert main(["real", "--interface", "lo", "--headless", "--camera-right", missing]) == 1
+    assert "--camera-right needs --camera" in capsys.readouterr().err
+
+
 def test_episode_control_from_the_shell_reaches_the_bus():
     from ulc_teleop.transport.bus import Bus, free_local_endpoint
 

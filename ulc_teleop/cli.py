@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import signal
 import sys
+import time
 from pathlib import Path
 
 from ulc_teleop.controller.training.config import SYMMETRY_MODES, SymmetryCfg
@@ -147,10 +148,13 @@ def _cmd_real(args) -> int:
 
     for signum in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, interrupt)
-    robot = UnitreeG1(DdsConfig(interface=args.interface, domain_id=args.domain))
+    robot, cameras = UnitreeG1(DdsConfig(interface=args.interface, domain_id=args.domain)), None
     try:
+        cameras = _open_head_camera(args)  # before the robot moves: a camera that is not there stops nothing halfway
         robot.connect()
-    except ConnectionError as error:
+    except (ConnectionError, ValueError) as error:
+        if cameras is not None:
+            cameras.close()
         print(f"ulc-teleop real: {error}", file=sys.stderr)
         return 1
     try:
@@ -160,21 +164,71 @@ def _cmd_real(args) -> int:
             from ulc_teleop.ui.console import run as run_console
 
             return run_console(port=args.port, host=args.host, controller=args.controller, connect=args.connect,
-                               listen=args.listen, record_repo_id=args.record, dataset_root=args.dataset_root, robot=robot)
+                               listen=args.listen, record_repo_id=args.record, dataset_root=args.dataset_root, robot=robot,
+                               cameras=cameras)
+        from ulc_teleop.app.camera_node import CameraNode
         from ulc_teleop.app.robot_node import NodeConfig, RobotNode
         from ulc_teleop.transport.bus import Bus
 
         with Bus(connect=args.connect, listen=args.listen) as bus:
             node = RobotNode(bus, robot, make_controller(args.controller, trained_ranges=True), NodeConfig(camera_fps=0.0))
+            camera_node = CameraNode(bus, cameras).start() if cameras is not None else None
             print("robot node on the bus; Ctrl-C damps the motors and stops", flush=True)
             try:
                 with contextlib.suppress(KeyboardInterrupt):
                     node.run(realtime=False)  # the backend paces each tick on the robot's clock
             finally:
                 node.close()
+                if camera_node is not None:
+                    camera_node.close()
         return 0
     finally:
+        if cameras is not None:
+            cameras.close()
         robot.disconnect()
+
+
+def _open_head_camera(args):
+    """The robot's head camera from ``--camera``, opened (None without it); raises ConnectionError
+    or ValueError with what is wrong."""
+    if args.camera is None:
+        if args.camera_right is not None:
+            raise ValueError("--camera-right needs --camera (the left eye)")
+        return None
+    from ulc_teleop.recording.recorder import parse_size
+    from ulc_teleop.robots.head_camera import CameraSpec, HeadCamera
+
+    resolution = parse_size(args.camera_resolution) if args.camera_resolution else None
+    return HeadCamera(CameraSpec(args.camera, right_source=args.camera_right, resolution=resolution)).open()
+
+
+def _cmd_head_camera(args) -> int:
+    from ulc_teleop.app.camera_node import CameraNode
+    from ulc_teleop.recording.recorder import parse_size
+    from ulc_teleop.transport.bus import Bus
+
+    try:
+        size = parse_size(args.size)
+        cameras = _open_head_camera(args)
+    except (ConnectionError, ValueError) as error:
+        print(f"ulc-teleop head-camera: {error}", file=sys.stderr)
+        return 1
+    with Bus(connect=args.connect, listen=args.listen) as bus:
+        node = CameraNode(bus, cameras, fps=args.fps, size=size).start()
+        print(f"head camera {args.camera} on the bus at {args.fps:g} fps, {size[0]}x{size[1]} an eye "
+              "(frames are published while the robot node's state arrives); Ctrl-C stops", flush=True)
+        try:
+            with contextlib.suppress(KeyboardInterrupt):
+                deadline = None if args.seconds is None else time.monotonic() + args.seconds
+                while cameras.running and (deadline is None or time.monotonic() < deadline):
+                    time.sleep(0.1)
+        finally:
+            node.close()
+        print(f"{node.published} stereo frames published, {node.unstamped} read while no robot state arrived", flush=True)
+    if cameras.error is not None:
+        print(f"ulc-teleop head-camera: {cameras.error}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def _cmd_dds_sim(args) -> int:
@@ -201,6 +255,15 @@ def _add_console_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--listen", action="append", help="zenoh endpoint to listen on (default: loopback only)")
     parser.add_argument("--record", metavar="REPO_ID", help="record episodes from the console's Recording panel into this LeRobot dataset")
     parser.add_argument("--dataset-root", help="dataset directory for --record (default datasets/<repo-id>)")
+
+
+def _add_camera_arguments(parser: argparse.ArgumentParser, required: bool) -> None:
+    """Which head camera to open (``real`` and ``head-camera``)."""
+    parser.add_argument("--camera", required=required,
+                        help="the head camera: a side-by-side stereo device (/dev/video0, or its index), "
+                             "stream URL or video file; the left eye's alone with --camera-right")
+    parser.add_argument("--camera-right", help="the right eye's camera, when the eyes are two devices")
+    parser.add_argument("--camera-resolution", help="capture mode to ask a camera device for, e.g. 1280x480 (both eyes)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -319,8 +382,19 @@ def build_parser() -> argparse.ArgumentParser:
     real.add_argument("--controller", default="ulc", choices=("baseline", "ulc"))
     real.add_argument("--stand-seconds", type=float, default=3.0, help="time to move from the current pose to the default one")
     real.add_argument("--headless", action="store_true", help="no UI: the robot node on the bus until Ctrl-C")
+    _add_camera_arguments(real, required=False)
     _add_console_arguments(real)
     real.set_defaults(func=_cmd_real)
+
+    head_camera = sub.add_parser("head-camera", help="publish the real robot's stereo head camera on the bus, where it is "
+                                                     "plugged in (until Ctrl-C)")
+    _add_camera_arguments(head_camera, required=True)
+    head_camera.add_argument("--fps", type=float, default=15.0, help="stereo pairs a second to publish")
+    head_camera.add_argument("--size", default="320x240", help="each eye's image as published, WxH")
+    head_camera.add_argument("--connect", action="append", help="zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
+    head_camera.add_argument("--listen", action="append", help="zenoh endpoint to listen on (default: loopback only)")
+    head_camera.add_argument("--seconds", type=float, default=None, help="stop after this long (default: Ctrl-C)")
+    head_camera.set_defaults(func=_cmd_head_camera)
 
     dds_sim = sub.add_parser("dds-sim", help="the simulated G1 behind Unitree DDS topics, a stand-in for the robot (until Ctrl-C)")
     dds_sim.add_argument("--interface", default="lo")

@@ -203,19 +203,26 @@ def test_the_robot_node_runs_the_dds_robot_without_simulator_ground_truth(dds_ro
     assert np.all(np.isfinite(state_vector(state)))  # what a recorder stores from the real robot
 
 
-def test_sigterm_leaves_the_real_robot_damping():
-    """`ulc-teleop real` in its own process against the stand-in in this one, killed with SIGTERM."""
+def test_real_headless_publishes_the_head_camera_and_sigterm_leaves_the_robot_damping(write_video):
+    from ulc_teleop.transport.bus import Bus, free_local_endpoint
+
     config = dds_config()
     sim = MujocoG1(realtime=True)
     sim.connect()
     sim.model.opt.gravity[:] = 0.0  # in its gantry: it stays up while the node holds it
-    with SimBridge(sim, config) as bridge:
+    camera = write_video("head.avi", frames=300, fps=30.0, slices=((0, 0, 255), (255, 0, 0)))  # BGR: red | blue
+    endpoint = free_local_endpoint()
+    with SimBridge(sim, config) as bridge, Bus(listen=[endpoint]) as bus:
+        frames = bus.latest("camera/right")
         process = subprocess.Popen([sys.executable, "-m", "ulc_teleop.cli", "real", "--interface", "lo", "--domain",
-                                    str(config.domain_id), "--headless", "--controller", "baseline", "--stand-seconds", "0.5"],
+                                    str(config.domain_id), "--headless", "--controller", "baseline", "--stand-seconds", "0.5",
+                                    "--camera", camera, "--connect", endpoint],
                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         try:
             wait_for(lambda: bridge.applied > 60, seconds=60.0)  # past the stand ramp, the node commanding
             assert bridge.applied > 60 and np.all(bridge.last_command.kp > 0.0)
+            frame = frames.wait(10.0)
+            assert frame is not None and frame.image[150:, 200:].mean(axis=(0, 1))[2] > 200  # the right eye: blue
             process.send_signal(signal.SIGTERM)
             output, _ = process.communicate(timeout=30)
         finally:

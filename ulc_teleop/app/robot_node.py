@@ -6,9 +6,10 @@ head cameras at ``camera_fps``, ``safety`` events as they happen and
 ``controller`` status once a second.  The watchdog runs on robot time since
 the last command arrived, so a silent operator makes the robot stand still,
 then damp.  Any :class:`~ulc_teleop.robots.base.RobotBackend` drives it: on a
-real robot (no ``sim``) the state carries no simulator ground truth, there are
-no rendered cameras (the root height is the kinematic estimate over the lower
-foot), a ``reset`` request only re-arms, every re-arm raises the
+real robot (no ``sim``) the state carries no simulator ground truth (the root
+height is the kinematic estimate over the lower foot), there are no rendered
+cameras (a :class:`~ulc_teleop.app.camera_node.CameraNode` publishes the robot's
+own), a ``reset`` request only re-arms, every re-arm raises the
 stiffness from zero over ``REAL_REARM_RAMP_SECONDS``, and the backend paces the
 ticks.
 """
@@ -23,6 +24,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ulc_teleop.app.camera_node import publish_stereo
 from ulc_teleop.controller.base import Controller
 from ulc_teleop.controller.loop import ControlLoop, TickResult
 from ulc_teleop.controller.safety import SafetyConfig, SafetyEvent, SafetyLayer
@@ -193,11 +195,8 @@ class RobotNode:
             self.publish_frames(self.robot.sim.render_stereo(*self.config.camera_size), robot_time)
 
     def publish_frames(self, stereo: tuple[np.ndarray, np.ndarray], robot_time: float) -> None:
-        left, right = stereo
-        stamp = time.time()
-        for topic, image in (("camera/left", left), ("camera/right", right)):
-            self.bus.publish(topic, M.CameraFrame.from_image(
-                np.ascontiguousarray(image), index=self._frame_index, time=robot_time, stamp=stamp, jpeg_quality=self.config.jpeg_quality))
+        publish_stereo(self.bus, *stereo, index=self._frame_index, robot_time=robot_time, stamp=time.time(),
+                       jpeg_quality=self.config.jpeg_quality)
         self._frame_index += 1
 
     # ---- run -------------------------------------------------------------------------------------

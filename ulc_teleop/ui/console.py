@@ -25,10 +25,12 @@ import threading
 import time
 from collections import deque
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import viser
 
+from ulc_teleop.app.camera_node import CameraNode
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.frames import quat_to_matrix, torso_yaw_roll_pitch, world_to_heading
 from ulc_teleop.robots.base import RobotBackend
@@ -36,6 +38,9 @@ from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
 from ulc_teleop.ui.operator import PRESETS, WALK_KEYS, Operator, Posture
 from ulc_teleop.ui.robot_view import RobotView, yaw_quat
+
+if TYPE_CHECKING:
+    from ulc_teleop.robots.head_camera import HeadCamera
 
 VIEW_HZ = 50.0  # at most; the view follows the 50 Hz state stream
 PANEL_HZ = 4.0
@@ -449,9 +454,10 @@ class SimConsole:
 
 def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "ulc", scene: str = "flat",
         connect: list[str] | None = None, listen: list[str] | None = None,
-        record_repo_id: str | None = None, dataset_root: str | None = None, robot: RobotBackend | None = None) -> int:
-    """``ulc-teleop sim`` (or, given ``robot``, ``ulc-teleop real``): serve the console until Ctrl-C
-    (exit 2 when the controller cannot be built)."""
+        record_repo_id: str | None = None, dataset_root: str | None = None, robot: RobotBackend | None = None,
+        cameras: HeadCamera | None = None) -> int:
+    """``ulc-teleop sim`` (or, given ``robot`` and maybe its opened head camera, ``ulc-teleop real``):
+    serve the console until Ctrl-C (exit 2 when the controller cannot be built)."""
     from ulc_teleop.sim_runner import make_controller
 
     try:
@@ -463,6 +469,7 @@ def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "ulc", scen
         url = sim.console.url
         print(f"ULC teleop console: {url}" + ("  (listening on all interfaces)" if host in ("0.0.0.0", "::") else ""), flush=True)
         recording = _start_recorder(sim.bus, record_repo_id, dataset_root) if record_repo_id else None
+        camera_node = CameraNode(sim.bus, cameras).start() if cameras is not None else None
         try:
             while sim.node_running:
                 time.sleep(0.5)
@@ -471,6 +478,8 @@ def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "ulc", scen
         except KeyboardInterrupt:
             print("stopping", flush=True)
         finally:
+            if camera_node is not None:
+                camera_node.close()
             if recording is not None:
                 recording.stop()
                 recording.recorder.close()
