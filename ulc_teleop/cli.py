@@ -27,11 +27,22 @@ def _cmd_sim(args) -> int:
         from ulc_teleop.ui.console import run as run_console
 
         return run_console(port=args.port, host=args.host, controller=args.controller, scene=args.scene,
-                           connect=args.connect, listen=args.listen, record_repo_id=args.record, dataset_root=args.dataset_root)
+                           connect=args.connect, listen=args.listen, record_repo_id=args.record, dataset_root=args.dataset_root,
+                           xr=_xr_options(args))
     from ulc_teleop.sim_runner import run_headless
 
     return run_headless(seconds=args.seconds, scene=args.scene, controller=args.controller, realtime=args.realtime,
                         connect=args.connect, listen=args.listen)
+
+
+def _xr_options(args):
+    """Where to serve the VR headset's page (``--xr``), or None."""
+    if not args.xr:
+        return None
+    from ulc_teleop.ui.xr import XrOptions
+
+    return XrOptions(port=args.xr_port if args.xr_port is not None else args.port + 1, certfile=args.xr_cert,
+                     keyfile=args.xr_key)
 
 
 def _cmd_eval(args) -> int:
@@ -165,7 +176,7 @@ def _cmd_real(args) -> int:
 
             return run_console(port=args.port, host=args.host, controller=args.controller, connect=args.connect,
                                listen=args.listen, record_repo_id=args.record, dataset_root=args.dataset_root, robot=robot,
-                               cameras=cameras)
+                               cameras=cameras, xr=_xr_options(args))
         from ulc_teleop.app.camera_node import CameraNode
         from ulc_teleop.app.robot_node import NodeConfig, RobotNode
         from ulc_teleop.transport.bus import Bus
@@ -255,6 +266,10 @@ def _add_console_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--listen", action="append", help="zenoh endpoint to listen on (default: loopback only)")
     parser.add_argument("--record", metavar="REPO_ID", help="record episodes from the console's Recording panel into this LeRobot dataset")
     parser.add_argument("--dataset-root", help="dataset directory for --record (default datasets/<repo-id>)")
+    parser.add_argument("--xr", action="store_true", help="also serve the VR headset's page (WebXR), on --xr-port")
+    parser.add_argument("--xr-port", type=int, help="port of the VR page (default: --port + 1)")
+    parser.add_argument("--xr-cert", help="TLS certificate (PEM) for the VR page: a headset on another machine needs https")
+    parser.add_argument("--xr-key", help="the certificate's private key (PEM), if not in --xr-cert")
 
 
 def _add_camera_arguments(parser: argparse.ArgumentParser, required: bool) -> None:

@@ -38,6 +38,7 @@ from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
 from ulc_teleop.ui.operator import PRESETS, WALK_KEYS, Operator, Posture
 from ulc_teleop.ui.robot_view import RobotView, yaw_quat
+from ulc_teleop.ui.xr import XrOptions, XrServer, XrTeleop
 
 if TYPE_CHECKING:
     from ulc_teleop.robots.head_camera import HeadCamera
@@ -455,9 +456,10 @@ class SimConsole:
 def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "ulc", scene: str = "flat",
         connect: list[str] | None = None, listen: list[str] | None = None,
         record_repo_id: str | None = None, dataset_root: str | None = None, robot: RobotBackend | None = None,
-        cameras: HeadCamera | None = None) -> int:
+        cameras: HeadCamera | None = None, xr: XrOptions | None = None) -> int:
     """``ulc-teleop sim`` (or, given ``robot`` and maybe its opened head camera, ``ulc-teleop real``):
-    serve the console until Ctrl-C (exit 2 when the controller cannot be built)."""
+    serve the console, and with ``xr`` the VR headset's page beside it, until Ctrl-C (exit 2 when
+    the controller cannot be built)."""
     from ulc_teleop.sim_runner import make_controller
 
     try:
@@ -470,6 +472,11 @@ def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "ulc", scen
         print(f"ULC teleop console: {url}" + ("  (listening on all interfaces)" if host in ("0.0.0.0", "::") else ""), flush=True)
         recording = _start_recorder(sim.bus, record_repo_id, dataset_root) if record_repo_id else None
         camera_node = CameraNode(sim.bus, cameras).start() if cameras is not None else None
+        xr_server = None
+        if xr is not None:
+            xr_server = XrServer(sim.bus, XrTeleop(sim.console.operator), host=host, port=xr.port, certfile=xr.certfile,
+                                 keyfile=xr.keyfile).start()
+            print(f"VR headset page: {xr_server.url}", flush=True)
         try:
             while sim.node_running:
                 time.sleep(0.5)
@@ -478,6 +485,8 @@ def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "ulc", scen
         except KeyboardInterrupt:
             print("stopping", flush=True)
         finally:
+            if xr_server is not None:
+                xr_server.close()
             if camera_node is not None:
                 camera_node.close()
             if recording is not None:

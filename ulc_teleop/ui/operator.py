@@ -82,6 +82,12 @@ class Walk:
         self.target[axis] = value
         self._until[axis], self._held[axis] = now + self.scheme.hold_grace_s, True
 
+    def drive(self, velocity: np.ndarray, now: float) -> None:
+        """An analog setpoint for all three axes (a VR controller's sticks), held while it keeps
+        arriving and dropped to zero like a hold button's once it stops."""
+        self.target[:] = np.clip(np.nan_to_num(np.asarray(velocity, dtype=np.float64)), VELOCITY_LOWER, VELOCITY_UPPER)
+        self._until[:], self._held[:] = now + self.scheme.hold_grace_s, True
+
     def stop(self) -> None:
         self.target[:] = 0.0
         self._until[:] = 0.0
@@ -223,6 +229,10 @@ class Operator:
     def hold(self, button: str) -> None:
         with self._lock:
             self.walk.hold(button, self._input())
+
+    def drive(self, velocity: np.ndarray) -> None:
+        with self._lock:
+            self.walk.drive(velocity, self._input())
 
     def stop_walking(self) -> None:
         with self._lock:

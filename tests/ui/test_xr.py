@@ -1,0 +1,238 @@
+"""The VR headset path: WebXR frames -> operator inputs (real operator, real placo IK, real bus),
+the XR page's server over real HTTP and websockets, and the page in headless Chromium."""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import json
+import math
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+from websockets.asyncio.client import connect
+
+pytest.importorskip("placo")
+
+from ulc_teleop.controller import commands as C  # noqa: E402
+from ulc_teleop.retarget import Retargeter  # noqa: E402
+from ulc_teleop.robots.g1.joints import G1_JOINTS  # noqa: E402
+from ulc_teleop.transport import messages as M  # noqa: E402
+from ulc_teleop.transport.bus import Bus  # noqa: E402
+from ulc_teleop.ui.operator import Operator  # noqa: E402
+from ulc_teleop.ui.xr import (  # noqa: E402
+    B_BUTTON,
+    SQUEEZE,
+    STALE_SECONDS,
+    XrController,
+    XrFrame,
+    XrServer,
+    XrTeleop,
+    pose_in_robot_axes,
+)
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+IDENTITY = [1.0, 0.0, 0.0, 0.0]
+TURNED_LEFT = [math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0]  # 90° about local-floor's +y (up)
+
+
+def standing_state() -> M.RobotState:
+    return M.RobotState(tick=0, time=0.0, q=np.array(G1_JOINTS.default), dq=np.zeros(29), tau_est=np.zeros(29),
+                        pelvis_quat=[1.0, 0, 0, 0], pelvis_gyro=np.zeros(3), pelvis_accel=[0, 0, 9.81],
+                        torso_quat=[1.0, 0, 0, 0], torso_gyro=np.zeros(3), stamp=time.time())
+
+
+def controller(position, squeeze=1.0, stick=(0.0, 0.0), b=0.0, orientation=IDENTITY) -> XrController:
+    buttons = [0.0] * 6
+    buttons[SQUEEZE], buttons[B_BUTTON] = squeeze, b
+    return XrController(grip=[*position, *orientation], buttons=buttons, axes=[0.0, 0.0, *stick])
+
+
+def frame(left=(-0.2, 1.1, -0.3), right=(0.2, 1.1, -0.3), head=IDENTITY, **kwargs) -> XrFrame:
+    return XrFrame(head=[0.0, 1.6, 0.0, *head], left=controller(left, **kwargs), right=controller(right, **kwargs))
+
+
+@pytest.fixture
+def operator():
+    bus = Bus()
+    operator = Operator(bus, retargeter_factory=Retargeter)
+    operator.load_retargeter()
+    bus.publish("state", standing_state())
+    deadline = time.monotonic() + 5.0
+    while operator.state is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    yield operator
+    operator.stop()
+    bus.close()
+
+
+def test_webxr_local_floor_axes_become_the_robot_frames():
+    pose = pose_in_robot_axes([0.1, 1.5, -0.4, *IDENTITY])
+    np.testing.assert_allclose(pose[:3, 3], [0.4, -0.1, 1.5])  # forward, right of centre, up
+    turned = pose_in_robot_axes([0.0, 0.0, 0.0, *TURNED_LEFT])[:3, :3]
+    np.testing.assert_allclose(turned @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)  # facing the robot's left
+    with pytest.raises(ValueError, match="7 finite numbers"):
+        pose_in_robot_axes([0.0, float("nan"), 0.0, *IDENTITY])
+
+
+def test_squeezing_both_grips_makes_the_palms_follow_the_controllers_and_letting_go_keeps_the_posture(operator):
+    teleop = XrTeleop(operator)
+    teleop.on_frame(frame(squeeze=0.0))
+    assert not operator.hands_engaged
+    teleop.on_frame(frame())
+    assert operator.hands_engaged and teleop.hands_following
+    start = [t.copy() for t in operator.hand_targets]
+    teleop.on_frame(frame(right=(0.2, 1.0, -0.45)))  # right controller 15 cm forward, 10 cm down
+    left, right = operator.hand_targets
+    np.testing.assert_allclose(left, start[0], atol=1e-12)
+    np.testing.assert_allclose(right[:3, 3] - start[1][:3, 3], [0.15, 0.0, -0.1], atol=1e-12)
+    for _ in range(5):
+        operator.tick()
+    assert operator.retarget_result is not None
+    teleop.on_frame(frame(squeeze=0.0))
+    assert not operator.hands_engaged and not teleop.hands_following
+
+
+def test_hand_motion_is_taken_in_the_frame_the_operator_faced_at_the_squeeze(operator):
+    teleop = XrTeleop(operator, scale=0.5)
+    teleop.on_frame(frame(head=TURNED_LEFT))  # facing local-floor's −x
+    start = operator.hand_targets[0].copy()
+    teleop.on_frame(frame(head=TURNED_LEFT, left=(-0.4, 1.1, -0.3)))  # 20 cm along where the operator faces
+    np.testing.assert_allclose(operator.hand_targets[0][:3, 3] - start[:3, 3], [0.1, 0.0, 0.0], atol=1e-12)
+
+
+def test_sticks_walk_and_turn_and_stop_when_the_stream_stops(operator):
+    teleop = XrTeleop(operator, dead_zone=0.1)
+    teleop.on_frame(XrFrame(head=[0, 1.6, 0, *IDENTITY], left=controller((0, 1, 0), squeeze=0.0, stick=(0.05, -1.0)),
+                            right=controller((0, 1, 0), squeeze=0.0, stick=(1.0, 0.0))))
+    vx, vy, wz = operator.walk.target
+    assert vx == pytest.approx(0.45) and vy == 0.0 and wz == pytest.approx(-1.0)  # forward; in the dead zone; turn right
+    assert vx <= C.UPPER[C.VELOCITY][0]
+    time.sleep(operator.walk.scheme.hold_grace_s + 0.05)
+    operator.tick()
+    np.testing.assert_array_equal(operator.walk.target, np.zeros(3))  # no more frames: the robot stands still
+
+
+def test_b_is_an_e_stop_once_per_press_and_a_stale_stream_releases_the_hands(operator):
+    requests = []
+    operator.bus.subscribe("request", requests.append)
+    teleop = XrTeleop(operator)
+    for b in (1.0, 1.0, 0.0, 1.0):
+        teleop.on_frame(frame(b=b))
+    deadline = time.monotonic() + 2.0
+    while len(requests) < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.1)
+    assert [r.action for r in requests] == ["estop", "estop"]
+    assert teleop.hands_following
+    teleop.check_stale(teleop.last_frame_at + STALE_SECONDS / 2)
+    assert teleop.hands_following
+    teleop.check_stale(teleop.last_frame_at + STALE_SECONDS + 0.01)
+    assert not teleop.hands_following and not operator.hands_engaged
+
+
+def test_a_frame_with_a_non_finite_pose_is_refused_whole(operator):
+    teleop = XrTeleop(operator)
+    bad = frame(left=(float("inf"), 1.1, -0.3), stick=(0.0, -1.0))
+    with pytest.raises(ValueError):
+        teleop.on_frame(bad)
+    assert teleop.frames == 0 and not operator.hands_engaged
+    np.testing.assert_array_equal(operator.walk.target, np.zeros(3))
+
+
+def test_the_server_serves_the_page_takes_frames_and_streams_both_head_cameras(operator):
+    server = XrServer(operator.bus, XrTeleop(operator), port=0).start()
+    try:
+        page = urllib.request.urlopen(server.url, timeout=5).read().decode()
+        assert "immersive-vr" in page and "/ws" in page
+        for topic, colour in (("camera/left", (255, 0, 0)), ("camera/right", (0, 0, 255))):
+            operator.bus.publish(topic, M.CameraFrame.from_image(np.full((48, 64, 3), colour, np.uint8), index=0, time=0.0,
+                                                                 stamp=0.0, jpeg_quality=90))
+
+        async def session() -> tuple[dict, list[str]]:
+            images, texts = {}, []
+            async with connect(server.url.replace("http", "ws") + "ws") as ws:
+                await ws.send(json.dumps({"head": [0, 1.6, 0, *IDENTITY],
+                                          "left": {"grip": [0, 1, 0, *IDENTITY], "buttons": [0] * 6, "axes": [0, 0, 0, -1.0]}}))
+                await ws.send("{not json")
+                while len(images) < 2 or not any("rejected" in t for t in texts):
+                    message = await asyncio.wait_for(ws.recv(), 5.0)
+                    if isinstance(message, bytes):
+                        images[message[0]] = np.asarray(Image.open(io.BytesIO(message[1:])).convert("RGB"))
+                    else:
+                        texts.append(message)
+            return images, texts
+
+        images, texts = asyncio.run(session())
+        assert images[0].shape == (48, 64, 3) and images[0].mean(axis=(0, 1))[0] > 200  # eye 0: the left camera
+        assert images[1].mean(axis=(0, 1))[2] > 200
+        assert operator.walk.target[0] > 0.4 and server.rejected == 1
+        assert any(json.loads(t).get("mode") == "idle" for t in texts)
+    finally:
+        server.close()
+
+
+@pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="chromium not installed (scripts/setup.sh --test)")
+def test_the_xr_page_in_chromium_shows_the_head_cameras_and_says_it_has_no_headset(operator, tmp_path):
+    server = XrServer(operator.bus, XrTeleop(operator), port=0).start()
+    stop = threading.Event()
+
+    def cameras():
+        index = 0
+        while not stop.is_set():
+            for topic, colour in (("camera/left", (255, 0, 0)), ("camera/right", (0, 0, 255))):
+                operator.bus.publish(topic, M.CameraFrame.from_image(np.full((240, 320, 3), colour, np.uint8), index=index,
+                                                                     time=0.0, stamp=0.0, jpeg_quality=85))
+            index += 1
+            time.sleep(0.05)
+
+    thread = threading.Thread(target=cameras, daemon=True)
+    thread.start()
+    try:
+        body = ""
+        for attempt, budget in enumerate((3000, 8000)):  # a loaded machine may not have painted in the first budget
+            result = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+                                     f"--user-data-dir={tmp_path / f'profile-{attempt}'}", f"--virtual-time-budget={budget}",
+                                     "--dump-dom", server.url], capture_output=True, text=True, timeout=60)
+            body = (re.findall(r"<body[^>]*>", result.stdout) or [""])[0]
+            if "data-camera-frames" in body:
+                break
+    finally:
+        stop.set()
+        thread.join()
+        server.close()
+    assert 'data-xr="unsupported"' in body, result.stdout[-2000:]
+    assert int(re.search(r'data-camera-frames="(\d+)"', body).group(1)) >= 2  # both eyes' images arrived and were shown
+    assert 'id="status">connected<' in result.stdout
+
+
+def test_sim_with_xr_serves_the_vr_page_beside_the_console():
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    process = subprocess.Popen([sys.executable, "-m", "ulc_teleop.cli", "sim", "--controller", "baseline", "--port", str(port),
+                                "--xr", "--xr-port", "0"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        for line in process.stdout:
+            lines.append(line)
+            if line.startswith("VR headset page:"):
+                break
+        url = lines[-1].split(": ", 1)[1].strip()
+        assert url.startswith("http://127.0.0.1:"), lines
+        assert "immersive-vr" in urllib.request.urlopen(url, timeout=5).read().decode()
+        process.send_signal(signal.SIGINT)
+        assert process.wait(timeout=30) == 0
+    finally:
+        process.kill()

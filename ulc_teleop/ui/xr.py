@@ -1,0 +1,310 @@
+"""A VR headset as the operator, through WebXR.
+
+The headset's browser opens the XR page (``XrServer``, beside the console), enters
+an ``immersive-vr`` session and streams, every frame, the pose of the head and of
+both controllers and their buttons and sticks over a websocket; the page shows the
+robot's two head-camera images, one to each eye.  :class:`XrTeleop` turns those
+frames into the console's :class:`~ulc_teleop.ui.operator.Operator` inputs, so the
+headset drives the robot exactly as the mouse and keyboard do:
+
+* both grips squeezed: the hands follow the controllers (a clutch).  At the squeeze
+  the palm targets start at the robot's palms; from then on each moves as its
+  controller has moved since, times ``scale``, in the frame of where the operator
+  faced at the squeeze; the IK turns them into arms, torso and height, as the
+  console's gizmos.  Letting go of either grip stops following; the posture stays.
+* left stick: walk (forward/back, sideways), right stick left/right: turn, up to
+  ``max_velocity``; a stick in its dead zone is zero.  Walking lasts only while
+  frames keep arriving (the operator's hold-button grace), so a headset that
+  stops streaming stands the robot still.
+* B on the right controller: e-stop.  Re-arming is the console's.
+
+Frames older than ``STALE_SECONDS`` release the hands too.  WebXR poses are in the
+``local-floor`` space: +y up, −z forward, +x right; the robot frame is x forward,
+y left, z up.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from importlib import resources
+
+import msgspec
+import numpy as np
+from websockets.asyncio.server import ServerConnection, serve
+from websockets.datastructures import Headers
+from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
+
+from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.frames import quat_to_matrix
+from ulc_teleop.transport import messages as M
+from ulc_teleop.transport.bus import Bus
+from ulc_teleop.ui.operator import Operator
+
+SIDES = ("left", "right")
+# WebXR's "xr-standard" gamepad layout.
+SQUEEZE, B_BUTTON = 1, 5
+STICK_X, STICK_Y = 2, 3
+STALE_SECONDS = 0.5
+# XR local-floor axes -> robot axes: robot x = −xr z, robot y = −xr x, robot z = xr y.
+XR_TO_ROBOT = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+CAMERA_EYES = {"camera/left": 0, "camera/right": 1}
+
+
+class _DropAbandonedHandshakes(logging.Filter):
+    """Browsers open spare connections and close them unused; websockets logs each as a failed handshake."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.getMessage() != "opening handshake failed"
+
+
+_log = logging.getLogger(__name__)
+_log.addFilter(_DropAbandonedHandshakes())
+
+
+class XrController(msgspec.Struct):
+    grip: list[float]  # x, y, z, qw, qx, qy, qz in local-floor
+    buttons: list[float]  # pressed value per xr-standard button
+    axes: list[float]
+
+
+class XrFrame(msgspec.Struct):
+    head: list[float]  # x, y, z, qw, qx, qy, qz in local-floor
+    left: XrController | None = None
+    right: XrController | None = None
+
+
+_decode_frame = msgspec.json.Decoder(XrFrame).decode
+
+
+def pose_in_robot_axes(pose: list[float]) -> np.ndarray:
+    """A local-floor pose (x, y, z, qw, qx, qy, qz) as a 4x4 matrix in robot axes; ValueError unless finite."""
+    values = np.asarray(pose, dtype=np.float64)
+    if values.shape != (7,) or not np.all(np.isfinite(values)):
+        raise ValueError(f"an XR pose is 7 finite numbers (x, y, z, qw, qx, qy, qz), got {pose!r}")
+    quat = values[3:] / max(np.linalg.norm(values[3:]), 1e-9)
+    matrix = np.eye(4)
+    matrix[:3, :3] = XR_TO_ROBOT @ quat_to_matrix(quat) @ XR_TO_ROBOT.T
+    matrix[:3, 3] = XR_TO_ROBOT @ values[:3]
+    return matrix
+
+
+def _heading(matrix: np.ndarray) -> np.ndarray:
+    """The rotation about z alone of a robot-axes pose: where its forward points on the floor."""
+    forward = matrix[:3, 0]
+    yaw = np.arctan2(forward[1], forward[0])
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _pressed(controller: XrController | None, button: int) -> bool:
+    return controller is not None and len(controller.buttons) > button and controller.buttons[button] > 0.5
+
+
+def _stick(controller: XrController | None, axis: int, dead_zone: float) -> float:
+    if controller is None or len(controller.axes) <= axis or not np.isfinite(controller.axes[axis]):
+        return 0.0
+    value = float(np.clip(controller.axes[axis], -1.0, 1.0))
+    return 0.0 if abs(value) < dead_zone else np.sign(value) * (abs(value) - dead_zone) / (1.0 - dead_zone)
+
+
+@dataclass
+class _Clutch:
+    """What the hands were when the grips closed: the palms, the controllers, the operator's heading."""
+
+    palms: tuple[np.ndarray, np.ndarray]
+    controllers: tuple[np.ndarray, np.ndarray]
+    heading: np.ndarray
+
+
+class XrTeleop:
+    """XR frames -> operator inputs (see the module docstring)."""
+
+    def __init__(self, operator: Operator, *, scale: float = 1.0, dead_zone: float = 0.15,
+                 max_velocity: tuple[float, float, float] = (0.5, 0.3, 1.0)):
+        self.operator, self.scale, self.dead_zone = operator, scale, dead_zone
+        self.max_velocity = np.minimum(np.asarray(max_velocity, dtype=np.float64),
+                                       np.minimum(-C.LOWER[C.VELOCITY], C.UPPER[C.VELOCITY]))
+        self.frames = 0
+        self.last_frame_at: float | None = None
+        self._clutch: _Clutch | None = None
+        self._estop_held = False
+        self._lock = threading.Lock()
+
+    @property
+    def hands_following(self) -> bool:
+        return self._clutch is not None
+
+    def on_frame(self, frame: XrFrame, now: float | None = None) -> None:
+        """Apply one frame; raises ValueError for poses that are not finite (nothing is applied then)."""
+        now = time.monotonic() if now is None else now
+        head = pose_in_robot_axes(frame.head)
+        grips = [None if c is None else pose_in_robot_axes(c.grip) for c in (frame.left, frame.right)]
+        with self._lock:
+            self.frames += 1
+            self.last_frame_at = now
+            estop = _pressed(frame.right, B_BUTTON)
+            if estop and not self._estop_held:
+                self.operator.request("estop")
+            self._estop_held = estop
+            left, right = frame.left, frame.right
+            self.operator.drive(self.max_velocity * np.array([
+                -_stick(left, STICK_Y, self.dead_zone), -_stick(left, STICK_X, self.dead_zone),
+                -_stick(right, STICK_X, self.dead_zone)]))
+            if _pressed(left, SQUEEZE) and _pressed(right, SQUEEZE) and all(g is not None for g in grips):
+                self._follow(head, grips)
+            elif self._clutch is not None:
+                self._release()
+
+    def _follow(self, head: np.ndarray, grips: list[np.ndarray]) -> None:
+        if self._clutch is None:
+            palms = self.operator.engage_hands(timeout=0.0)
+            if palms is None:  # no IK or no robot state yet: try again next frame
+                return
+            self._clutch = _Clutch(tuple(p.copy() for p in palms), (grips[0].copy(), grips[1].copy()), _heading(head))
+        clutch = self._clutch
+        for side, palm, start, grip in zip(SIDES, clutch.palms, clutch.controllers, grips, strict=True):
+            target = np.eye(4)
+            # the controller's motion since the squeeze, seen from where the operator faced then
+            moved = clutch.heading.T @ (grip[:3, 3] - start[:3, 3])
+            turned = clutch.heading.T @ grip[:3, :3] @ start[:3, :3].T @ clutch.heading
+            target[:3, 3] = palm[:3, 3] + self.scale * moved
+            target[:3, :3] = turned @ palm[:3, :3]
+            self.operator.set_hand_target(side, target)
+
+    def _release(self) -> None:
+        self._clutch = None
+        self.operator.release_hands()
+
+    def check_stale(self, now: float | None = None) -> None:
+        """Release the hands when the headset stopped streaming (walking stops by itself)."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            if self._clutch is not None and (self.last_frame_at is None or now - self.last_frame_at > STALE_SECONDS):
+                self._release()
+
+
+@dataclass(frozen=True)
+class XrOptions:
+    """Where the console serves the XR page: ``port``, and TLS for a headset on another machine."""
+
+    port: int = 8081
+    certfile: str | None = None
+    keyfile: str | None = None
+
+
+class XrServer:
+    """Serves the XR page and its websocket on ``host:port``: XR frames in, head-camera JPEGs out.
+
+    Binary messages to the page are one byte (0 left eye, 1 right eye) and a JPEG.  TLS
+    (``certfile``/``keyfile``) is what a headset on another machine needs: WebXR runs only
+    in a secure context, which over plain HTTP is localhost alone (``adb reverse`` brings a
+    USB-connected headset's localhost here).
+    """
+
+    def __init__(self, bus: Bus, teleop: XrTeleop, *, host: str = "127.0.0.1", port: int = 8081,
+                 certfile: str | None = None, keyfile: str | None = None, camera_fps: float = 15.0):
+        self.bus, self.teleop, self.host, self.port = bus, teleop, host, port
+        self.camera_period = 1.0 / camera_fps
+        self.rejected = 0  # frames that did not parse or were not finite
+        self._ssl = None
+        if certfile is not None:
+            import ssl
+
+            self._ssl = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
+            self._ssl.load_cert_chain(certfile, keyfile)
+        self._page = resources.files("ulc_teleop.ui").joinpath("xr_page.html").read_bytes()
+        self._cameras = {topic: bus.latest(topic) for topic in CAMERA_EYES}
+        self._loop = asyncio.new_event_loop()
+        self._started = threading.Event()
+        self._stop: asyncio.Event | None = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="xr-server", daemon=True)
+
+    @property
+    def url(self) -> str:
+        return f"{'https' if self._ssl else 'http'}://{self.host}:{self.port}/"
+
+    def start(self) -> XrServer:
+        self._thread.start()
+        self._started.wait(10.0)
+        if self._error is not None:
+            raise self._error
+        return self
+
+    def _run(self) -> None:
+        asyncio.set_event_loop(self._loop)
+        try:
+            self._loop.run_until_complete(self._serve())
+        except BaseException as error:  # noqa: BLE001 -- reported to start()
+            self._error = error
+            self._started.set()
+
+    async def _serve(self) -> None:
+        self._stop = asyncio.Event()
+        async with serve(self._session, self.host, self.port, ssl=self._ssl, process_request=self._http, logger=_log) as server:
+            self.port = server.sockets[0].getsockname()[1]
+            self._started.set()
+            watchdog = asyncio.create_task(self._watch_stale())
+            await self._stop.wait()
+            watchdog.cancel()
+
+    def _http(self, connection: ServerConnection, request: Request) -> Response | None:
+        if request.path == "/ws":
+            return None  # the websocket handshake
+        if request.path in ("/", "/index.html"):
+            headers = Headers([("Content-Type", "text/html; charset=utf-8"), ("Content-Length", str(len(self._page))),
+                               ("Cache-Control", "no-store")])
+            return Response(200, "OK", headers, self._page)
+        return connection.respond(404, "not found\n")
+
+    async def _session(self, websocket: ServerConnection) -> None:
+        sender = asyncio.create_task(self._send_cameras(websocket))
+        try:
+            async for message in websocket:
+                try:
+                    self.teleop.on_frame(_decode_frame(message))
+                except (msgspec.ValidationError, msgspec.DecodeError, ValueError) as error:
+                    self.rejected += 1
+                    await websocket.send(json.dumps({"error": f"frame rejected: {error}"}))
+        except ConnectionClosed:
+            pass
+        finally:
+            sender.cancel()
+            self.teleop.check_stale(float("inf"))  # the headset is gone: hands released now
+
+    async def _send_cameras(self, websocket: ServerConnection) -> None:
+        sent = dict.fromkeys(CAMERA_EYES, -1)
+        while True:
+            for topic, eye in CAMERA_EYES.items():
+                latest = self._cameras[topic]
+                frame = latest.message
+                if frame is not None and latest.count != sent[topic]:
+                    sent[topic] = latest.count
+                    await websocket.send(bytes([eye]) + _jpeg(frame))
+            status = {"mode": "following" if self.teleop.hands_following else "idle", "frames": self.teleop.frames}
+            await websocket.send(json.dumps(status))
+            await asyncio.sleep(self.camera_period)
+
+    async def _watch_stale(self) -> None:
+        while True:
+            self.teleop.check_stale()
+            await asyncio.sleep(0.1)
+
+    def close(self) -> None:
+        if self._stop is not None:
+            self._loop.call_soon_threadsafe(self._stop.set)
+        self._thread.join(timeout=5.0)
+        for latest in self._cameras.values():
+            latest.subscription.undeclare()
+
+
+def _jpeg(frame: M.CameraFrame) -> bytes:
+    if frame.encoding == "jpeg":
+        return frame.data
+    return M.CameraFrame.from_image(frame.image, index=frame.index, time=frame.time, stamp=frame.stamp, jpeg_quality=85).data
