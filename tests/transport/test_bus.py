@@ -18,7 +18,7 @@ from test_messages import assert_same, command, sample_messages
 
 import ulc_teleop
 from ulc_teleop.controller.commands import DIM, default_command
-from ulc_teleop.transport.bus import LOCAL_LISTEN, Bus, Latest, free_local_endpoint, make_config
+from ulc_teleop.transport.bus import CREDENTIALS_ENV, LOCAL_LISTEN, Bus, Latest, free_local_endpoint, make_config
 from ulc_teleop.transport.messages import TOPICS, CameraFrame, encode
 
 pytestmark = pytest.mark.timeout(30)
@@ -243,3 +243,44 @@ def test_process_with_an_open_bus_still_exits():
     script = "from ulc_teleop.transport.bus import Bus; bus = Bus(); bus.subscribe('cmd', print); bus.latest('state')"
     done = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=15)
     assert done.returncode == 0, done.stderr
+
+
+def test_a_bus_with_credentials_admits_only_peers_that_hold_them(tmp_path, monkeypatch):
+    credentials, wrong = tmp_path / "bus_credentials", tmp_path / "wrong"
+    credentials.write_text("ulc:correct-horse\n")
+    wrong.write_text("ulc:battery-staple\n")
+    endpoint = free_local_endpoint()
+    monkeypatch.delenv(CREDENTIALS_ENV, raising=False)
+    message = sample_messages()["cmd"]
+    with Bus(listen=[endpoint], credentials=credentials) as robot:
+        commands = robot.latest("cmd")
+        for outsider in (None, wrong):  # no credentials, the wrong ones: no link, nothing arrives
+            with Bus(connect=[endpoint], listen=[], credentials=outsider) as operator:
+                deadline = time.monotonic() + 1.0
+                while time.monotonic() < deadline:
+                    operator.publish("cmd", message)
+                    time.sleep(0.05)
+            assert commands.count == 0, outsider
+        monkeypatch.setenv(CREDENTIALS_ENV, str(credentials))  # how every command line is given them
+        with Bus(connect=[endpoint], listen=[]) as operator:
+            send_until_received(lambda: operator.publish("cmd", message), commands)
+
+
+def test_credentials_files_are_checked(tmp_path):
+    (tmp_path / "no_password").write_text("nobody\n")
+    with pytest.raises(ValueError, match="expected lines of user:password"):
+        make_config(credentials=tmp_path / "no_password")
+    with pytest.raises(ValueError, match="No such file"):
+        make_config(credentials=tmp_path / "absent")
+
+
+def test_listening_beyond_loopback_without_credentials_warns(caplog, monkeypatch):
+    monkeypatch.delenv(CREDENTIALS_ENV, raising=False)
+    port = free_local_endpoint().rsplit(":", 1)[1]
+    with caplog.at_level("WARNING", logger="ulc_teleop.transport.bus"), Bus(listen=[f"tcp/0.0.0.0:{port}"]):
+        pass
+    assert "without credentials" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="ulc_teleop.transport.bus"), Bus(listen=[free_local_endpoint()]):
+        pass
+    assert "without credentials" not in caplog.text

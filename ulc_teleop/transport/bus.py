@@ -3,7 +3,12 @@
 Defaults keep everything on this machine: peer mode, no multicast scouting and
 a listener on loopback only.  Components on other machines are joined by
 explicit ``listen``/``connect`` endpoints (e.g. the robot listens on
-``tcp/0.0.0.0:7447`` and the operator station connects to it).
+``tcp/0.0.0.0:7447`` and the operator station connects to it).  A bus open to
+the network should take only its own peers: with a credentials file
+(``ULC_BUS_CREDENTIALS``, lines of ``user:password``, the same file on every
+machine) each session authenticates with its first line and accepts only peers
+whose credentials are in the file (zenoh's user-password authentication); anyone
+else on the network gets no link, so no command reaches the robot from them.
 
 Received bytes are decoded and validated on the subscription's zenoh callback
 thread (one Python thread per subscription) before any callback sees them.
@@ -18,6 +23,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import re
 import socket
 import threading
@@ -26,6 +32,7 @@ import weakref
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import zenoh
 
@@ -34,6 +41,7 @@ from ulc_teleop.transport.messages import Message, decode, encode, message_type
 log = logging.getLogger(__name__)
 
 LOCAL_LISTEN = "tcp/127.0.0.1:0"
+CREDENTIALS_ENV = "ULC_BUS_CREDENTIALS"
 LOG_INTERVAL_S = 5.0
 
 
@@ -71,8 +79,21 @@ def _close_open_buses() -> None:
 threading._register_atexit(_close_open_buses)
 
 
+def read_credentials(path: str | os.PathLike) -> tuple[str, str]:
+    """The first ``user:password`` of a credentials file; ValueError for a file that has none."""
+    try:
+        lines = [line.strip() for line in Path(path).read_text(encoding="utf-8").splitlines() if line.strip()]
+    except OSError as error:
+        raise ValueError(f"bus credentials {os.fspath(path)!r}: {error.strerror}") from None
+    if not lines or not all(re.fullmatch(r"[^:\s]+:\S+", line) for line in lines):
+        raise ValueError(f"bus credentials {os.fspath(path)!r}: expected lines of user:password")
+    user, password = lines[0].split(":", 1)
+    return user, password
+
+
 def make_config(
-    *, connect: list[str] | None = None, listen: list[str] | None = None, shared_memory: bool = False
+    *, connect: list[str] | None = None, listen: list[str] | None = None, shared_memory: bool = False,
+    credentials: str | os.PathLike | None = None,
 ) -> zenoh.Config:
     """The zenoh configuration of a :class:`Bus` (zenoh 1.x JSON5 keys)."""
     config = zenoh.Config()
@@ -84,6 +105,10 @@ def make_config(
         # zenoh enables shared memory by default; only use it when asked.
         "transport/shared_memory/enabled": shared_memory,
     }
+    if credentials is not None:
+        user, password = read_credentials(credentials)
+        settings.update({"transport/auth/usrpwd/user": user, "transport/auth/usrpwd/password": password,
+                         "transport/auth/usrpwd/dictionary_file": os.path.abspath(credentials)})
     for key, value in settings.items():
         config.insert_json5(key, json.dumps(value))
     return config
@@ -176,7 +201,9 @@ class Latest[M: Message]:
 class Bus:
     """A zenoh session exchanging typed messages on ``ulc/<robot>/<topic>``.
 
-    Usable as a context manager; :meth:`close` undeclares everything.
+    ``credentials``: a ``user:password`` file (default: ``$ULC_BUS_CREDENTIALS``, if set) that
+    admits only peers with the same credentials.  Listening beyond loopback without one is
+    allowed, with a warning.  Usable as a context manager; :meth:`close` undeclares everything.
     """
 
     def __init__(
@@ -186,13 +213,20 @@ class Bus:
         listen: list[str] | None = None,
         robot: str = "g1",
         shared_memory: bool = False,
+        credentials: str | os.PathLike | None = None,
     ):
         if not re.fullmatch(r"[A-Za-z0-9_-]+", robot):
             raise ValueError(f"robot name {robot!r} must be letters, digits, '_' or '-'")
         self.robot = robot
         self.dropped: Counter[str] = Counter()
         self.callback_errors: Counter[str] = Counter()
-        self._session = zenoh.open(make_config(connect=connect, listen=listen, shared_memory=shared_memory))
+        credentials = credentials if credentials is not None else os.environ.get(CREDENTIALS_ENV) or None
+        open_to_network = [e for e in listen or [] if not re.match(r"tcp/(127\.|localhost|\[::1\])", e)]
+        if open_to_network and credentials is None:
+            log.warning("the bus listens on %s without credentials: anyone who reaches it can command the robot "
+                        "(set %s to a user:password file, the same on every machine)", ", ".join(open_to_network), CREDENTIALS_ENV)
+        self._session = zenoh.open(make_config(connect=connect, listen=listen, shared_memory=shared_memory,
+                                               credentials=credentials))
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscriptions: set[Subscription] = set()
         self._lock = threading.Lock()
