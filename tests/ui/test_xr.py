@@ -32,6 +32,7 @@ from ulc_teleop.transport import messages as M  # noqa: E402
 from ulc_teleop.transport.bus import Bus  # noqa: E402
 from ulc_teleop.ui.operator import Operator  # noqa: E402
 from ulc_teleop.ui.xr import (  # noqa: E402
+    A_BUTTON,
     B_BUTTON,
     SQUEEZE,
     STALE_SECONDS,
@@ -53,9 +54,9 @@ def standing_state() -> M.RobotState:
                         torso_quat=[1.0, 0, 0, 0], torso_gyro=np.zeros(3), stamp=time.time())
 
 
-def controller(position, squeeze=1.0, stick=(0.0, 0.0), b=0.0, orientation=IDENTITY) -> XrController:
+def controller(position, squeeze=1.0, stick=(0.0, 0.0), a=0.0, b=0.0, orientation=IDENTITY) -> XrController:
     buttons = [0.0] * 6
-    buttons[SQUEEZE], buttons[B_BUTTON] = squeeze, b
+    buttons[SQUEEZE], buttons[A_BUTTON], buttons[B_BUTTON] = squeeze, a, b
     return XrController(grip=[*position, *orientation], buttons=buttons, axes=[0.0, 0.0, *stick])
 
 
@@ -140,6 +141,24 @@ def test_b_is_an_e_stop_once_per_press_and_a_stale_stream_releases_the_hands(ope
     assert teleop.hands_following
     teleop.check_stale(teleop.last_frame_at + STALE_SECONDS + 0.01)
     assert not teleop.hands_following and not operator.hands_engaged
+
+
+def test_a_and_x_start_stop_and_discard_episodes_on_the_bus(operator):
+    episodes = []
+    operator.bus.subscribe("episode", episodes.append)
+    teleop = XrTeleop(operator, task=lambda: "pick the cube")
+    presses = [dict(right=controller((0.2, 1.1, -0.3), a=1.0))] * 2 + [{}]  # A held two frames: one start
+    presses += [dict(right=controller((0.2, 1.1, -0.3), a=1.0)), {}]  # A again: stop, saved
+    presses += [dict(right=controller((0.2, 1.1, -0.3), a=1.0)), {}, dict(left=controller((-0.2, 1.1, -0.3), a=1.0))]
+    for press in presses:  # the third A starts one more, which X discards
+        teleop.on_frame(frame(squeeze=0.0) if not press else XrFrame(head=[0, 1.6, 0, *IDENTITY], **press))
+    deadline = time.monotonic() + 2.0
+    while len(episodes) < 4 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.1)
+    assert [e.action for e in episodes] == ["start", "stop", "start", "discard"]
+    assert {e.task for e in episodes} == {"pick the cube"}  # labelled as the console labels them
+    assert not operator.recording.active and operator.recording.episodes == 1
 
 
 def test_a_frame_with_a_non_finite_pose_is_refused_whole(operator):

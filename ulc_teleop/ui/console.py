@@ -474,8 +474,8 @@ def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "ulc", scen
         camera_node = CameraNode(sim.bus, cameras).start() if cameras is not None else None
         xr_server = None
         if xr is not None:
-            xr_server = XrServer(sim.bus, XrTeleop(sim.console.operator), host=host, port=xr.port, certfile=xr.certfile,
-                                 keyfile=xr.keyfile).start()
+            teleop = XrTeleop(sim.console.operator, task=lambda: sim.console.task_text.value)
+            xr_server = XrServer(sim.bus, teleop, host=host, port=xr.port, certfile=xr.certfile, keyfile=xr.keyfile).start()
             print(f"VR headset page: {xr_server.url}", flush=True)
         try:
             while sim.node_running:

@@ -17,6 +17,9 @@ headset drives the robot exactly as the mouse and keyboard do:
   frames keep arriving (the operator's hold-button grace), so a headset that
   stops streaming stands the robot still.
 * B on the right controller: e-stop.  Re-arming is the console's.
+* A on the right controller: start an episode, or stop (save) the one recording;
+  X on the left: discard the one recording.  Both reach a recorder on the bus as
+  the console's Recording panel does, with the task typed there.
 
 Frames older than ``STALE_SECONDS`` release the hands too.  WebXR poses are in the
 ``local-floor`` space: +y up, −z forward, +x right; the robot frame is x forward,
@@ -30,6 +33,7 @@ import json
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 
@@ -48,7 +52,7 @@ from ulc_teleop.ui.operator import Operator
 
 SIDES = ("left", "right")
 # WebXR's "xr-standard" gamepad layout.
-SQUEEZE, B_BUTTON = 1, 5
+SQUEEZE, A_BUTTON, B_BUTTON = 1, 4, 5  # on the left controller 4 and 5 are X and Y
 STICK_X, STICK_Y = 2, 3
 STALE_SECONDS = 0.5
 # XR local-floor axes -> robot axes: robot x = −xr z, robot y = −xr x, robot z = xr y.
@@ -126,14 +130,15 @@ class XrTeleop:
     """XR frames -> operator inputs (see the module docstring)."""
 
     def __init__(self, operator: Operator, *, scale: float = 1.0, dead_zone: float = 0.15,
-                 max_velocity: tuple[float, float, float] = (0.5, 0.3, 1.0)):
-        self.operator, self.scale, self.dead_zone = operator, scale, dead_zone
+                 max_velocity: tuple[float, float, float] = (0.5, 0.3, 1.0), task: Callable[[], str] = str):
+        """``task()``: the label a started episode gets (the console passes its task field)."""
+        self.operator, self.scale, self.dead_zone, self.task = operator, scale, dead_zone, task
         self.max_velocity = np.minimum(np.asarray(max_velocity, dtype=np.float64),
                                        np.minimum(-C.LOWER[C.VELOCITY], C.UPPER[C.VELOCITY]))
         self.frames = 0
         self.last_frame_at: float | None = None
         self._clutch: _Clutch | None = None
-        self._estop_held = False
+        self._held: dict[tuple[str, int], bool] = {}  # (side, button) -> pressed in the last frame
         self._lock = threading.Lock()
 
     @property
@@ -148,11 +153,13 @@ class XrTeleop:
         with self._lock:
             self.frames += 1
             self.last_frame_at = now
-            estop = _pressed(frame.right, B_BUTTON)
-            if estop and not self._estop_held:
-                self.operator.request("estop")
-            self._estop_held = estop
             left, right = frame.left, frame.right
+            if self._pressed_now("right", right, B_BUTTON):
+                self.operator.request("estop")
+            if self._pressed_now("right", right, A_BUTTON):
+                self.operator.episode("stop" if self.operator.recording.active else "start", self.task())
+            if self._pressed_now("left", left, A_BUTTON) and self.operator.recording.active:
+                self.operator.episode("discard", self.task())
             self.operator.drive(self.max_velocity * np.array([
                 -_stick(left, STICK_Y, self.dead_zone), -_stick(left, STICK_X, self.dead_zone),
                 -_stick(right, STICK_X, self.dead_zone)]))
@@ -160,6 +167,13 @@ class XrTeleop:
                 self._follow(head, grips)
             elif self._clutch is not None:
                 self._release()
+
+    def _pressed_now(self, side: str, controller: XrController | None, button: int) -> bool:
+        """Whether ``button`` went down in this frame (a press acts once, however long it is held)."""
+        pressed = _pressed(controller, button)
+        was = self._held.get((side, button), False)
+        self._held[(side, button)] = pressed
+        return pressed and not was
 
     def _follow(self, head: np.ndarray, grips: list[np.ndarray]) -> None:
         if self._clutch is None:
@@ -287,7 +301,8 @@ class XrServer:
                 if frame is not None and latest.count != sent[topic]:
                     sent[topic] = latest.count
                     await websocket.send(bytes([eye]) + _jpeg(frame))
-            status = {"mode": "following" if self.teleop.hands_following else "idle", "frames": self.teleop.frames}
+            status = {"mode": "following" if self.teleop.hands_following else "idle", "frames": self.teleop.frames,
+                      "recording": self.teleop.operator.recording.active}
             await websocket.send(json.dumps(status))
             await asyncio.sleep(self.camera_period)
 
