@@ -83,7 +83,12 @@ class SafetyLayer:
         self._reach = G1_JOINTS.effort / G1_JOINTS.kp
 
     def clamp_targets(self, targets: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """Joint-limit and torque-limit aware clamp of position targets."""
+        """Joint-limit and torque-limit aware clamp of position targets.
+
+        Only the stiffness's pull counts, not the damping's −kd·dq: folding that in would move
+        a fast joint's target along its motion to make room for the damping, so the clamp would
+        weaken the braking.  The motor's driver saturates the sum at its own limit anyway.
+        """
         within_torque = np.clip(targets, q - self._reach, q + self._reach)
         return np.clip(within_torque, self._lower, self._upper)
 
