@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 from PIL import Image
 from websockets.asyncio.client import connect
+from websockets.exceptions import InvalidStatus
 
 pytest.importorskip("placo")
 
@@ -198,6 +199,22 @@ def test_the_server_serves_the_page_takes_frames_and_streams_both_head_cameras(o
         assert images[1].mean(axis=(0, 1))[2] > 200
         assert operator.walk.target[0] > 0.4 and server.rejected == 1
         assert any(json.loads(t).get("mode") == "idle" for t in texts)
+    finally:
+        server.close()
+
+
+def test_another_sites_page_cannot_open_the_websocket(operator):
+    server = XrServer(operator.bus, XrTeleop(operator), port=0).start()
+    url = server.url.replace("http", "ws") + "ws"
+
+    async def handshake(origin: str) -> None:
+        async with connect(url, origin=origin):
+            pass
+
+    try:
+        with pytest.raises(InvalidStatus, match="403"):
+            asyncio.run(handshake("https://evil.example"))
+        asyncio.run(handshake(server.url.rstrip("/")))  # the page's own origin
     finally:
         server.close()
 

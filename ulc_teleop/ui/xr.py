@@ -36,6 +36,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
+from urllib.parse import urlsplit
 
 import msgspec
 import numpy as np
@@ -270,6 +271,12 @@ class XrServer:
 
     def _http(self, connection: ServerConnection, request: Request) -> Response | None:
         if request.path == "/ws":
+            # Browsers let any page open a websocket anywhere: only the XR page's own origin may drive
+            # the robot, not another site the operator's browser has open.  (Clients that are not
+            # browsers send no Origin.)
+            origin = request.headers.get("Origin")
+            if origin is not None and urlsplit(origin).netloc != request.headers.get("Host"):
+                return connection.respond(403, "this websocket takes the XR page's own origin only\n")
             return None  # the websocket handshake
         if request.path in ("/", "/index.html"):
             headers = Headers([("Content-Type", "text/html; charset=utf-8"), ("Content-Length", str(len(self._page))),
