@@ -12,7 +12,8 @@ its torso integrator add to the waist's yaw, roll and pitch targets (a residual
 of the other sign than a torso command works against it).  ``--probes
 velocity`` holds a sweep of walking and turning speeds instead, small to the
 command space's largest on each axis, and prints each reached speed beside its
-command: the steady response an operator feels, deadband included.  Beside
+command: the steady response an operator feels, deadband included; ``--probes
+twist`` holds torso twists, standing and walking, to show the pelvis turning under them.  Beside
 them the evaluation's errors over the same 3 s (E_v = mean ‖v_xy − v*_xy‖,
 E_ω = mean |ω − ω*|, instantaneous, so the gait's sway counts), and what
 standing still would score (the command's size): at small speeds a swaying
@@ -55,7 +56,12 @@ VELOCITY_SWEEP: dict[str, dict[str, float]] = {
                          ("wz", (-1.2, -0.3, -0.15, 0.15, 0.3, 1.2)))
     for value in values
 }
-PROBE_SETS = {"default": PROBES, "velocity": {"stand": {}, **VELOCITY_SWEEP}}
+# A held torso twist, standing and walking: whether the pelvis turns under it (the wz column is E_ω's share).
+TWIST_SWEEP: dict[str, dict[str, float]] = {
+    f"yaw {yaw:+.1f}{' vx+.3' if vx else ''}": {"torso_yaw": yaw, "vx": vx}
+    for vx in (0.0, 0.3) for yaw in (-1.5, -1.0, -0.5, 0.5, 1.0, 1.5)
+}
+PROBE_SETS = {"default": PROBES, "velocity": {"stand": {}, **VELOCITY_SWEEP}, "twist": {"stand": {}, **TWIST_SWEEP}}
 SECONDS = 5.0
 HEIGHT_SAMPLES = (1.0, 2.0, 3.0, 5.0)
 
