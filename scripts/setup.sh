@@ -10,7 +10,7 @@ want_tests=0
 [[ "${1:-}" == "--test" ]] && want_tests=1
 
 system_packages=(libegl1 libegl-mesa0 libgl1 libosmesa6 ffmpeg)
-(( want_tests )) && system_packages+=(chromium)
+(( want_tests )) && system_packages+=(chromium openssl)  # openssl: the tests make the VR page's TLS certificate
 missing=()
 for pkg in "${system_packages[@]}"; do
     dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")

@@ -11,6 +11,7 @@ import re
 import shutil
 import signal
 import socket
+import ssl
 import subprocess
 import sys
 import threading
@@ -215,6 +216,28 @@ def test_another_sites_page_cannot_open_the_websocket(operator):
         with pytest.raises(InvalidStatus, match="403"):
             asyncio.run(handshake("https://evil.example"))
         asyncio.run(handshake(server.url.rstrip("/")))  # the page's own origin
+    finally:
+        server.close()
+
+
+def test_the_page_and_websocket_over_tls_for_a_headset_on_the_network(operator, tmp_path):
+    key, cert = tmp_path / "key.pem", tmp_path / "cert.pem"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1", "-keyout", str(key),
+                    "-out", str(cert), "-subj", "/CN=ulc-teleop", "-addext", "subjectAltName=IP:127.0.0.1"],
+                   check=True, capture_output=True)  # the README's self-signed certificate
+    server = XrServer(operator.bus, XrTeleop(operator), port=0, certfile=str(cert), keyfile=str(key)).start()
+    trust = ssl.create_default_context(cafile=str(cert))
+    try:
+        assert server.url.startswith("https://")
+        assert "immersive-vr" in urllib.request.urlopen(server.url, timeout=5, context=trust).read().decode()
+
+        async def one_frame() -> None:
+            async with connect(server.url.replace("https", "wss") + "ws", ssl=trust) as ws:
+                await ws.send(json.dumps({"head": [0, 1.6, 0, *IDENTITY]}))
+                await asyncio.wait_for(ws.recv(), 5.0)
+
+        asyncio.run(one_frame())
+        assert server.teleop.frames == 1
     finally:
         server.close()
 
