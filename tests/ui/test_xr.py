@@ -107,6 +107,19 @@ def test_squeezing_both_grips_makes_the_palms_follow_the_controllers_and_letting
     assert not operator.hands_engaged and not teleop.hands_following
 
 
+def test_hands_released_from_the_console_wait_for_the_grips_to_open_again(operator):
+    teleop = XrTeleop(operator)
+    teleop.on_frame(frame())
+    assert teleop.hands_following and "hands following" in teleop.describe()
+    operator.release_hands()  # the console's Release button
+    teleop.on_frame(frame())  # grips still squeezed: no fight over the hands
+    assert not operator.hands_engaged and not teleop.hands_following
+    teleop.on_frame(frame(squeeze=0.0))
+    teleop.on_frame(frame())
+    assert operator.hands_engaged and teleop.hands_following
+    assert teleop.describe(now=teleop.last_frame_at + STALE_SECONDS + 1.0) == "VR headset: not streaming"
+
+
 def test_hand_motion_is_taken_in_the_frame_the_operator_faced_at_the_squeeze(operator):
     teleop = XrTeleop(operator, scale=0.5)
     teleop.on_frame(frame(head=TURNED_LEFT))  # facing local-floor's −x
@@ -234,7 +247,8 @@ def test_the_page_and_websocket_over_tls_for_a_headset_on_the_network(operator, 
         async def one_frame() -> None:
             async with connect(server.url.replace("https", "wss") + "ws", ssl=trust) as ws:
                 await ws.send(json.dumps({"head": [0, 1.6, 0, *IDENTITY]}))
-                await asyncio.wait_for(ws.recv(), 5.0)
+                while json.loads(await asyncio.wait_for(ws.recv(), 5.0)).get("frames", 0) < 1:  # the server's status
+                    pass
 
         asyncio.run(one_frame())
         assert server.teleop.frames == 1

@@ -121,6 +121,7 @@ class Console:
         self._ranges = {f: (float(C.LOWER[C.index(f)]), float(C.UPPER[C.index(f)])) for f in C.BASE_FIELDS}
         self._ranges.update(command_range or {})
         self._anchor_offset = np.eye(3)  # robot frame relative to the feet, fixed at engage
+        self.xr: XrTeleop | None = None  # a VR headset driving the same operator, if one is served
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._build_scene()
@@ -314,6 +315,7 @@ class Console:
             f"**controller** `{status.name if status else '-'}` · **mode** `{mode.upper() if mode else '-'}`  \n"
             f"**policy** {status.policy_version.replace('/', '/\u200b') if status else '-'}  \n"
             f"3D view {self.view.rate:.0f} Hz · camera {self.camera_rate:.0f} fps · cmd #{op.seq}"
+            + (f"  \n{self.xr.describe()}" if self.xr is not None else "")
         )
         if state is not None and state.command is not None:
             cmd = state.command
@@ -474,7 +476,7 @@ def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "ulc", scen
         camera_node = CameraNode(sim.bus, cameras).start() if cameras is not None else None
         xr_server = None
         if xr is not None:
-            teleop = XrTeleop(sim.console.operator, task=lambda: sim.console.task_text.value)
+            teleop = sim.console.xr = XrTeleop(sim.console.operator, task=lambda: sim.console.task_text.value)
             xr_server = XrServer(sim.bus, teleop, host=host, port=xr.port, certfile=xr.certfile, keyfile=xr.keyfile).start()
             print(f"VR headset page: {xr_server.url}", flush=True)
         try:

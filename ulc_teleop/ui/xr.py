@@ -140,6 +140,7 @@ class XrTeleop:
         self.last_frame_at: float | None = None
         self._clutch: _Clutch | None = None
         self._held: dict[tuple[str, int], bool] = {}  # (side, button) -> pressed in the last frame
+        self._regrip = False  # the hands were released elsewhere (the console): wait for the grips to open
         self._lock = threading.Lock()
 
     @property
@@ -164,7 +165,11 @@ class XrTeleop:
             self.operator.drive(self.max_velocity * np.array([
                 -_stick(left, STICK_Y, self.dead_zone), -_stick(left, STICK_X, self.dead_zone),
                 -_stick(right, STICK_X, self.dead_zone)]))
-            if _pressed(left, SQUEEZE) and _pressed(right, SQUEEZE) and all(g is not None for g in grips):
+            if self._clutch is not None and not self.operator.hands_engaged:  # released from the console
+                self._clutch, self._regrip = None, True
+            squeezed = _pressed(left, SQUEEZE) and _pressed(right, SQUEEZE) and all(g is not None for g in grips)
+            self._regrip = self._regrip and squeezed
+            if squeezed and not self._regrip:
                 self._follow(head, grips)
             elif self._clutch is not None:
                 self._release()
@@ -195,6 +200,13 @@ class XrTeleop:
     def _release(self) -> None:
         self._clutch = None
         self.operator.release_hands()
+
+    def describe(self, now: float | None = None) -> str:
+        """One line for the console: whether a headset streams and what its hands do."""
+        now = time.monotonic() if now is None else now
+        if self.last_frame_at is None or now - self.last_frame_at > STALE_SECONDS:
+            return "VR headset: not streaming"
+        return f"VR headset: streaming · hands {'following' if self.hands_following else 'idle'}"
 
     def check_stale(self, now: float | None = None) -> None:
         """Release the hands when the headset stopped streaming (walking stops by itself)."""
