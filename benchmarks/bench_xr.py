@@ -38,11 +38,11 @@ def standing_state() -> M.RobotState:
                         torso_quat=[1.0, 0, 0, 0], torso_gyro=np.zeros(3), stamp=time.time())
 
 
-def headset_frame(t: float) -> str:
+def headset_frame(seq: int, t: float) -> str:
     buttons = [0.0] * 6
     buttons[SQUEEZE] = 1.0
     right = [0.2, 1.1 + 0.1 * math.sin(2 * t), -0.3 - 0.1 * math.cos(2 * t), 1.0, 0.0, 0.0, 0.0]
-    return json.dumps({"head": [0.0, 1.6, 0.0, 1.0, 0.0, 0.0, 0.0],
+    return json.dumps({"seq": seq, "head": [0.0, 1.6, 0.0, 1.0, 0.0, 0.0, 0.0],
                        "left": {"grip": [-0.2, 1.1, -0.3, 1.0, 0.0, 0.0, 0.0], "buttons": buttons, "axes": [0.0] * 4},
                        "right": {"grip": right, "buttons": buttons, "axes": [0.0] * 4}})
 
@@ -50,10 +50,11 @@ def headset_frame(t: float) -> str:
 async def play(url: str, seconds: float, bus: Bus, operator: Operator) -> bool:
     """Stream the frames; whether the hands were following at the end."""
     async with connect(url) as ws:
-        start = time.monotonic()
+        start, seq = time.monotonic(), 0
         while (elapsed := time.monotonic() - start) < seconds:
             bus.publish("state", standing_state())  # fresh, so the palm feedback runs as with a robot
-            await ws.send(headset_frame(elapsed))
+            seq += 1
+            await ws.send(headset_frame(seq, elapsed))
             await asyncio.sleep(FRAME_PERIOD)
         return operator.hands_engaged
 
@@ -70,7 +71,7 @@ def main() -> None:
         server = XrServer(bus, teleop, port=0).start()
         operator.start()
         try:
-            following = asyncio.run(play(server.url.replace("http", "ws") + "ws", args.seconds, bus, operator))
+            following = asyncio.run(play(server.websocket_url, args.seconds, bus, operator))
         finally:
             server.close()
             operator.stop()

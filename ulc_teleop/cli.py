@@ -23,12 +23,17 @@ def _cmd_model_export(args) -> int:
 
 
 def _cmd_sim(args) -> int:
+    try:
+        xr = _xr_options(args)
+    except ValueError as error:
+        print(f"ulc-teleop sim: {error}", file=sys.stderr)
+        return 2
     if not args.headless:
         from ulc_teleop.ui.console import run as run_console
 
         return run_console(port=args.port, host=args.host, controller=args.controller, scene=args.scene,
                            connect=args.connect, listen=args.listen, record_repo_id=args.record, dataset_root=args.dataset_root,
-                           xr=_xr_options(args))
+                           xr=xr)
     from ulc_teleop.sim_runner import run_headless
 
     return run_headless(seconds=args.seconds, scene=args.scene, controller=args.controller, realtime=args.realtime,
@@ -36,12 +41,17 @@ def _cmd_sim(args) -> int:
 
 
 def _xr_options(args):
-    """Where to serve the VR headset's page (``--xr``), or None."""
+    """Where to serve the VR headset's page (``--xr``), or None; ValueError for options that cannot hold."""
     if not args.xr:
+        if args.xr_cert or args.xr_key or args.xr_port is not None:
+            raise ValueError("--xr-port, --xr-cert and --xr-key go with --xr")
         return None
+    if args.headless:
+        raise ValueError("--xr serves the VR page beside the console: not with --headless")
     from ulc_teleop.ui.xr import XrOptions
 
-    return XrOptions(port=args.xr_port if args.xr_port is not None else args.port + 1, certfile=args.xr_cert,
+    default_port = args.port + 1 if args.port else 0  # the console on any free port: the VR page too
+    return XrOptions(port=args.xr_port if args.xr_port is not None else default_port, certfile=args.xr_cert,
                      keyfile=args.xr_key)
 
 
@@ -161,6 +171,7 @@ def _cmd_real(args) -> int:
         signal.signal(signum, interrupt)
     robot, cameras = UnitreeG1(DdsConfig(interface=args.interface, domain_id=args.domain)), None
     try:
+        xr = _xr_options(args)
         cameras = _open_head_camera(args)  # before the robot moves: a camera that is not there stops nothing halfway
         robot.connect()
     except (ConnectionError, ValueError) as error:
@@ -176,7 +187,7 @@ def _cmd_real(args) -> int:
 
             return run_console(port=args.port, host=args.host, controller=args.controller, connect=args.connect,
                                listen=args.listen, record_repo_id=args.record, dataset_root=args.dataset_root, robot=robot,
-                               cameras=cameras, xr=_xr_options(args))
+                               cameras=cameras, xr=xr)
         from ulc_teleop.app.camera_node import CameraNode
         from ulc_teleop.app.robot_node import NodeConfig, RobotNode
         from ulc_teleop.transport.bus import Bus
@@ -219,6 +230,8 @@ def _cmd_head_camera(args) -> int:
     from ulc_teleop.transport.bus import Bus
 
     try:
+        if args.fps <= 0:
+            raise ValueError(f"--fps must be positive, got {args.fps:g}")
         size = parse_size(args.size)
         cameras = _open_head_camera(args)
     except (ConnectionError, ValueError) as error:
@@ -258,12 +271,16 @@ def _cmd_dds_sim(args) -> int:
     return 0
 
 
+def _add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--connect", action="append", help="zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
+    parser.add_argument("--listen", action="append", help="zenoh endpoint to listen on (default: loopback only)")
+
+
 def _add_console_arguments(parser: argparse.ArgumentParser) -> None:
     """Where the console serves, which bus endpoints it joins, and its recorder (``sim`` and ``real``)."""
     parser.add_argument("--port", type=int, default=8080)
     parser.add_argument("--host", default="127.0.0.1")
-    parser.add_argument("--connect", action="append", help="zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
-    parser.add_argument("--listen", action="append", help="zenoh endpoint to listen on (default: loopback only)")
+    _add_bus_arguments(parser)
     parser.add_argument("--record", metavar="REPO_ID", help="record episodes from the console's Recording panel into this LeRobot dataset")
     parser.add_argument("--dataset-root", help="dataset directory for --record (default datasets/<repo-id>)")
     parser.add_argument("--xr", action="store_true", help="also serve the VR headset's page (WebXR), on --xr-port")
@@ -406,8 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_camera_arguments(head_camera, required=True)
     head_camera.add_argument("--fps", type=float, default=15.0, help="stereo pairs a second to publish")
     head_camera.add_argument("--size", default="320x240", help="each eye's image as published, WxH")
-    head_camera.add_argument("--connect", action="append", help="zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)")
-    head_camera.add_argument("--listen", action="append", help="zenoh endpoint to listen on (default: loopback only)")
+    _add_bus_arguments(head_camera)
     head_camera.add_argument("--seconds", type=float, default=None, help="stop after this long (default: Ctrl-C)")
     head_camera.set_defaults(func=_cmd_head_camera)
 

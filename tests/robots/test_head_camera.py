@@ -86,8 +86,10 @@ def test_the_camera_node_publishes_at_its_rate_stamped_in_the_robots_time_while_
         try:
             time.sleep(0.3)  # no robot state yet: nothing to stamp frames with
             assert camera_node.published == 0 and camera_node.unstamped > 0
+            ran_from = time.monotonic()
             robot_node.run(seconds=1.0, realtime=True)
             time.sleep(STATE_STALE_SECONDS + 0.1)  # the robot stopped: its last state goes stale, and frames stop
+            fresh_for = time.monotonic() - ran_from - 0.1  # wall time with a fresh state (a loaded machine: > 1.5 s)
             published = camera_node.published
             time.sleep(0.4)
             assert camera_node.published == published and camera.running
@@ -98,12 +100,12 @@ def test_the_camera_node_publishes_at_its_rate_stamped_in_the_robots_time_while_
         time.sleep(0.2)
     assert not camera.running
     left, right = frames["camera/left"], frames["camera/right"]
-    assert 13 <= len(left) <= 18  # 10 a second of a 30 fps camera, while the robot's state was fresh (1.5 s)
+    assert abs(len(left) - 10 * fresh_for) <= 3  # 10 a second of a 30 fps camera, while the robot's state was fresh
     assert [f.index for f in left] == [f.index for f in right] == list(range(len(left)))
     assert all(a.time == b.time for a, b in zip(left, right, strict=True))  # both eyes of one read
     times = np.array([f.time for f in left])
     # robot time, about 0.1 s apart (give or take a tick: each is mapped through the last state's arrival)
-    assert -0.05 < times[0] < 0.2 and times[-1] < 1.0 + STATE_STALE_SECONDS and np.all(np.diff(times) > 0.05)
+    assert -0.05 < times[0] < 0.2 and times[-1] < 1.0 + STATE_STALE_SECONDS + 0.05 and np.all(np.diff(times) > 0.05)
     assert left[3].image.shape == (240, 320, 3)  # the node's frame size
     assert left[3].image[200:, 200:].mean(axis=(0, 1))[0] > 200 and right[3].image[200:, 200:].mean(axis=(0, 1))[2] > 200
 

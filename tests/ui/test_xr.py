@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import io
+import itertools
 import json
 import math
 import re
@@ -62,8 +63,12 @@ def controller(position, squeeze=1.0, stick=(0.0, 0.0), a=0.0, b=0.0, orientatio
     return XrController(grip=[*position, *orientation], buttons=buttons, axes=[0.0, 0.0, *stick])
 
 
-def frame(left=(-0.2, 1.1, -0.3), right=(0.2, 1.1, -0.3), head=IDENTITY, **kwargs) -> XrFrame:
-    return XrFrame(head=[0.0, 1.6, 0.0, *head], left=controller(left, **kwargs), right=controller(right, **kwargs))
+_seq = itertools.count()
+
+
+def frame(left=(-0.2, 1.1, -0.3), right=(0.2, 1.1, -0.3), head=IDENTITY, recentred=0, **kwargs) -> XrFrame:
+    return XrFrame(seq=next(_seq), head=[0.0, 1.6, 0.0, *head], left=controller(left, **kwargs),
+                   right=controller(right, **kwargs), recentred=recentred)
 
 
 @pytest.fixture
@@ -130,7 +135,7 @@ def test_hand_motion_is_taken_in_the_frame_the_operator_faced_at_the_squeeze(ope
 
 def test_sticks_walk_and_turn_and_stop_when_the_stream_stops(operator):
     teleop = XrTeleop(operator, dead_zone=0.1)
-    teleop.on_frame(XrFrame(head=[0, 1.6, 0, *IDENTITY], left=controller((0, 1, 0), squeeze=0.0, stick=(0.05, -1.0)),
+    teleop.on_frame(XrFrame(seq=0, head=[0, 1.6, 0, *IDENTITY], left=controller((0, 1, 0), squeeze=0.0, stick=(0.05, -1.0)),
                             right=controller((0, 1, 0), squeeze=0.0, stick=(1.0, 0.0))))
     vx, vy, wz = operator.walk.target
     assert vx == pytest.approx(0.45) and vy == 0.0 and wz == pytest.approx(-1.0)  # forward; in the dead zone; turn right
@@ -166,7 +171,7 @@ def test_a_and_x_start_stop_and_discard_episodes_on_the_bus(operator):
     presses += [dict(right=controller((0.2, 1.1, -0.3), a=1.0)), {}]  # A again: stop, saved
     presses += [dict(right=controller((0.2, 1.1, -0.3), a=1.0)), {}, dict(left=controller((-0.2, 1.1, -0.3), a=1.0))]
     for press in presses:  # the third A starts one more, which X discards
-        teleop.on_frame(frame(squeeze=0.0) if not press else XrFrame(head=[0, 1.6, 0, *IDENTITY], **press))
+        teleop.on_frame(frame(squeeze=0.0) if not press else XrFrame(seq=0, head=[0, 1.6, 0, *IDENTITY], **press))
     deadline = time.monotonic() + 2.0
     while len(episodes) < 4 and time.monotonic() < deadline:
         time.sleep(0.01)
@@ -176,12 +181,105 @@ def test_a_and_x_start_stop_and_discard_episodes_on_the_bus(operator):
     assert not operator.recording.active and operator.recording.episodes == 1
 
 
+def test_the_e_stop_fires_whatever_else_the_frame_holds(operator):
+    requests = []
+    operator.bus.subscribe("request", requests.append)
+    teleop = XrTeleop(operator)
+    broken = frame(left=(float("nan"), 1.1, -0.3), b=1.0, stick=(0.0, -1.0))  # B with a bad pose on the other hand
+    with pytest.raises(ValueError):
+        teleop.on_frame(broken)
+    untracked = XrFrame(seq=0, head=None, right=XrController(buttons=[0, 0, 0, 0, 0, 0], axes=[0, 0, 0, 0]))
+    teleop.on_frame(untracked)
+    teleop.on_frame(XrFrame(seq=0, head=None, right=XrController(buttons=[0, 0, 0, 0, 0, 1.0], axes=[0, 0, 0, 0])))
+    deadline = time.monotonic() + 2.0
+    while len(requests) < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert [r.action for r in requests] == ["estop", "estop"]  # from the broken frame, and with nothing tracked
+    np.testing.assert_array_equal(operator.walk.target, np.zeros(3))
+
+
+def test_a_held_stick_does_not_walk_again_after_an_e_stop_until_it_is_centred(operator):
+    teleop = XrTeleop(operator)
+    forward = dict(squeeze=0.0, stick=(0.0, -1.0))
+    teleop.on_frame(frame(b=1.0, **forward))  # e-stop while pushing forward
+    teleop.on_frame(frame(**forward))
+    np.testing.assert_array_equal(operator.walk.target, np.zeros(3))
+    teleop.on_frame(frame(squeeze=0.0))  # centred
+    teleop.on_frame(frame(**forward))
+    assert operator.walk.target[0] > 0.4
+
+
+def test_centred_sticks_leave_the_consoles_walking_keys_alone(operator):
+    teleop = XrTeleop(operator)
+    teleop.on_frame(frame(squeeze=0.0, stick=(0.0, -1.0)))
+    teleop.on_frame(frame(squeeze=0.0))  # the stick comes back: walking stops, once
+    assert operator.walk.target[0] == 0.0
+    operator.press("W")
+    operator.press("W")
+    teleop.on_frame(frame(squeeze=0.0))
+    assert operator.walk.target[0] == pytest.approx(0.2)  # the keys' speed stands
+
+
+def test_recentring_the_headset_drops_the_hands_until_a_fresh_squeeze(operator):
+    teleop = XrTeleop(operator)
+    teleop.on_frame(frame())
+    assert teleop.hands_following
+    teleop.on_frame(frame(recentred=1, right=(0.9, 1.1, 0.4)))  # every pose jumped
+    assert not teleop.hands_following and not operator.hands_engaged
+    teleop.on_frame(frame(recentred=1, squeeze=0.0))
+    teleop.on_frame(frame(recentred=1))
+    assert teleop.hands_following
+
+
+def test_a_zero_quaternion_is_refused():
+    with pytest.raises(ValueError, match="non-zero quaternion"):
+        pose_in_robot_axes([0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+
+def test_one_connection_drives_a_second_only_watches_and_leaving_keeps_the_drivers_hands(operator):
+    teleop = XrTeleop(operator)
+    server = XrServer(operator.bus, teleop, port=0).start()
+
+    def squeeze_frame(seq: int) -> str:
+        grip = {"buttons": [0, 1.0, 0, 0, 0, 0], "axes": [0, 0, 0, 0]}
+        return json.dumps({"seq": seq, "head": [0, 1.6, 0, *IDENTITY], "left": {**grip, "grip": [-0.2, 1.1, -0.3, *IDENTITY]},
+                           "right": {**grip, "grip": [0.2, 1.1, -0.3, *IDENTITY]}})
+
+    async def two_clients() -> list[str]:
+        async with connect(server.websocket_url) as driver:
+            await driver.send(squeeze_frame(1))
+            deadline = time.monotonic() + 5.0
+            while not teleop.hands_following and time.monotonic() < deadline:
+                await driver.send(squeeze_frame(int(time.monotonic() * 1000)))
+                await asyncio.sleep(0.05)
+            async with connect(server.websocket_url) as watcher:
+                await watcher.send(json.dumps({"seq": 1, "head": [0, 1.6, 0, *IDENTITY]}))
+                replies = []
+                while not any("only watches" in r for r in replies if isinstance(r, str)):
+                    replies.append(await asyncio.wait_for(watcher.recv(), 5.0))
+            await asyncio.sleep(0.2)  # the watcher has left
+            await driver.send(squeeze_frame(int(time.monotonic() * 1000)))
+            await asyncio.sleep(0.1)
+            assert teleop.hands_following and operator.hands_engaged  # the watcher leaving released nothing
+            return [r for r in replies if isinstance(r, str)]
+
+    try:
+        replies = asyncio.run(two_clients())
+        assert any(json.loads(r).get("driving") is False for r in replies)
+        deadline = time.monotonic() + 2.0
+        while teleop.hands_following and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert not teleop.hands_following  # the driver leaving did
+    finally:
+        server.close()
+
+
 def test_a_frame_with_a_non_finite_pose_is_refused_whole(operator):
     teleop = XrTeleop(operator)
     bad = frame(left=(float("inf"), 1.1, -0.3), stick=(0.0, -1.0))
     with pytest.raises(ValueError):
         teleop.on_frame(bad)
-    assert teleop.frames == 0 and not operator.hands_engaged
+    assert not operator.hands_engaged  # nor did it walk: its stick was in the same frame
     np.testing.assert_array_equal(operator.walk.target, np.zeros(3))
 
 
@@ -196,9 +294,10 @@ def test_the_server_serves_the_page_takes_frames_and_streams_both_head_cameras(o
 
         async def session() -> tuple[dict, list[str]]:
             images, texts = {}, []
-            async with connect(server.url.replace("http", "ws") + "ws") as ws:
-                await ws.send(json.dumps({"head": [0, 1.6, 0, *IDENTITY],
+            async with connect(server.websocket_url) as ws:
+                await ws.send(json.dumps({"seq": 1, "head": [0, 1.6, 0, *IDENTITY],
                                           "left": {"grip": [0, 1, 0, *IDENTITY], "buttons": [0] * 6, "axes": [0, 0, 0, -1.0]}}))
+                await ws.send(json.dumps({"seq": 1, "head": [0, 1.6, 0, *IDENTITY]}))  # a repeat: out of date
                 await ws.send("{not json")
                 while len(images) < 2 or not any("rejected" in t for t in texts):
                     message = await asyncio.wait_for(ws.recv(), 5.0)
@@ -211,7 +310,7 @@ def test_the_server_serves_the_page_takes_frames_and_streams_both_head_cameras(o
         images, texts = asyncio.run(session())
         assert images[0].shape == (48, 64, 3) and images[0].mean(axis=(0, 1))[0] > 200  # eye 0: the left camera
         assert images[1].mean(axis=(0, 1))[2] > 200
-        assert operator.walk.target[0] > 0.4 and server.rejected == 1
+        assert operator.walk.target[0] > 0.4 and server.rejected == 2
         assert any(json.loads(t).get("mode") == "idle" for t in texts)
     finally:
         server.close()
@@ -219,16 +318,22 @@ def test_the_server_serves_the_page_takes_frames_and_streams_both_head_cameras(o
 
 def test_another_sites_page_cannot_open_the_websocket(operator):
     server = XrServer(operator.bus, XrTeleop(operator), port=0).start()
-    url = server.url.replace("http", "ws") + "ws"
+    url = server.websocket_url
 
-    async def handshake(origin: str) -> None:
-        async with connect(url, origin=origin):
+    async def handshake(url: str, origin: str | None = None, host: str | None = None) -> None:
+        async with connect(url, origin=origin, additional_headers={"Host": host} if host else None):
             pass
 
     try:
+        page_origin = server.url.split("/?")[0]
         with pytest.raises(InvalidStatus, match="403"):
-            asyncio.run(handshake("https://evil.example"))
-        asyncio.run(handshake(server.url.rstrip("/")))  # the page's own origin
+            asyncio.run(handshake(url, origin="https://evil.example"))
+        with pytest.raises(InvalidStatus, match="403"):  # DNS rebinding: origin and host agree, but no token
+            asyncio.run(handshake(url.split("?")[0], origin="http://evil.test:1", host="evil.test:1"))
+        with pytest.raises(InvalidStatus, match="403"):  # a client on the network without the token
+            asyncio.run(handshake(url.split("?")[0] + "?token=guess"))
+        asyncio.run(handshake(url, origin=page_origin))  # the page, from its printed address
+        asyncio.run(handshake(url))  # a script holding the token
     finally:
         server.close()
 
@@ -245,8 +350,8 @@ def test_the_page_and_websocket_over_tls_for_a_headset_on_the_network(operator, 
         assert "immersive-vr" in urllib.request.urlopen(server.url, timeout=5, context=trust).read().decode()
 
         async def one_frame() -> None:
-            async with connect(server.url.replace("https", "wss") + "ws", ssl=trust) as ws:
-                await ws.send(json.dumps({"head": [0, 1.6, 0, *IDENTITY]}))
+            async with connect(server.websocket_url, ssl=trust) as ws:
+                await ws.send(json.dumps({"seq": 0, "head": [0, 1.6, 0, *IDENTITY]}))
                 while json.loads(await asyncio.wait_for(ws.recv(), 5.0)).get("frames", 0) < 1:  # the server's status
                     pass
 
@@ -302,8 +407,9 @@ def test_sim_with_xr_serves_the_vr_page_beside_the_console():
             lines.append(line)
             if line.startswith("VR headset page:"):
                 break
+        assert lines and lines[-1].startswith("VR headset page:"), lines
         url = lines[-1].split(": ", 1)[1].strip()
-        assert url.startswith("http://127.0.0.1:"), lines
+        assert url.startswith("http://127.0.0.1:") and "?token=" in url, lines
         assert "immersive-vr" in urllib.request.urlopen(url, timeout=5).read().decode()
         process.send_signal(signal.SIGINT)
         assert process.wait(timeout=30) == 0

@@ -63,10 +63,11 @@ class CameraNode:
         early = 0.25 * self.period  # a frame due but read a little early, by the camera's jitter, still counts
         if read_at < self._next_read - early:
             return
-        state, received_at = self._states.message, self._states.received_at
-        if state is None or read_at - received_at > STATE_STALE_SECONDS:
+        newest = self._states.snapshot()
+        if newest is None or read_at - newest[1] > STATE_STALE_SECONDS:
             self.unstamped += 1
             return
+        state, received_at = newest
         on_time = read_at < self._next_read + early
         self._next_read = (self._next_read if on_time else read_at) + self.period
         publish_stereo(self.bus, left, right, index=self.published, robot_time=state.time + (read_at - received_at),
@@ -79,5 +80,6 @@ class CameraNode:
         return self.camera.error
 
     def close(self) -> None:
+        """Stop publishing (the camera stops with it; whoever opened it may close it again)."""
         self.camera.close()
         self._states.subscription.undeclare()

@@ -16,6 +16,7 @@ why (:attr:`HeadCamera.error`) and stops: the robot keeps running without images
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -26,6 +27,9 @@ import numpy as np
 
 # A camera that has not delivered a frame by then is not delivering (a UVC camera starts in < 1 s).
 FIRST_FRAME_TIMEOUT = 5.0
+# What a live source's driver may have queued since open(): read and dropped at start(), so the first
+# published frame is a fresh one (V4L2 keeps 4 buffers by default).
+QUEUED_FRAMES = 4
 
 FramesCallback = Callable[[np.ndarray, np.ndarray, float], None]
 
@@ -35,14 +39,13 @@ class CameraSpec:
     """Which head camera to open and how.
 
     ``source``: one side-by-side stereo source, or the left eye's when ``right_source`` is
-    given.  ``resolution`` (width, height) and ``fps`` are requested from a device (the
-    side-by-side camera's full frame, both eyes); ``None`` keeps the driver's mode.
+    given.  ``resolution`` (width, height) is the capture mode asked of a device: the
+    side-by-side frame, both eyes, or each of two devices' own; ``None`` keeps the driver's mode.
     """
 
     source: str
     right_source: str | None = None
     resolution: tuple[int, int] | None = None
-    fps: float | None = None
 
     @property
     def side_by_side(self) -> bool:
@@ -54,14 +57,11 @@ def _open(source: str, spec: CameraSpec) -> cv2.VideoCapture:
     capture = cv2.VideoCapture(device)
     if not capture.isOpened():
         raise ConnectionError(f"head camera: cannot open {source!r} (no such device, stream or file, or it is in use)")
-    if _is_live(source):
-        if spec.resolution is not None:
-            # Compressed frames: a USB 2 link carries a stereo camera's full frame at 30 fps only as MJPG.
-            capture.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*"MJPG"))
-            capture.set(cv2.CAP_PROP_FRAME_WIDTH, spec.resolution[0])
-            capture.set(cv2.CAP_PROP_FRAME_HEIGHT, spec.resolution[1])
-        if spec.fps is not None:
-            capture.set(cv2.CAP_PROP_FPS, spec.fps)
+    if _is_live(source) and spec.resolution is not None:
+        # Compressed frames: a USB 2 link carries a stereo camera's full frame at 30 fps only as MJPG.
+        capture.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*"MJPG"))
+        capture.set(cv2.CAP_PROP_FRAME_WIDTH, spec.resolution[0])
+        capture.set(cv2.CAP_PROP_FRAME_HEIGHT, spec.resolution[1])
     return capture
 
 
@@ -98,9 +98,13 @@ class HeadCamera:
             while (read := self._read()) is None:
                 if time.monotonic() > deadline or not _is_live(self.spec.source):
                     raise ConnectionError(f"head camera: {' and '.join(map(repr, sources))} opened but gave no frame")
-            width = read[0][0].shape[1]
+                time.sleep(0.05)
+            height, width = read[0][0].shape[:2]
             if self.spec.side_by_side and width % 2:
                 raise ValueError(f"head camera: a side-by-side frame must have an even width, got {width} px")
+            if self.spec.resolution is not None and _is_live(self.spec.source) and (width, height) != self.spec.resolution:
+                wanted = f"{self.spec.resolution[0]}x{self.spec.resolution[1]}"
+                raise ValueError(f"head camera: asked {self.spec.source!r} for {wanted}, it delivers {width}x{height}")
             self._opened = True  # that frame only proved the source; by start() it is old
         except BaseException:
             self._release()
@@ -139,6 +143,9 @@ class HeadCamera:
 
     def _run(self, on_frames: FramesCallback, size: tuple[int, int]) -> None:
         try:
+            if _is_live(self.spec.source):
+                for _ in range(QUEUED_FRAMES):
+                    self._read()
             while not self._stop.is_set():
                 read = self._read()
                 if read is None:
@@ -150,6 +157,10 @@ class HeadCamera:
                     self._stop.wait(max(0.0, read_at + self._period - time.monotonic()))
         except Exception as error:  # noqa: BLE001 -- say why the images stopped; the robot keeps running
             self.error = error
+            if not self._stop.is_set():
+                print(f"head camera stopped: {error}", file=sys.stderr, flush=True)
+        finally:
+            self._release()  # here, not from close(): never under a grab() still blocking in this thread
 
     @property
     def running(self) -> bool:
@@ -157,9 +168,10 @@ class HeadCamera:
 
     def close(self) -> None:
         self._stop.set()
-        if self._thread is not None:
+        if self._thread is None:
+            self._release()
+        else:
             self._thread.join(timeout=5.0)
-        self._release()
 
     def _release(self) -> None:
         for capture in self._captures:

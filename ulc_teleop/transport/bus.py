@@ -171,6 +171,10 @@ class Latest[M: Message]:
         entry = self._entry
         return None if entry is None else entry[0]
 
+    def snapshot(self) -> tuple[M, float] | None:
+        """The newest message and its arrival time, from the same arrival (or None before any)."""
+        return self._entry
+
     @property
     def received_at(self) -> float | None:
         entry = self._entry
@@ -264,6 +268,13 @@ class Bus:
         with self._lock:
             self._subscriptions.add(subscription)
         return subscription
+
+    def has_subscribers(self, topic: str) -> bool | None:
+        """Whether anything on the bus subscribes to ``topic`` (zenoh's matching status); None when unknown."""
+        try:
+            return bool(self._publisher(topic).matching_status.matching)
+        except Exception:  # noqa: BLE001 -- a closed session or an older zenoh: unknown, not an error
+            return None
 
     def latest(self, topic: str) -> Latest:
         """Subscribe to ``topic`` keeping only the newest message and its arrival time."""

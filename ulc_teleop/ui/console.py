@@ -20,6 +20,7 @@ thread at real time, viser server); ``ulc-teleop sim`` starts it.
 
 from __future__ import annotations
 
+import ssl
 import sys
 import threading
 import time
@@ -64,15 +65,6 @@ def _matrix_wxyz(pose: np.ndarray) -> np.ndarray:
 def _planar(pos: np.ndarray, yaw: float) -> np.ndarray:
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([[c, -s, pos[0]], [s, c, pos[1]], [0.0, 0.0, 1.0]])
-
-
-def has_subscribers(bus: Bus, topic: str) -> bool | None:
-    """Whether anything subscribes to ``topic`` (zenoh matching status); None when unknown."""
-    try:
-        # Bus has no public matching query; its publisher is the zenoh object that knows.
-        return bool(bus._publisher(topic).matching_status.matching)
-    except Exception:  # noqa: BLE001
-        return None
 
 
 class Telemetry:
@@ -336,12 +328,15 @@ class Console:
                  + (f": {e.detail}" if e.detail else "") for e in tel.trips]
         self.safety_md.content = "**safety**  \n" + ("\n".join(trips) if trips else "no trips")
         rec = op.recording
-        listening = has_subscribers(self.bus, "episode")
+        listening = self.bus.has_subscribers("episode")
         recorder = "no recorder" if listening is False else ("recorder listening" if listening else "recorder unknown")
         state_text = f"**● REC** {time.time() - rec.started:.0f} s" if rec.active else "idle"
         last = f" · last: {rec.last_action}" if rec.last_action else ""
         self.recording_md.content = f"{state_text} · {recorder} · {rec.episodes} saved{last}"
         result = op.retarget_result
+        if self.hands_button.label != ("Release hands" if op.hands_engaged else "Engage hands"):  # a headset took or left them
+            self.hands_button.label = "Release hands" if op.hands_engaged else "Engage hands"
+            self.hands_button.icon = viser.Icon.HAND_OFF if op.hands_engaged else viser.Icon.HAND_GRAB
         if op.hands_engaged:  # the sliders show what the hands command
             value = op.limiter.value
             self._show_posture(Posture(float(value[C.HEIGHT]), tuple(value[C.TORSO])))
@@ -472,14 +467,19 @@ def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "ulc", scen
     with SimConsole(port=port, host=host, controller=controller, scene=scene, connect=connect, listen=listen, robot=robot) as sim:
         url = sim.console.url
         print(f"ULC teleop console: {url}" + ("  (listening on all interfaces)" if host in ("0.0.0.0", "::") else ""), flush=True)
-        recording = _start_recorder(sim.bus, record_repo_id, dataset_root) if record_repo_id else None
-        camera_node = CameraNode(sim.bus, cameras).start() if cameras is not None else None
-        xr_server = None
-        if xr is not None:
-            teleop = sim.console.xr = XrTeleop(sim.console.operator, task=lambda: sim.console.task_text.value)
-            xr_server = XrServer(sim.bus, teleop, host=host, port=xr.port, certfile=xr.certfile, keyfile=xr.keyfile).start()
-            print(f"VR headset page: {xr_server.url}", flush=True)
+        recording = camera_node = xr_server = None
         try:
+            recording = _start_recorder(sim.bus, record_repo_id, dataset_root) if record_repo_id else None
+            camera_node = CameraNode(sim.bus, cameras).start() if cameras is not None else None
+            if xr is not None:
+                teleop = sim.console.xr = XrTeleop(sim.console.operator, task=lambda: sim.console.task_text.value)
+                try:
+                    xr_server = XrServer(sim.bus, teleop, host=host, port=xr.port, certfile=xr.certfile,
+                                         keyfile=xr.keyfile).start()
+                except (OSError, ssl.SSLError) as error:  # the port in use, a certificate that does not load
+                    print(f"cannot serve the VR page on port {xr.port}: {error}", file=sys.stderr, flush=True)
+                    return 1
+                print(f"VR headset page: {xr_server.url}", flush=True)
             while sim.node_running:
                 time.sleep(0.5)
             print("the robot node stopped (above: why); the motors were left damping", file=sys.stderr, flush=True)
