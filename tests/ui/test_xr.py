@@ -415,3 +415,31 @@ def test_sim_with_xr_serves_the_vr_page_beside_the_console():
         assert process.wait(timeout=30) == 0
     finally:
         process.kill()
+
+
+def test_the_console_shows_the_headsets_hands():
+    from ulc_teleop.ui.console import SimConsole
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    with SimConsole(port=port, controller="baseline") as sim:
+        console = sim.console
+        teleop = console.xr = XrTeleop(console.operator)
+        deadline = time.monotonic() + 20.0
+        while not teleop.hands_following and time.monotonic() < deadline:
+            teleop.on_frame(frame())  # until the IK has loaded and a state arrived
+            time.sleep(0.05)
+        assert teleop.hands_following
+        deadline = time.monotonic() + 5.0
+        while console.hands_button.label != "Release hands" and time.monotonic() < deadline:
+            teleop.on_frame(frame())
+            time.sleep(0.05)
+        assert console.hands_button.label == "Release hands"
+        assert all(console.ghosts[side].visible and not console.gizmos[side].visible for side in ("left", "right"))
+        assert "hands following" in console.status_md.content
+        teleop.on_frame(frame(squeeze=0.0))
+        deadline = time.monotonic() + 5.0
+        while console.hands_button.label != "Engage hands" and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert console.hands_button.label == "Engage hands" and not console.ghosts["left"].visible

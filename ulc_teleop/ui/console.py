@@ -277,14 +277,27 @@ class Console:
         if palms is None:
             self.hands_md.content = f"Hands unavailable: {self.operator.retargeter_error or 'no robot state yet'}"
             return
-        # Freeze the robot frame relative to the feet (the IK plants them), so hip sway does not move the targets.
-        self._anchor_offset = np.linalg.inv(_planar(*self.view.feet_frame())) @ _planar(*self.view.pelvis_ground_frame())
+        self._anchor_to_feet()
         with self.server.atomic():
             for side, pose in zip(SIDES, palms):
                 self.gizmos[side].position = pose[:3, 3]
                 self.gizmos[side].wxyz = _matrix_wxyz(pose)
                 self.ghosts[side].position = pose[:3, 3]
             self._set_hands_ui(True)
+
+    def _anchor_to_feet(self) -> None:
+        """Freeze the robot frame relative to the feet (the IK plants them), so hip sway does not move the targets."""
+        self._anchor_offset = np.linalg.inv(_planar(*self.view.feet_frame())) @ _planar(*self.view.pelvis_ground_frame())
+
+    def _show_headset_hands(self, engaged: bool) -> None:
+        """A headset took the hands (its ghosts show the commanded palms; the gizmos stay hidden) or left them."""
+        if engaged:
+            self._anchor_to_feet()
+        for side in SIDES:
+            self.ghosts[side].visible = engaged
+            self.gizmos[side].visible = False
+        self.hands_button.label = "Release hands" if engaged else "Engage hands"
+        self.hands_button.icon = viser.Icon.HAND_OFF if engaged else viser.Icon.HAND_GRAB
 
     def _set_hands_ui(self, engaged: bool) -> None:
         for side in SIDES:
@@ -334,9 +347,8 @@ class Console:
         last = f" · last: {rec.last_action}" if rec.last_action else ""
         self.recording_md.content = f"{state_text} · {recorder} · {rec.episodes} saved{last}"
         result = op.retarget_result
-        if self.hands_button.label != ("Release hands" if op.hands_engaged else "Engage hands"):  # a headset took or left them
-            self.hands_button.label = "Release hands" if op.hands_engaged else "Engage hands"
-            self.hands_button.icon = viser.Icon.HAND_OFF if op.hands_engaged else viser.Icon.HAND_GRAB
+        if self.hands_button.label != ("Release hands" if op.hands_engaged else "Engage hands"):
+            self._show_headset_hands(op.hands_engaged)
         if op.hands_engaged:  # the sliders show what the hands command
             value = op.limiter.value
             self._show_posture(Posture(float(value[C.HEIGHT]), tuple(value[C.TORSO])))
