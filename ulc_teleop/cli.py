@@ -295,7 +295,8 @@ def _add_camera_arguments(parser: argparse.ArgumentParser, required: bool) -> No
                         help="the head camera: a side-by-side stereo device (/dev/video0, or its index), "
                              "stream URL or video file; the left eye's alone with --camera-right")
     parser.add_argument("--camera-right", help="the right eye's camera, when the eyes are two devices")
-    parser.add_argument("--camera-resolution", help="capture mode to ask a camera device for, e.g. 1280x480 (both eyes)")
+    parser.add_argument("--camera-resolution", help="capture mode to ask a camera device for (MJPG), e.g. 1280x480: a side-by-side "
+                                                    "camera's whole frame, or each of two cameras' own; a camera that delivers another is refused")
 
 
 def build_parser() -> argparse.ArgumentParser:
