@@ -431,8 +431,9 @@ def test_the_console_shows_the_headsets_hands():
             teleop.on_frame(frame())  # until the IK has loaded and a state arrived
             time.sleep(0.05)
         assert teleop.hands_following
-        deadline = time.monotonic() + 5.0
-        while console.hands_button.label != "Release hands" and time.monotonic() < deadline:
+        deadline = time.monotonic() + 5.0  # the panels refresh a few times a second
+        while (console.hands_button.label != "Release hands" or "hands following" not in console.status_md.content) \
+                and time.monotonic() < deadline:
             teleop.on_frame(frame())
             time.sleep(0.05)
         assert console.hands_button.label == "Release hands"
