@@ -22,13 +22,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ulc_teleop.recording import features as F
 from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
 
 if TYPE_CHECKING:
     from ulc_teleop.robots.head_camera import HeadCamera
 
-CAMERA_TOPICS = ("camera/left", "camera/right")
+# Left eye then right, as the datasets name them (one source for both).
+CAMERA_TOPICS = tuple(F.CAMERA_TOPICS[camera] for camera in F.CAMERAS)
 # The robot node publishes state at 50 Hz: older than this, it is not running.
 STATE_STALE_SECONDS = 0.5
 
