@@ -48,9 +48,9 @@ def main() -> None:
         stages: dict[str, list[float]] = {"read": [], "eyes": [], "jpeg": []}
         for _ in range(args.pairs):
             t0 = time.perf_counter()
-            frames, _ = camera._read()
+            frames, _ = camera.read_frames()
             t1 = time.perf_counter()
-            left, right = camera._eyes(frames, size)
+            left, right = camera.split_eyes(frames, size)
             t2 = time.perf_counter()
             for image in (left, right):
                 M.CameraFrame.from_image(image, index=0, time=0.0, stamp=0.0, jpeg_quality=85)

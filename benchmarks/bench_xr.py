@@ -19,23 +19,15 @@ import json
 import math
 import time
 
-import numpy as np
 from websockets.asyncio.client import connect
 
 from ulc_teleop.retarget import Retargeter
-from ulc_teleop.robots.g1.joints import G1_JOINTS
 from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
 from ulc_teleop.ui.operator import Operator
 from ulc_teleop.ui.xr import SQUEEZE, XrServer, XrTeleop
 
 FRAME_PERIOD = 1.0 / 30.0
-
-
-def standing_state() -> M.RobotState:
-    return M.RobotState(tick=0, time=0.0, q=np.array(G1_JOINTS.default), dq=np.zeros(29), tau_est=np.zeros(29),
-                        pelvis_quat=[1.0, 0, 0, 0], pelvis_gyro=np.zeros(3), pelvis_accel=[0, 0, 9.81],
-                        torso_quat=[1.0, 0, 0, 0], torso_gyro=np.zeros(3), stamp=time.time())
 
 
 def headset_frame(seq: int, t: float) -> str:
@@ -52,7 +44,7 @@ async def play(url: str, seconds: float, bus: Bus, operator: Operator) -> bool:
     async with connect(url) as ws:
         start, seq = time.monotonic(), 0
         while (elapsed := time.monotonic() - start) < seconds:
-            bus.publish("state", standing_state())  # fresh, so the palm feedback runs as with a robot
+            bus.publish("state", M.RobotState.at_rest(time.time()))  # fresh, so the palm feedback runs as with a robot
             seq += 1
             await ws.send(headset_frame(seq, elapsed))
             await asyncio.sleep(FRAME_PERIOD)
@@ -66,7 +58,7 @@ def main() -> None:
     with Bus() as bus:
         operator = Operator(bus, retargeter_factory=Retargeter)
         operator.load_retargeter()
-        bus.publish("state", standing_state())
+        bus.publish("state", M.RobotState.at_rest(time.time()))
         teleop = XrTeleop(operator)
         server = XrServer(bus, teleop, port=0).start()
         operator.start()

@@ -10,6 +10,8 @@ import pytest
 from PIL import Image
 
 from ulc_teleop.controller.commands import DIM, default_command
+from ulc_teleop.controller.frames import projected_gravity
+from ulc_teleop.robots.g1.joints import G1_JOINTS
 from ulc_teleop.transport.messages import (
     TOPICS,
     CameraFrame,
@@ -115,6 +117,15 @@ def test_optional_state_fields_may_be_absent():
     state = decode(RobotState, encode(robot_state()))
     assert state.base_pos is None and state.joint_targets is None
     assert state.q.shape == (29,)
+
+
+def test_at_rest_is_the_default_pose_standing_still():
+    state = decode(RobotState, encode(RobotState.at_rest(12.5)))
+    np.testing.assert_array_equal(state.q, G1_JOINTS.default)
+    assert not state.dq.any() and not state.pelvis_gyro.any() and state.stamp == 12.5
+    np.testing.assert_allclose(projected_gravity(state.pelvis_quat), [0.0, 0.0, -1.0])
+    bent = G1_JOINTS.default + 0.1
+    np.testing.assert_array_equal(RobotState.at_rest(0.0, q=bent).q, bent)
 
 
 def test_vectors_are_read_only_snapshots():

@@ -11,17 +11,9 @@ pytest.importorskip("placo")
 
 from ulc_teleop.controller import commands as C  # noqa: E402
 from ulc_teleop.retarget import Retargeter  # noqa: E402
-from ulc_teleop.robots.g1.joints import G1_JOINTS  # noqa: E402
 from ulc_teleop.transport.bus import Bus  # noqa: E402
 from ulc_teleop.transport.messages import RobotState  # noqa: E402
 from ulc_teleop.ui.operator import STATE_FRESH_S, Operator  # noqa: E402
-
-
-def _standing_state() -> RobotState:
-    q = np.array(G1_JOINTS.default)
-    return RobotState(tick=0, time=0.0, q=q, dq=np.zeros(29), tau_est=np.zeros(29), pelvis_quat=[1.0, 0, 0, 0],
-                      pelvis_gyro=np.zeros(3), pelvis_accel=[0, 0, 9.81], torso_quat=[1.0, 0, 0, 0], torso_gyro=np.zeros(3),
-                      stamp=time.time())
 
 
 def _wait(condition, timeout=5.0) -> bool:
@@ -42,14 +34,14 @@ def test_hands_use_measured_palms_when_fresh_and_enabled(feedback):
         robot_limits = operator.retargeter.robot.get_joint_limits("left_shoulder_pitch_joint")
         # with feedback the IK itself stays inside the command range; without, its command is clipped afterwards
         assert (tuple(robot_limits) == pytest.approx((-1.0, 0.5))) is feedback
-        bus.publish("state", _standing_state())
+        bus.publish("state", RobotState.at_rest(time.time()))
         assert _wait(lambda: operator.state is not None)
         left, right = operator.engage_hands()
         moved = left.copy()
         moved[:3, 3] += (0.05, 0.0, 0.0)  # the operator moves the left target; the "robot" does not follow
         operator.set_hand_target("left", moved)
         for _ in range(25):
-            bus.publish("state", _standing_state())  # fresh, still the standing robot
+            bus.publish("state", RobotState.at_rest(time.time()))  # fresh, still the standing robot
             time.sleep(0.005)
             operator.tick()
         correction = operator.retarget_result.correction
@@ -73,7 +65,7 @@ def test_hands_hold_the_palm_feedback_while_the_operator_walks():
     operator = Operator(bus, retargeter_factory=Retargeter, palm_feedback=True)
     try:
         operator.load_retargeter()
-        bus.publish("state", _standing_state())
+        bus.publish("state", RobotState.at_rest(time.time()))
         assert _wait(lambda: operator.state is not None)
         left, _ = operator.engage_hands()
         moved = left.copy()
@@ -81,7 +73,7 @@ def test_hands_hold_the_palm_feedback_while_the_operator_walks():
         operator.set_hand_target("left", moved)
         for _ in range(25):
             operator.hold("forward")  # walking: the measured palms step with the feet
-            bus.publish("state", _standing_state())
+            bus.publish("state", RobotState.at_rest(time.time()))
             time.sleep(0.005)
             operator.tick()
         assert operator.last_command[C.index("vx")] > 0.0

@@ -30,7 +30,6 @@ pytest.importorskip("placo")
 
 from ulc_teleop.controller import commands as C  # noqa: E402
 from ulc_teleop.retarget import Retargeter  # noqa: E402
-from ulc_teleop.robots.g1.joints import G1_JOINTS  # noqa: E402
 from ulc_teleop.transport import messages as M  # noqa: E402
 from ulc_teleop.transport.bus import Bus  # noqa: E402
 from ulc_teleop.ui.operator import Operator  # noqa: E402
@@ -49,12 +48,6 @@ from ulc_teleop.ui.xr import (  # noqa: E402
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 IDENTITY = [1.0, 0.0, 0.0, 0.0]
 TURNED_LEFT = [math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0]  # 90° about local-floor's +y (up)
-
-
-def standing_state() -> M.RobotState:
-    return M.RobotState(tick=0, time=0.0, q=np.array(G1_JOINTS.default), dq=np.zeros(29), tau_est=np.zeros(29),
-                        pelvis_quat=[1.0, 0, 0, 0], pelvis_gyro=np.zeros(3), pelvis_accel=[0, 0, 9.81],
-                        torso_quat=[1.0, 0, 0, 0], torso_gyro=np.zeros(3), stamp=time.time())
 
 
 def controller(position, squeeze=1.0, stick=(0.0, 0.0), a=0.0, b=0.0, orientation=IDENTITY) -> XrController:
@@ -76,7 +69,7 @@ def operator():
     bus = Bus()
     operator = Operator(bus, retargeter_factory=Retargeter)
     operator.load_retargeter()
-    bus.publish("state", standing_state())
+    bus.publish("state", M.RobotState.at_rest(time.time()))
     deadline = time.monotonic() + 5.0
     while operator.state is None and time.monotonic() < deadline:
         time.sleep(0.01)

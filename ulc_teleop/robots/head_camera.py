@@ -95,7 +95,7 @@ class HeadCamera:
             if not _is_live(self.spec.source):
                 self._period = 1.0 / (self._captures[0].get(cv2.CAP_PROP_FPS) or 30.0)
             deadline = time.monotonic() + FIRST_FRAME_TIMEOUT
-            while (read := self._read()) is None:
+            while (read := self.read_frames()) is None:
                 if time.monotonic() > deadline or not _is_live(self.spec.source):
                     raise ConnectionError(f"head camera: {' and '.join(map(repr, sources))} opened but gave no frame")
                 time.sleep(0.05)
@@ -111,7 +111,7 @@ class HeadCamera:
             raise
         return self
 
-    def _read(self) -> tuple[list[np.ndarray], float] | None:
+    def read_frames(self) -> tuple[list[np.ndarray], float] | None:
         """The next frame of every source (BGR) and when they were read, or None when one gave nothing."""
         for capture in self._captures:  # grab every camera first, then decode: the pair is as close in time as can be
             if not capture.grab():
@@ -123,7 +123,8 @@ class HeadCamera:
         self.frames_read += 1
         return frames, read_at
 
-    def _eyes(self, frames: list[np.ndarray], size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    def split_eyes(self, frames: list[np.ndarray], size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """Both eyes as RGB images of ``size``: the halves of a side-by-side frame, or the two sources' frames."""
         if self.spec.side_by_side:
             half = frames[0].shape[1] // 2
             frames = [frames[0][:, :half], frames[0][:, half:]]
@@ -145,14 +146,14 @@ class HeadCamera:
         try:
             if _is_live(self.spec.source):
                 for _ in range(QUEUED_FRAMES):
-                    self._read()
+                    self.read_frames()
             while not self._stop.is_set():
-                read = self._read()
+                read = self.read_frames()
                 if read is None:
                     raise ConnectionError(f"head camera: {self.spec.source!r} stopped delivering frames "
                                           f"after {self.frames_read}")
                 frames, read_at = read
-                on_frames(*self._eyes(frames, size), read_at)
+                on_frames(*self.split_eyes(frames, size), read_at)
                 if self._period:
                     self._stop.wait(max(0.0, read_at + self._period - time.monotonic()))
         except Exception as error:  # noqa: BLE001 -- say why the images stopped; the robot keeps running

@@ -202,6 +202,15 @@ class RobotState(Message):
     command: Annotated[np.ndarray, Vector(DIM)] | None = None
     object_poses: Annotated[np.ndarray, Poses()] | None = None  # the scene's free bodies, in model order (simulator)
 
+    @classmethod
+    def at_rest(cls, stamp: float, q: np.ndarray | None = None) -> RobotState:
+        """An upright, motionless robot at joint positions ``q`` (the default pose), stamped ``stamp``:
+        what an operator's tools see of a robot standing still, without running one."""
+        upright = [1.0, 0.0, 0.0, 0.0]
+        return cls(tick=0, time=0.0, q=np.array(G1_JOINTS.default if q is None else q), dq=np.zeros(NUM_JOINTS),
+                   tau_est=np.zeros(NUM_JOINTS), pelvis_quat=upright, pelvis_gyro=np.zeros(3),
+                   pelvis_accel=[0.0, 0.0, 9.81], torso_quat=upright, torso_gyro=np.zeros(3), stamp=stamp)
+
 
 class CameraFrame(Message, dict=True):
     """A uint8 H x W x 3 RGB camera frame, carried raw or as JPEG.
