@@ -170,6 +170,13 @@ def test_rearm_can_raise_the_stiffness_from_zero():
         assert stiffness == pytest.approx([0.0, 0.5, 1.0, 1.0])
         safety.estop(state)
         safety.rearm(replace(state, time=state.time + 2.0))
-        assert np.max(safety.command(replace(state, time=state.time + 2.0), None).kp) == 0.0  # each re-arm ramps again
+        assert np.max(safety.command(replace(state, time=state.time + 2.0), G1_JOINTS.default).kp) == 0.0  # each re-arm ramps again
+        stiff = safety.command(replace(state, time=state.time + 3.0), G1_JOINTS.default).kp
+        assert not safety.rearm(replace(state, time=state.time + 3.0))  # running: a re-arm changes nothing
+        np.testing.assert_array_equal(safety.command(replace(state, time=state.time + 3.0), G1_JOINTS.default).kp, stiff)
+        safety.trip("watchdog", Mode.HOLD, state)
+        assert safety.rearm(replace(state, time=state.time + 3.0)) and safety.mode is Mode.RUN
+        np.testing.assert_array_equal(safety.command(replace(state, time=state.time + 3.0), G1_JOINTS.default).kp,
+                                      stiff)  # leaving HOLD: the motors were stiff, no ramp
     finally:
         robot.disconnect()

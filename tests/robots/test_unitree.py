@@ -186,6 +186,13 @@ def test_the_robot_node_runs_the_dds_robot_without_simulator_ground_truth(dds_ro
         start = time.perf_counter()
         node.run(seconds=0.5)  # realtime by default: on a real backend its step paces, nothing else
         assert time.perf_counter() - start < 2.0
+        events = []
+        safety = bus.subscribe("safety", events.append)
+        node.loop.submit(C.default_command())  # a fresh operator stream: out of the watchdog's HOLD
+        assert node.tick().mode.value == "run"
+        bus.publish("request", M.ControlRequest(action="reset", stamp=time.time()))  # standing: nothing to re-arm
+        wait_for(lambda: bool(node._requests))
+        assert node.tick().mode.value == "run"
         bus.publish("request", M.ControlRequest(action="estop", stamp=time.time()))
         wait_for(lambda: bool(node._requests))
         node.run(seconds=0.1)
@@ -194,6 +201,9 @@ def test_the_robot_node_runs_the_dds_robot_without_simulator_ground_truth(dds_ro
         wait_for(lambda: bool(node._requests))
         node.tick()
         assert node.loop.safety.mode.value != "damp" and node.loop.safety.config.rearm_ramp_seconds > 0
+        # one re-arm, the one out of DAMP: none ramped the stiffness under the standing robot
+        wait_for(lambda: [e.kind for e in events if e.kind in ("estop", "rearm")] == ["estop", "rearm"])
+        safety.undeclare()
         node.close()
         state = states.wait(2.0)
     assert state is not None and state.base_pos is None and state.object_poses is None and state.joint_targets is not None

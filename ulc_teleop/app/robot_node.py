@@ -139,14 +139,17 @@ class RobotNode:
             if request.action == "estop":
                 self.loop.safety.estop(self.loop.state)
             elif request.action == "rearm":
-                self.loop.safety.rearm(self.loop.state)
-                self.loop.controller.reset(self.loop.state)
+                if self.loop.safety.rearm(self.loop.state):
+                    self.loop.controller.reset(self.loop.state)
             elif request.action == "reset":
-                if self.robot.sim is not None:  # a real robot is put back by hand
-                    self.robot.reset()
-                    self.loop.state = self.robot.read_state()
+                if self.robot.sim is None:  # a real robot is put back by hand: only re-arm it
+                    if self.loop.safety.rearm(self.loop.state):
+                        self.loop.controller.reset(self.loop.state)
+                    continue
+                self.robot.reset()
+                self.loop.state = self.robot.read_state()
                 self.loop.safety.rearm(self.loop.state)
-                self.loop.controller.reset(self.loop.state)
+                self.loop.controller.reset(self.loop.state)  # the sim robot was moved under it
 
     def wait_for_command(self, count: int, timeout: float) -> bool:
         """Block until ``count`` commands have arrived (scripted, as-fast-as-possible runs)."""

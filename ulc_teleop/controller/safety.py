@@ -7,7 +7,7 @@ and (3) decides the mode:
   RUN   → controller targets pass through;
   HOLD  → stand in place: the controller keeps balancing on the last command
           with zero velocity (a bare PD posture hold cannot balance a G1 at
-          its motor gains); without controller output, a PD posture hold;
+          its motor gains, so there is none: no controller output means DAMP);
   DAMP  → zero stiffness, joint damping only (the robot sinks, slowly and safely).
 
 A stale command stream (watchdog) or an operator hold request puts the robot in
@@ -17,7 +17,8 @@ output that is not finite: a glitched sensor sample or a poisoned policy must
 never become a stiff target (NaN passes every clamp).  Fresh commands bring HOLD (not DAMP)
 back to RUN.  Leaving DAMP needs an explicit :meth:`SafetyLayer.rearm`, after
 which the stiffness can rise from zero over ``rearm_ramp_seconds`` (the real
-robot's path does), so a robot that sank is not snapped back to its targets.  Every
+robot's path does), so a robot that sank is not snapped back to its targets; a
+re-arm of a robot that is not damping changes nothing.  Every
 trip is reported through ``on_event`` (the bus publishes it).
 """
 
@@ -43,7 +44,7 @@ class Mode(enum.Enum):
 
 @dataclass(frozen=True)
 class SafetyEvent:
-    kind: str  # watchdog, tilt, estop, robot_estop, hold_timeout, nan_command, non_finite_state, non_finite_targets, controller_error, rearm
+    kind: str  # watchdog, tilt, estop, robot_estop, hold_timeout, nan_command, non_finite_state, non_finite_targets, no_targets, controller_error, rearm, recovered
     mode: Mode
     detail: str
     time: float
@@ -73,7 +74,6 @@ class SafetyLayer:
     on_event: Callable[[SafetyEvent], None] = lambda event: None
     mode: Mode = Mode.RUN
     trips: int = 0
-    _hold_q: np.ndarray | None = None
     _hold_since: float = 0.0
     _rearmed_at: float | None = None
 
@@ -98,7 +98,6 @@ class SafetyLayer:
         if mode is Mode.DAMP and self.mode is Mode.DAMP:
             return
         if mode is Mode.HOLD:
-            self._hold_q = np.clip(state.q, self._lower, self._upper)
             self._hold_since = state.time
         self.mode = mode
         self.trips += 1
@@ -107,11 +106,20 @@ class SafetyLayer:
     def estop(self, state: LowState) -> None:
         self.trip("estop", Mode.DAMP, state, "operator e-stop")
 
-    def rearm(self, state: LowState) -> None:
-        """Leave HOLD/DAMP on purpose; the controller must be reset by the caller."""
+    def rearm(self, state: LowState) -> bool:
+        """Leave HOLD or DAMP on purpose; the caller resets the controller when this returns True.
+
+        Only leaving DAMP ramps the stiffness up: the motors were limp.  In HOLD they are still
+        stiff, and in RUN there is nothing to leave, so a re-arm there changes nothing: a ramp
+        started under a standing robot would drop its stiffness to zero and fold it.
+        """
+        if self.mode is Mode.RUN:
+            return False
+        if self.mode is Mode.DAMP and self.config.rearm_ramp_seconds > 0:
+            self._rearmed_at = state.time
         self.mode = Mode.RUN
-        self._rearmed_at = state.time if self.config.rearm_ramp_seconds > 0 else None
         self.on_event(SafetyEvent("rearm", Mode.RUN, "operator re-armed", state.time))
+        return True
 
     def update(self, state: LowState, command_age: float) -> Mode:
         """Advance the mode for this tick from the state's finiteness, tilt, command age and hold time."""
@@ -137,14 +145,14 @@ class SafetyLayer:
         """The motor command for this tick in the current mode."""
         if self.mode is Mode.DAMP:
             return LowCmd.damping()
-        if targets is None:
-            command = LowCmd.hold(self._hold_q if self._hold_q is not None else np.clip(state.q, self._lower, self._upper))
-        elif not np.all(np.isfinite(targets)):
+        if targets is None:  # no controller output outside DAMP: nothing is safe to hold stiffly
+            self.trip("no_targets", Mode.DAMP, state, "no controller output")
+            return LowCmd.damping()
+        if not np.all(np.isfinite(targets)):
             bad = np.flatnonzero(~np.isfinite(targets))
             self.trip("non_finite_targets", Mode.DAMP, state, f"controller gave non-finite targets at motors {bad.tolist()}")
             return LowCmd.damping()
-        else:
-            command = LowCmd.hold(self.clamp_targets(targets, state.q))
+        command = LowCmd.hold(self.clamp_targets(targets, state.q))
         if self._rearmed_at is not None:
             stiffness = float(quintic_blend((state.time - self._rearmed_at) / self.config.rearm_ramp_seconds))
             command.kp = command.kp * stiffness
