@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import mujoco
+import pytest
 
 from ulc_teleop.cli import main
 
@@ -58,3 +59,17 @@ def test_episode_control_from_the_shell_reaches_the_bus():
         assert result.returncode == 0, result.stderr
         message = received.wait(5.0)
     assert message is not None and message.action == "start" and message.task == "wave"
+
+
+def test_options_that_mean_nothing_headless_are_refused(capsys):
+    assert main(["sim", "--headless", "--record", "me/demo"]) == 2
+    assert "run `ulc-teleop record` on the bus beside it" in capsys.readouterr().err
+    assert main(["real", "--interface", "lo", "--headless", "--dataset-root", "/tmp/nowhere"]) == 1
+    assert "--record and --dataset-root record through the console" in capsys.readouterr().err
+
+
+def test_a_stand_up_faster_than_a_second_is_refused_before_connecting(capsys):
+    for seconds in ("0", "0.5", "nan", "inf"):
+        with pytest.raises(SystemExit) as exit_:
+            main(["real", "--interface", "lo", "--headless", "--stand-seconds", seconds])
+        assert exit_.value.code == 2 and "at least 1.0 s" in capsys.readouterr().err

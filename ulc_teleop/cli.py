@@ -24,7 +24,7 @@ def _cmd_model_export(args) -> int:
 
 def _cmd_sim(args) -> int:
     try:
-        xr = _xr_options(args)
+        xr = _console_options(args)
     except ValueError as error:
         print(f"ulc-teleop sim: {error}", file=sys.stderr)
         return 2
@@ -40,8 +40,21 @@ def _cmd_sim(args) -> int:
                         connect=args.connect, listen=args.listen)
 
 
-def _xr_options(args):
-    """Where to serve the VR headset's page (``--xr``), or None; ValueError for options that cannot hold."""
+def _stand_seconds(text: str) -> float:
+    from ulc_teleop.robots.unitree.backend import MIN_STAND_SECONDS
+
+    seconds = float(text)
+    if not (seconds >= MIN_STAND_SECONDS and seconds < float("inf")):
+        raise argparse.ArgumentTypeError(f"at least {MIN_STAND_SECONDS:.1f} s, not {text}")
+    return seconds
+
+
+def _console_options(args):
+    """Where to serve the VR headset's page beside the console (``--xr``), or None; ValueError for
+    console options that cannot hold, such as any of them with ``--headless``."""
+    if args.headless and (args.record or args.dataset_root):
+        raise ValueError("--record and --dataset-root record through the console: with --headless, "
+                         "run `ulc-teleop record` on the bus beside it")
     if not args.xr:
         if args.xr_cert or args.xr_key or args.xr_port is not None:
             raise ValueError("--xr-port, --xr-cert and --xr-key go with --xr")
@@ -161,7 +174,7 @@ def _cmd_episode(args) -> int:
 
 
 def _cmd_real(args) -> int:
-    from ulc_teleop.robots.unitree.backend import DdsConfig, UnitreeG1, move_to_default
+    from ulc_teleop.robots.unitree.backend import DdsConfig, StandUpAborted, UnitreeG1, move_to_default
     from ulc_teleop.sim_runner import make_controller
 
     def interrupt(signum, _frame):  # so that every finally below runs and the motors end damping
@@ -169,10 +182,15 @@ def _cmd_real(args) -> int:
 
     for signum in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, interrupt)
+    try:  # everything that can fail does so before the robot moves
+        controller = make_controller(args.controller, trained_ranges=True)
+    except (ImportError, OSError, ValueError) as error:
+        print(f"ulc-teleop real: cannot build the {args.controller!r} controller: {error}", file=sys.stderr)
+        return 2
     robot, cameras = UnitreeG1(DdsConfig(interface=args.interface, domain_id=args.domain)), None
     try:
-        xr = _xr_options(args)
-        cameras = _open_head_camera(args)  # before the robot moves: a camera that is not there stops nothing halfway
+        xr = _console_options(args)
+        cameras = _open_head_camera(args)
         robot.connect()
     except (ConnectionError, ValueError) as error:
         if cameras is not None:
@@ -180,12 +198,17 @@ def _cmd_real(args) -> int:
         print(f"ulc-teleop real: {error}", file=sys.stderr)
         return 1
     try:
-        print(f"connected; moving to the default pose over {args.stand_seconds:.1f} s", flush=True)
-        move_to_default(robot, args.stand_seconds)
+        print(f"connected; moving to the default pose over {args.stand_seconds:.1f} s (L2 + B on the remote stops it)",
+              flush=True)
+        try:
+            move_to_default(robot, args.stand_seconds)
+        except StandUpAborted as error:
+            print(f"ulc-teleop real: {error}", file=sys.stderr)
+            return 1
         if not args.headless:
             from ulc_teleop.ui.console import run as run_console
 
-            return run_console(port=args.port, host=args.host, controller=args.controller, connect=args.connect,
+            return run_console(port=args.port, host=args.host, controller=controller, connect=args.connect,
                                listen=args.listen, record_repo_id=args.record, dataset_root=args.dataset_root, robot=robot,
                                cameras=cameras, xr=xr)
         from ulc_teleop.app.camera_node import CameraNode
@@ -193,7 +216,7 @@ def _cmd_real(args) -> int:
         from ulc_teleop.transport.bus import Bus
 
         with Bus(connect=args.connect, listen=args.listen) as bus:
-            node = RobotNode(bus, robot, make_controller(args.controller, trained_ranges=True), NodeConfig(camera_fps=0.0))
+            node = RobotNode(bus, robot, controller, NodeConfig(camera_fps=0.0))
             camera_node = CameraNode(bus, cameras).start() if cameras is not None else None
             print("robot node on the bus; Ctrl-C damps the motors and stops", flush=True)
             try:
@@ -413,7 +436,8 @@ def build_parser() -> argparse.ArgumentParser:
     real.add_argument("--interface", required=True, help="network interface on the robot's network (lo: a `dds-sim` stand-in here)")
     real.add_argument("--domain", type=int, default=0, help="DDS domain id (the robot's: 0)")
     real.add_argument("--controller", default="ulc", choices=("baseline", "ulc"))
-    real.add_argument("--stand-seconds", type=float, default=3.0, help="time to move from the current pose to the default one")
+    real.add_argument("--stand-seconds", type=_stand_seconds, default=3.0,
+                      help="time to move from the current pose to the default one (at least 1 s)")
     real.add_argument("--headless", action="store_true", help="no UI: the robot node on the bus until Ctrl-C")
     _add_camera_arguments(real, required=False)
     _add_console_arguments(real)

@@ -27,6 +27,7 @@ from ulc_teleop.robots.unitree import idl
 from ulc_teleop.robots.unitree.backend import (
     DdsConfig,
     RobotStateTimeout,
+    StandUpAborted,
     UnitreeG1,
     move_to_default,
     open_domain,
@@ -173,6 +174,25 @@ def test_move_to_default_brings_the_joints_to_the_default_pose():
     sim.disconnect()
 
 
+def test_l2_and_b_stops_the_stand_up_half_way_with_the_motors_damping(dds_robot):
+    _, bridge, robot = dds_robot
+    bridge.remote_buttons = idl.BUTTON_L2 | idl.BUTTON_B
+    wait_for(robot.estop_pressed)
+    with pytest.raises(StandUpAborted, match="e-stop held on the robot"):
+        move_to_default(robot, 2.0)
+    wait_for(lambda: bridge.last_command is not None)
+    assert bridge.applied == 1 and np.all(bridge.last_command.kp == 0.0)  # its one command: damping
+
+
+@pytest.mark.parametrize("seconds", [0.0, -1.0, 0.5, float("nan"), float("inf")])
+def test_a_stand_up_too_fast_or_not_finite_is_refused_before_anything_moves(dds_robot, seconds):
+    _, bridge, robot = dds_robot
+    applied = bridge.applied
+    with pytest.raises(ValueError, match="at least 1.0 s"):
+        move_to_default(robot, seconds)
+    assert bridge.applied == applied
+
+
 def test_the_robot_node_runs_the_dds_robot_without_simulator_ground_truth(dds_robot):
     from ulc_teleop.app.robot_node import NodeConfig, RobotNode
     from ulc_teleop.transport import messages as M
@@ -225,7 +245,7 @@ def test_real_headless_publishes_the_head_camera_and_sigterm_leaves_the_robot_da
     with SimBridge(sim, config) as bridge, Bus(listen=[endpoint]) as bus:
         frames = bus.latest("camera/right")
         process = subprocess.Popen([sys.executable, "-m", "ulc_teleop.cli", "real", "--interface", "lo", "--domain",
-                                    str(config.domain_id), "--headless", "--controller", "baseline", "--stand-seconds", "0.5",
+                                    str(config.domain_id), "--headless", "--controller", "baseline", "--stand-seconds", "1.0",
                                     "--camera", camera, "--connect", endpoint],
                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         try:

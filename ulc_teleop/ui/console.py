@@ -42,6 +42,7 @@ from ulc_teleop.ui.robot_view import RobotView, yaw_quat
 from ulc_teleop.ui.xr import XrOptions, XrServer, XrTeleop
 
 if TYPE_CHECKING:
+    from ulc_teleop.controller.base import Controller
     from ulc_teleop.robots.head_camera import HeadCamera
 
 VIEW_HZ = 50.0  # at most; the view follows the 50 Hz state stream
@@ -409,13 +410,14 @@ class SimConsole:
     G1 over DDS: ``ulc-teleop real``).
     """
 
-    def __init__(self, *, port: int = 8080, host: str = "127.0.0.1", controller: str = "ulc", scene: str = "flat",
+    def __init__(self, *, port: int = 8080, host: str = "127.0.0.1", controller: str | Controller = "ulc", scene: str = "flat",
                  connect: list[str] | None = None, listen: list[str] | None = None, robot: RobotBackend | None = None):
         from ulc_teleop.app.robot_node import NodeConfig, RobotNode
         from ulc_teleop.robots.mujoco_backend import MujocoG1
         from ulc_teleop.sim_runner import make_controller
 
-        control = make_controller(controller, trained_ranges=True)  # a ULC policy's sliders span what it was trained on
+        # By name, a ULC policy's sliders span what it was trained on.
+        control = make_controller(controller, trained_ranges=True) if isinstance(controller, str) else controller
         self.bus = Bus(connect=connect, listen=listen)  # loopback only unless endpoints are given (e.g. a recorder elsewhere)
         if robot is None:
             robot = MujocoG1(scene=scene)
@@ -462,20 +464,21 @@ class SimConsole:
         self.close()
 
 
-def run(port: int = 8080, host: str = "127.0.0.1", controller: str = "ulc", scene: str = "flat",
+def run(port: int = 8080, host: str = "127.0.0.1", controller: str | Controller = "ulc", scene: str = "flat",
         connect: list[str] | None = None, listen: list[str] | None = None,
         record_repo_id: str | None = None, dataset_root: str | None = None, robot: RobotBackend | None = None,
         cameras: HeadCamera | None = None, xr: XrOptions | None = None) -> int:
-    """``ulc-teleop sim`` (or, given ``robot`` and maybe its opened head camera, ``ulc-teleop real``):
-    serve the console, and with ``xr`` the VR headset's page beside it, until Ctrl-C (exit 2 when
-    the controller cannot be built)."""
+    """``ulc-teleop sim`` (or, given ``robot``, its built controller and maybe its opened head camera,
+    ``ulc-teleop real``): serve the console, and with ``xr`` the VR headset's page beside it, until
+    Ctrl-C (exit 2 when the controller cannot be built)."""
     from ulc_teleop.sim_runner import make_controller
 
-    try:
-        make_controller(controller)
-    except (ImportError, OSError, ValueError) as error:
-        print(f"ulc-teleop sim: cannot build the {controller!r} controller: {error}", file=sys.stderr)
-        return 2
+    if isinstance(controller, str):
+        try:
+            controller = make_controller(controller, trained_ranges=True)
+        except (ImportError, OSError, ValueError) as error:
+            print(f"ulc-teleop sim: cannot build the {controller!r} controller: {error}", file=sys.stderr)
+            return 2
     with SimConsole(port=port, host=host, controller=controller, scene=scene, connect=connect, listen=listen, robot=robot) as sim:
         url = sim.console.url
         print(f"ULC teleop console: {url}" + ("  (listening on all interfaces)" if host in ("0.0.0.0", "::") else ""), flush=True)

@@ -19,6 +19,7 @@ turned through the waist's yaw, roll and pitch joints (:func:`torso_imu_from_wai
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -34,7 +35,7 @@ from cyclonedds.util import duration
 from ulc_teleop.controller.base import CONTROL_DT
 from ulc_teleop.controller.frames import axis_quat, quat_mul, quat_to_matrix
 from ulc_teleop.controller.processing import quintic_blend
-from ulc_teleop.controller.safety import SafetyLayer
+from ulc_teleop.controller.safety import Mode, SafetyEvent, SafetyLayer
 from ulc_teleop.robots.base import NUM_MOTORS, ImuState, LowCmd, LowState, RobotBackend, validate_low_cmd
 from ulc_teleop.robots.g1.joints import G1_JOINTS, WAIST_JOINTS
 from ulc_teleop.robots.unitree import idl
@@ -132,16 +133,37 @@ def torso_imu_from_waist(pelvis: ImuState, q: np.ndarray, dq: np.ndarray) -> Imu
     return ImuState(quat_mul(pelvis.quaternion, waist), gyro, to_torso @ pelvis.accelerometer)
 
 
+MIN_STAND_SECONDS = 1.0  # faster, the default gains swing the limbs from any start pose at full torque
+
+
+class StandUpAborted(RuntimeError):
+    """The move to the default pose stopped half way (e-stop, tilt, a bad reading); the motors damp."""
+
+
 def move_to_default(robot: RobotBackend, seconds: float) -> None:
     """Bring every joint from where it is to the default pose along a quintic ramp, with the
     default gains and the safety layer's joint and torque clamps: how a robot hanging in its
-    gantry gets into the pose a controller starts from."""
-    clamp, start = SafetyLayer().clamp_targets, robot.read_state().q
-    steps = max(1, int(round(seconds / CONTROL_DT)))
+    gantry gets into the pose a controller starts from.
+
+    The safety layer watches every step as it watches the control loop (the console's e-stop is
+    not up yet): L2 + B on the robot's remote, a tilt past its limit or a non-finite reading damps
+    the motors and raises :class:`StandUpAborted`.
+    """
+    if not (math.isfinite(seconds) and seconds >= MIN_STAND_SECONDS):
+        raise ValueError(f"the stand-up takes at least {MIN_STAND_SECONDS:.1f} s, not {seconds}")
+    trips: list[SafetyEvent] = []
+    safety = SafetyLayer(on_event=trips.append)
+    state = robot.read_state()
+    start = state.q
+    steps = int(round(seconds / CONTROL_DT))
     for step in range(1, steps + 1):
-        target = start + (G1_JOINTS.default - start) * quintic_blend(step / steps)
-        robot.send_command(LowCmd.hold(clamp(target, robot.read_state().q)))
-        robot.step(CONTROL_DT)
+        if robot.estop_pressed():
+            safety.trip("robot_estop", Mode.DAMP, state, "e-stop held on the robot")
+        if safety.update(state, command_age=0.0) is Mode.DAMP:
+            robot.send_command(LowCmd.damping())
+            raise StandUpAborted(f"stand-up stopped after {(step - 1) * CONTROL_DT:.2f} s: {trips[-1].detail}; the motors damp")
+        robot.send_command(safety.command(state, start + (G1_JOINTS.default - start) * quintic_blend(step / steps)))
+        state = robot.step(CONTROL_DT)
 
 
 class RobotStateTimeout(RuntimeError):
