@@ -71,3 +71,17 @@ def test_replay_without_task_metadata_starts_from_the_first_frame(recorded, tmp_
 def test_replay_of_a_missing_episode_exits_2(recorded, capsys):
     assert main(["replay", str(recorded), "--repo-id", REPO_ID, "--episode", "5"]) == 2
     assert "no episode 5" in capsys.readouterr().err
+
+
+def test_replay_defaults_to_the_recording_controller_and_says_when_it_cannot(recorded, tmp_path, capsys):
+    assert main(["replay", str(recorded), "--repo-id", REPO_ID, "--episode", "0", "--max-drift", "1e-9"]) == 1
+    assert "recorded with baseline, replayed with baseline" in capsys.readouterr().out
+    copy = tmp_path / "ds"
+    shutil.copytree(recorded, copy)
+    for sidecar in (copy / "meta").glob("ulc_teleop*.json"):  # as if recorded by a controller that does not replay
+        sidecar.write_text(sidecar.read_text().replace('"name": "baseline"', '"name": "oracle"'))
+    assert main(["replay", str(copy), "--repo-id", REPO_ID, "--episode", "0"]) == 2
+    assert "recorded with the 'oracle' controller, which does not replay" in capsys.readouterr().err
+    assert main(["replay", str(copy), "--repo-id", REPO_ID, "--episode", "0", "--controller", "baseline",
+                 "--max-drift", "1e-9"]) == 1
+    assert "recorded with oracle, replayed with baseline" in capsys.readouterr().out

@@ -2,6 +2,8 @@
 
 ``ulc-teleop replay DATASET_ROOT --repo-id ID --episode K [--controller baseline|ulc] [--max-drift RAD]``
 
+(the controller defaults to the one that recorded the episode)
+
 The episode's ``action`` column -- the ULC command the controller used at
 each recorded frame -- is streamed at the 50 Hz control rate (linearly
 interpolated on robot time between the recorded frames, 30 fps by default)
@@ -52,7 +54,7 @@ DEFAULT_MAX_BASE_DRIFT = 0.10  # m, worst horizontal base position error
 
 
 class ReplayError(RuntimeError):
-    """The episode cannot be replayed (missing, unreadable, not a ulc_teleop dataset)."""
+    """The episode cannot be replayed (missing, unreadable, not a ulc_teleop dataset, no controller for it)."""
 
 
 # ------------------------------------------------------------------------------------------ reading an episode
@@ -188,11 +190,15 @@ def _start_from_frame(robot, recording: RecordedEpisode) -> None:
     mujoco.mj_forward(model, data)
 
 
-def replay_episode(root: Path | str, episode: int, controller: str = "baseline", *, repo_id: str = "",
+REPLAYABLE_CONTROLLERS = ("baseline", "ulc")
+
+
+def replay_episode(root: Path | str, episode: int, controller: str | None = None, *, repo_id: str = "",
                    scene: str | None = None, max_drift: float = DEFAULT_MAX_DRIFT,
                    max_height_drift: float = DEFAULT_MAX_HEIGHT_DRIFT, max_base_drift: float = DEFAULT_MAX_BASE_DRIFT,
                    log=None) -> DriftReport:
-    """Replay episode ``episode`` of the dataset at ``root`` through ``controller``; returns the drift report."""
+    """Replay episode ``episode`` of the dataset at ``root`` through ``controller`` (default: the one
+    that recorded it); returns the drift report."""
     from ulc_teleop.recording import features as F
     from ulc_teleop.robots.g1.joints import ARM_JOINTS, LEG_JOINTS, WAIST_JOINTS
     from ulc_teleop.sim_runner import make_controller
@@ -201,6 +207,16 @@ def replay_episode(root: Path | str, episode: int, controller: str = "baseline",
 
     recording = load_episode(root, episode)
     meta = recording.meta
+    recorded_controller = str((meta.get("controller") or recording.label.get("controller") or {}).get("name", "unknown"))
+    if controller is None:
+        if recorded_controller not in REPLAYABLE_CONTROLLERS:
+            raise ReplayError(f"episode {episode} was recorded with the {recorded_controller!r} controller, which does "
+                              f"not replay; choose one with --controller ({', '.join(REPLAYABLE_CONTROLLERS)})")
+        controller = recorded_controller
+    try:
+        control = make_controller(controller)
+    except (ImportError, OSError, ValueError) as error:
+        raise ReplayError(f"cannot build the {controller!r} controller: {error}") from error
     from_scene = bool(meta.get("init")) and meta.get("initial_pose") == "default"
     scene = scene or meta.get("scene") or "flat"
     times = recording.robot_time
@@ -223,7 +239,7 @@ def replay_episode(root: Path | str, episode: int, controller: str = "baseline",
     replay_xy: list[np.ndarray] = []
     replay_t: list[float] = []
     tripped = False
-    with SimSession(scene, make_controller(controller)) as session:
+    with SimSession(scene, control) as session:
         session.start(prepare)
         for _ in range(ticks):
             t_next = session.robot.data.time + CONTROL_DT + offset  # recorded clock of the state this tick produces
@@ -253,7 +269,7 @@ def replay_episode(root: Path | str, episode: int, controller: str = "baseline",
     recorded_tripped = "safety_trip_time" in meta.get("metrics", {})
     report = DriftReport(
         root=str(root), repo_id=repo_id, episode=episode, task=meta.get("task_name") or recording.task, controller=controller,
-        recorded_controller=str((meta.get("controller") or recording.label.get("controller") or {}).get("name", "unknown")),
+        recorded_controller=recorded_controller,
         start="recorded scene" if from_scene else "first frame", frames=recording.frames, compared=int(paired.sum()),
         seconds=round(ticks * CONTROL_DT, 3),
         joint_q_rms=float(np.sqrt(np.mean(q_err**2))),
@@ -305,13 +321,6 @@ def run(args) -> int:
     def log(message: str) -> None:
         print(message, file=sys.stderr, flush=True)
 
-    from ulc_teleop.sim_runner import make_controller
-
-    try:
-        make_controller(args.controller)
-    except (ImportError, OSError, ValueError) as error:
-        print(f"ulc-teleop replay: cannot build the {args.controller!r} controller: {error}", file=sys.stderr)
-        return 2
     try:
         report = replay_episode(args.dataset_root, args.episode, args.controller, repo_id=args.repo_id, scene=args.scene,
                                 max_drift=args.max_drift, max_height_drift=args.max_height_drift,
@@ -330,7 +339,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("dataset_root", metavar="DATASET_ROOT", help="the LeRobot dataset directory")
     parser.add_argument("--repo-id", default="local/ulc_teleop", help="the dataset's repo id (a name only; nothing is downloaded)")
     parser.add_argument("--episode", type=int, required=True, metavar="K", help="episode index to replay")
-    parser.add_argument("--controller", default="baseline", choices=("baseline", "ulc"))
+    parser.add_argument("--controller", choices=REPLAYABLE_CONTROLLERS,
+                        help="the controller to replay with (default: the one that recorded the episode)")
     parser.add_argument("--scene", choices=("flat", "tabletop"),
                         help="scene to replay in (default: the scripted task's scene, else flat)")
     parser.add_argument("--max-drift", type=float, default=DEFAULT_MAX_DRIFT, metavar="RAD",

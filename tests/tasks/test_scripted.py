@@ -169,7 +169,8 @@ def test_baseline_attempt_is_recorded_with_a_truthful_failure_label(tmp_path, ca
     root = tmp_path / "ds"
     summary = tmp_path / "summary.json"
     assert main(["task", "push_box", "--episodes", "1", "--dataset-root", str(root), "--repo-id", REPO_ID,
-                 "--seed", "1", "--max-seconds", "3", "--image-size", "64x48", "--json", str(summary)]) == 0
+                 "--seed", "1", "--max-seconds", "3", "--controller", "baseline", "--image-size", "64x48",
+                 "--json", str(summary)]) == 0
     assert "0/1 successful" in capsys.readouterr().out
     label, meta = _labels(root)
     assert label["success"] is False and meta["success"] is False

@@ -423,7 +423,7 @@ def run_episode(session: SimSession, pipeline: CommandPipeline, task: Task, init
 
 
 def run_task(task_name: str, episodes: int, dataset_root: Path | str, repo_id: str = "local/ulc_teleop_tasks", *,
-             seed: int = 0, controller: str = "baseline", fps: int | None = None, image_size: tuple[int, int] | None = None,
+             seed: int = 0, controller: str = "ulc", fps: int | None = None, image_size: tuple[int, int] | None = None,
              vcodec: str | None = None, max_seconds: float | None = None, log: Callable[[str], None] = stderr_log) -> RunSummary:
     """Run and record ``episodes`` episodes of a scripted task into the dataset at ``dataset_root`` (appending)."""
     from ulc_teleop.recording.recorder import Recorder
@@ -556,9 +556,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--dataset-root", metavar="DIR", help="the dataset directory; appended to if it exists")
     parser.add_argument("--repo-id", default="local/ulc_teleop_tasks", help="LeRobot repo id (a name only: nothing is pushed)")
     parser.add_argument("--seed", type=int, default=0, help="episode k randomizes the scene from seed (S, k)")
-    parser.add_argument("--controller", default="baseline", choices=("baseline", "ulc", "oracle"),
-                        help="baseline or ulc; oracle is a validation-only ideal tracker (gantry-held pelvis at the IK "
-                             "pose, not a robot controller) for checking that the scripts work")
+    parser.add_argument("--controller", default="ulc", choices=("baseline", "ulc", "oracle"),
+                        help="ulc (default: the shipped policy, as the console drives) or baseline; oracle is a "
+                             "validation-only ideal tracker (gantry-held pelvis at the IK pose, not a robot controller) "
+                             "for checking that the scripts work")
     parser.add_argument("--fps", type=int, help="dataset fps (default 30, or the existing dataset's)")
     parser.add_argument("--image-size", metavar="WxH", help="stored camera size (default 320x240, or the existing dataset's)")
     parser.add_argument("--vcodec", help="video encoder (default libsvtav1, or the existing dataset's)")
