@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.base import CONTROL_DT
 from ulc_teleop.robots.mujoco_backend import MujocoG1
 
-CONTROL_DT = 0.02
 COMMAND_WAIT = 1.0  # s of wall time to wait for a command to cross the bus
 
 # (start time s, field -> value); each phase starts from the default command.

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.base import CONTROL_HZ
 from ulc_teleop.controller.frames import waist_angles_for_torso
-from ulc_teleop.controller.gait import CONTROL_HZ
 from ulc_teleop.controller.integral_action import TORSO_INTEGRAL_LIMIT
 from ulc_teleop.controller.ulc_policy import (
     ACTION_SCALE,

@@ -13,7 +13,8 @@ import math
 
 import numpy as np
 
-CONTROL_HZ = 50.0
+from ulc_teleop.controller.base import CONTROL_HZ
+
 GAIT_PERIOD = 1.0
 PHASE_DT = 2.0 * math.pi / (CONTROL_HZ * GAIT_PERIOD)
 STANDING_THRESHOLD = 0.01

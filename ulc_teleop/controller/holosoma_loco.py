@@ -99,7 +99,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ulc_teleop.controller.gait import CONTROL_HZ, GaitClock
+from ulc_teleop.controller.base import CONTROL_HZ
+from ulc_teleop.controller.gait import GaitClock
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 
 PACKAGE = "holosoma_inference"

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ulc_teleop.controller.base import CONTROL_HZ
 from ulc_teleop.controller.frames import wrap_angle
-from ulc_teleop.controller.gait import CONTROL_HZ
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, WAIST_JOINTS
 
 DEFAULT_GAIN = 2.0  # 1/s: the steady error decays with a 0.5 s time constant

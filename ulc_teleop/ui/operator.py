@@ -35,11 +35,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.base import CONTROL_DT
 from ulc_teleop.controller.processing import RateLimiter
 from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
 
-CONTROL_HZ = 50.0
 # A robot state older than this (local arrival time) is not used to correct the palms: the IK then holds its offsets.
 STATE_FRESH_S = 0.1
 VELOCITY_LOWER, VELOCITY_UPPER = np.array(C.LOWER[C.VELOCITY]), np.array(C.UPPER[C.VELOCITY])
@@ -186,7 +186,7 @@ class Operator:
         # Every target is kept inside the controller's operational range (where it tracks without falling).
         self.lower, self.upper = C.range_bounds(command_range)
         self.manual = Posture(float(C.DEFAULT[C.HEIGHT]), (0.0, 0.0, 0.0))
-        self.limiter = RateLimiter(dt=1.0 / CONTROL_HZ)
+        self.limiter = RateLimiter(dt=CONTROL_DT)
         self.latency = Latency()
         self.recording = Recording()
         self.last_command = C.default_command()
@@ -347,7 +347,7 @@ class Operator:
             event, self._pending_input = self._pending_input, None
             hand_event, self._pending_hand_input = self._pending_hand_input, None
             target = np.empty(C.DIM)
-            target[C.VELOCITY] = self.walk.step(now, 1.0 / CONTROL_HZ)
+            target[C.VELOCITY] = self.walk.step(now, CONTROL_DT)
             target[C.HEIGHT] = self.manual.height
             target[C.TORSO] = self.manual.torso
             target[C.ARMS] = self.manual.arms
@@ -414,7 +414,7 @@ class Operator:
 
     def run(self) -> None:
         """Tick at CONTROL_HZ until :meth:`stop` (drift-free pacing)."""
-        period = 1.0 / CONTROL_HZ
+        period = CONTROL_DT
         next_tick = time.perf_counter()
         while not self._stop.is_set():
             self.tick()
