@@ -78,7 +78,7 @@ class MovingRobot:
             pelvis_accel=state.pelvis_imu.accelerometer, torso_quat=state.torso_imu.quaternion,
             torso_gyro=state.torso_imu.gyroscope, stamp=time.time(), base_pos=sim.base_position(),
             base_quat=sim.base_quaternion(), base_lin_vel=sim.base_linear_velocity(), joint_targets=q,
-            command=commands.default_command(),
+            command=commands.default_command(), mode="run",
         )
 
     def render(self, size):

@@ -59,16 +59,23 @@ def test_baseline_walks_forward(loop):
 
 
 def test_watchdog_holds_on_stale_stream_then_damps(loop):
-    run(loop, 0.5, C.default_command())
+    walk = C.default_command()
+    walk[C.index("vx")] = 0.3
+    assert np.array_equal(run(loop, 0.5, walk).command, walk)
     result = run(loop, 0.4)  # no commands for 0.4 s > 0.25 s
     assert result.mode is Mode.HOLD
     assert [e.kind for e in loop.events] == ["watchdog"]
+    assert result.command[C.index("vx")] == 0.0  # what the controller was given: stand, not the stale walk
     result = run(loop, loop.safety.config.hold_seconds - 0.5)
     assert result.mode is Mode.HOLD
     assert loop.robot.sim.base_position()[2] > 0.65  # holding means standing, not falling
     result = run(loop, 0.7)
     assert result.mode is Mode.DAMP
     assert loop.events[-1].kind == "hold_timeout"
+    before = loop.state.q
+    result = loop.tick()
+    np.testing.assert_array_equal(result.targets, before)  # damping has no target: the joints where they were
+    assert np.array_equal(result.command, walk)  # the last accepted command, for when it is re-armed
 
 
 def test_fresh_commands_recover_from_hold(loop):

@@ -21,7 +21,8 @@ from ulc_teleop.recording.recorder import Recorder
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory) -> Path:
     """Episode 0 clean (6 frames); episode 1 (8 frames) with a 3-slot robot-time gap after frame 3,
-    a repeated camera frame (5 -> 6, same capture time) and a frozen one (6 -> 7, new capture time)."""
+    a repeated camera frame (5 -> 6, same capture time), a frozen one (6 -> 7, new capture time)
+    and its last two frames damped by the safety layer."""
     root = tmp_path_factory.mktemp("check") / "ds"
     rng = np.random.default_rng(0)
     with Recorder(root, REPO_ID, fps=30, image_size=SIZE, vcodec=VCODEC, controller_info={"name": "ulc", "policy_version": "v1"}) as recorder:
@@ -42,7 +43,8 @@ def recorded(tmp_path_factory) -> Path:
             if i == 7:
                 image_frame = 5  # identical pixels, later capture: frozen
             left, right = make_image(image_frame), make_image(image_frame, 1)
-            recorder.add_frame(make_state(100 + i, rng, time_s=t), left, right, None, camera_times=(camera_time, camera_time))
+            recorder.add_frame(make_state(100 + i, rng, time_s=t, mode="damp" if i >= 6 else "run"), left, right, None,
+                               camera_times=(camera_time, camera_time))
             previous_camera_time = camera_time
         recorder.mark(False)
         recorder.save_episode()
@@ -71,9 +73,11 @@ def test_good_dataset_report(recorded):
     assert flawed.frozen_frames == {"head_left": 1, "head_right": 1}
     assert flawed.unknown_latency == 8 and flawed.mean_command_latency_s is None
     assert flawed.non_finite == 0 and flawed.timestamp_gaps == 0
+    assert clean.safety_frames == {} and flawed.safety_frames == {"damp": 2}
     assert len(report.warnings) == 1 and report.warnings[0].startswith("episode 1:")
     text = format_report(report)
     assert "3 dropped frames" in text and "frozen head_left" in text and text.endswith("OK")
+    assert "2 frames in safety damp" in text
 
 
 def test_cli_exit_codes(recorded, capsys):

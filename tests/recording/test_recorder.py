@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+import typing
 from pathlib import Path
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # before huggingface_hub is imported
@@ -41,7 +42,7 @@ from ulc_teleop.recording.recorder import (
 )
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 from ulc_teleop.transport.bus import Bus, free_local_endpoint
-from ulc_teleop.transport.messages import CameraFrame, Command, EpisodeControl, RobotState
+from ulc_teleop.transport.messages import CameraFrame, Command, ControlRequest, EpisodeControl, RobotState, SafetyMode
 
 REPO = Path(ulc_teleop.__file__).resolve().parents[1]
 REPO_ID = "test/ulc_teleop"
@@ -69,7 +70,7 @@ def _unit_quaternion(rng) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
-def make_state(tick: int, rng, time_s: float | None = None, stamp: float | None = None) -> RobotState:
+def make_state(tick: int, rng, time_s: float | None = None, stamp: float | None = None, mode: str = "run") -> RobotState:
     height = 0.7 + 0.05 * rng.random()
     return RobotState(
         tick=tick, time=tick * 0.02 if time_s is None else time_s,
@@ -77,7 +78,7 @@ def make_state(tick: int, rng, time_s: float | None = None, stamp: float | None 
         pelvis_quat=_unit_quaternion(rng), pelvis_gyro=rng.normal(size=3), pelvis_accel=[0.0, 0.0, 9.81],
         torso_quat=_unit_quaternion(rng), torso_gyro=rng.normal(size=3), stamp=time.time() if stamp is None else stamp,
         base_pos=[0.1, 0.2, height], base_quat=[1.0, 0.0, 0.0, 0.0], base_lin_vel=[0.0, 0.0, 0.0], root_height=height,
-        joint_targets=rng.normal(size=29), command=rng.normal(size=commands.DIM),
+        joint_targets=rng.normal(size=29), command=rng.normal(size=commands.DIM), mode=mode,
     )
 
 
@@ -95,7 +96,8 @@ def record_episode(recorder: Recorder, frames: int, rng, task: str, success: boo
     recorder.start_episode(task)
     states, lefts, rights, latencies = [], [], [], []
     for i in range(frames):
-        state = make_state(first_tick + i, rng, time_s=(first_tick + i) / recorder.fps)
+        state = make_state(first_tick + i, rng, time_s=(first_tick + i) / recorder.fps,
+                           mode=F.CONTROL_MODES[i // 3 % len(F.CONTROL_MODES)])  # run, then hold, then damp
         left, right = make_image(first_tick + i, 0), make_image(first_tick + i, 1)
         latency = None if i == 0 else 0.001 * i
         recorder.add_frame(state, left, right, latency)
@@ -133,6 +135,7 @@ def test_features_follow_the_command_layout_and_joint_table():
     features = F.dataset_features((320, 240))
     assert features["action"]["names"] == list(commands.FIELDS) and features["action"]["shape"] == (commands.DIM,)
     assert features["action.joint_targets"]["names"] == list(G1_JOINTS.names)
+    assert features["control.mode"]["names"] == list(typing.get_args(SafetyMode)) == ["run", "hold", "damp"]
     names = features["observation.state"]["names"]
     assert len(names) == F.STATE_DIM == 29 + 29 + 4 + 3 + 1 + 3
     assert names[:29] == [f"{j}.q" for j in G1_JOINTS.names] and names[29:58] == [f"{j}.dq" for j in G1_JOINTS.names]
@@ -177,6 +180,7 @@ def test_round_trip_two_episodes_then_append(tmp_path):
             np.testing.assert_array_equal(item["observation.state"].numpy(), F.state_vector(state))
             np.testing.assert_array_equal(item["action"].numpy(), np.float32(state.command))
             np.testing.assert_array_equal(item["action.joint_targets"].numpy(), np.float32(state.joint_targets))
+            assert int(item["control.mode"]) == F.CONTROL_MODES.index(state.mode)
             assert raw[position]["timing.robot_time"] == state.time  # float64, exact
             assert float(item["timing.command_latency"]) == np.float32(latencies[i] or 0.0)
             assert int(item["timing.command_latency_known"]) == (latencies[i] is not None)
@@ -410,6 +414,10 @@ def test_records_the_simulated_robot_node(tmp_path):
             assert wait_until(lambda: bus_recorder._status is not None, 30, step=tick), "no ControllerStatus arrived"
             send_control(robot_bus, "start", lambda: recorder.recording, task="stand", step=tick)
             assert wait_until(lambda: recorder.episode_frames >= 20, 30, step=tick)
+            robot_bus.publish("request", ControlRequest(action="estop", stamp=time.time()))
+            assert wait_until(lambda: node.loop.safety.mode.value == "damp", 10, step=tick)
+            frames = recorder.episode_frames
+            assert wait_until(lambda: recorder.episode_frames >= frames + 5, 30, step=tick)
             send_control(robot_bus, "stop", lambda: bus_recorder.saved == [0], step=tick)
         finally:
             bus_recorder.stop()
@@ -418,7 +426,11 @@ def test_records_the_simulated_robot_node(tmp_path):
             robot.disconnect()
     assert bus_recorder.error is None
     dataset = load(root)
-    item = dataset[len(dataset) - 1]
+    modes = np.asarray(dataset.hf_dataset.with_format("numpy")["control.mode"]).ravel()
+    assert modes[0] == F.CONTROL_MODES.index("run") and modes[-1] == F.CONTROL_MODES.index("damp")
+    item = dataset[len(dataset) - 1]  # damping: the joint targets are where the joints were, not the zeros sent
+    np.testing.assert_allclose(item["action.joint_targets"].numpy(), item["observation.state"][F.Q].numpy(), atol=0.05)
+    item = dataset[0]
     assert 0.5 < float(item["observation.state"][F.ROOT_HEIGHT]) < 1.0  # the pelvis, standing
     assert read_sidecar(root)["episodes"]["0"]["controller"]["name"] == "hold"  # from the node's ControllerStatus
     assert float(item["observation.images.head_left"].std()) > 0.01  # a real rendering, not a blank frame

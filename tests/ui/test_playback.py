@@ -29,6 +29,7 @@ def _state(i: int) -> RobotState:
         tick=i, time=i / 30, q=q, dq=np.zeros(29), tau_est=np.zeros(29), pelvis_quat=[1.0, 0, 0, 0],
         pelvis_gyro=np.zeros(3), pelvis_accel=[0, 0, 9.81], torso_quat=[1.0, 0, 0, 0], torso_gyro=np.zeros(3),
         stamp=0.0, base_pos=[0.0, 0.0, 0.7], base_quat=[1.0, 0, 0, 0], root_height=0.7, joint_targets=q, command=np.zeros(21),
+        mode="run",
     )
 
 

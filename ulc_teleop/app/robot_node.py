@@ -188,7 +188,7 @@ class RobotNode:
             tick=s.tick, time=s.time, q=s.q, dq=s.dq, tau_est=s.tau_est,
             pelvis_quat=s.pelvis_imu.quaternion, pelvis_gyro=s.pelvis_imu.gyroscope, pelvis_accel=s.pelvis_imu.accelerometer,
             torso_quat=s.torso_imu.quaternion, torso_gyro=s.torso_imu.gyroscope, stamp=time.time(),
-            joint_targets=result.targets, command=result.command, **truth,
+            joint_targets=result.targets, command=result.command, mode=result.mode.value, **truth,
         ))
 
     def _publish_cameras(self, robot_time: float) -> None:

@@ -30,10 +30,12 @@ def hold_command(command: np.ndarray) -> np.ndarray:
 
 @dataclass
 class TickResult:
-    state: LowState
-    command: np.ndarray
-    targets: np.ndarray
-    mode: Mode
+    """One tick, as a recorder must see it to label the robot's motion truthfully."""
+
+    state: LowState  # after the tick
+    command: np.ndarray  # what the controller was given: in HOLD the held command, in DAMP the last accepted one
+    targets: np.ndarray  # the position targets sent; in DAMP (no stiffness, no target) the joints' positions
+    mode: Mode  # the mode the motor command was sent in
 
 
 @dataclass
@@ -64,7 +66,7 @@ class ControlLoop:
         if self.robot.estop_pressed():
             self.safety.trip("robot_estop", Mode.DAMP, self.state, "e-stop held on the robot")
         mode = self.safety.update(self.state, self.state.time - self.command_time)
-        targets = None
+        targets, command = None, self.command
         if mode is not Mode.DAMP:
             if previous is Mode.DAMP:
                 self.controller.reset(self.state)
@@ -74,6 +76,8 @@ class ControlLoop:
             except Exception as error:  # noqa: BLE001 - any controller failure must end in damping, not a dead loop
                 self.safety.trip("controller_error", Mode.DAMP, self.state, f"{type(error).__name__}: {error}")
         low_cmd = self.safety.command(self.state, targets)
+        sent_mode = self.safety.mode
+        sent_targets = np.array(self.state.q if sent_mode is Mode.DAMP else low_cmd.q)
         self.robot.send_command(low_cmd)
         self.state = self.robot.step(CONTROL_DT)
-        return TickResult(self.state, self.command.copy(), np.asarray(low_cmd.q), self.safety.mode)
+        return TickResult(self.state, command.copy(), sent_targets, sent_mode)

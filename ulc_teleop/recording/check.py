@@ -12,8 +12,9 @@
   repeated camera frames (the same ``timing.camera_time`` recorded twice:
   the camera runs slower than the dataset fps), frozen frames (identical
   consecutive images although their capture time differs), timestamp gaps
-  (LeRobot ``timestamp`` steps other than 1/fps), files an interrupted
-  recording left behind.  Exit 0 unless ``--strict``.
+  (LeRobot ``timestamp`` steps other than 1/fps), frames the safety layer
+  held or damped (``control.mode``), files an interrupted recording left
+  behind.  Exit 0 unless ``--strict``.
 
 Per episode it reports length, duration, task and success (from
 ``meta/ulc_teleop.json``; ``-`` when unlabelled).  Everything is read from
@@ -57,6 +58,7 @@ class EpisodeReport:
     non_finite: int = 0
     unknown_latency: int = 0
     mean_command_latency_s: float | None = None
+    safety_frames: dict[str, int] = field(default_factory=dict)  # frames the safety layer held or damped, by mode
 
 
 @dataclass
@@ -224,6 +226,11 @@ def _check_rows(index, rows, meta, fps, episode: EpisodeReport, report: DatasetR
         camera_time = camera_time.reshape(n, -1)
         for c, camera in enumerate(F.CAMERAS[: camera_time.shape[1]]):
             episode.repeated_camera_frames[camera] = int(np.sum(np.diff(camera_time[:, c]) == 0))
+    modes = _column(rows, F.CONTROL_MODE)
+    if modes is not None:
+        counts = np.bincount(modes.reshape(n).astype(np.int64), minlength=len(F.CONTROL_MODES))
+        episode.safety_frames = {mode: int(count) for mode, count in zip(F.CONTROL_MODES[1:], counts[1:], strict=False)
+                                 if count}
     known = _column(rows, F.COMMAND_LATENCY_KNOWN)
     latency = _column(rows, F.COMMAND_LATENCY)
     if known is not None and latency is not None:
@@ -290,6 +297,8 @@ def _summarise(report: DatasetReport) -> None:
                 found.append(f"{count} frozen {camera} frames")
         if e.timestamp_gaps:
             found.append(f"{e.timestamp_gaps} timestamp gaps")
+        for mode, count in e.safety_frames.items():
+            found.append(f"{count} frames in safety {mode} (the safety layer moved the robot, not the operator)")
         if found:
             report.warnings.append(f"episode {e.index}: " + ", ".join(found))
 

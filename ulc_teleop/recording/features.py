@@ -16,9 +16,14 @@ Per frame:
     the measured torso orientation ``torso_{yaw,roll,pitch}`` relative to the
     pelvis heading frame (the convention of the command's torso fields).
 ``action`` float32 (21)
-    the ULC command the controller used at that tick (names = ``commands.FIELDS``).
+    the ULC command the controller was given at that tick (names = ``commands.FIELDS``): the
+    operator's, or while the safety layer holds the robot the held one (velocity zero).
 ``action.joint_targets`` float32 (29)
-    the joint position targets the controller sent (names = joint names).
+    the joint position targets sent to the motors (names = joint names); while damping, when the
+    motors have no stiffness and so no target, the joints' measured positions.
+``control.mode`` int64 (1)
+    the safety mode the tick ran in, an index into :data:`CONTROL_MODES` (0 run, 1 hold, 2 damp):
+    a frame that is not ``run`` shows the safety layer acting, not the operator.
 ``timing.robot_time`` float64 (1)
     robot clock of the recorded state sample, seconds.
 ``timing.camera_time`` float64 (2)
@@ -46,6 +51,7 @@ import numpy as np
 
 from ulc_teleop.controller import commands
 from ulc_teleop.controller.frames import torso_yaw_roll_pitch
+from ulc_teleop.controller.safety import Mode
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 
 ROBOT_TYPE = "unitree_g1_29dof"
@@ -63,6 +69,8 @@ ROBOT_TIME = "timing.robot_time"
 CAMERA_TIME = "timing.camera_time"  # not "image": LeRobot treats any key containing "image" as an image
 COMMAND_LATENCY = "timing.command_latency"
 COMMAND_LATENCY_KNOWN = "timing.command_latency_known"
+CONTROL_MODE = "control.mode"
+CONTROL_MODES: tuple[str, ...] = tuple(mode.value for mode in Mode)
 
 JOINT_NAMES: tuple[str, ...] = G1_JOINTS.names
 STATE_NAMES: tuple[str, ...] = (
@@ -100,6 +108,7 @@ def dataset_features(image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE) -> dict[s
         CAMERA_TIME: {"dtype": "float64", "shape": (len(CAMERAS),), "names": list(CAMERAS)},
         COMMAND_LATENCY: {"dtype": "float32", "shape": (1,), "names": None},
         COMMAND_LATENCY_KNOWN: {"dtype": "int64", "shape": (1,), "names": None},
+        CONTROL_MODE: {"dtype": "int64", "shape": (1,), "names": list(CONTROL_MODES)},
     })
     return features
 
@@ -126,13 +135,16 @@ def state_vector(state) -> np.ndarray:
     return vector.astype(np.float32)
 
 
-def action_vectors(state) -> tuple[np.ndarray, np.ndarray]:
-    """(``action``, ``action.joint_targets``) of a RobotState (float32)."""
+def action_vectors(state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(``action``, ``action.joint_targets``, ``control.mode``) of a RobotState (float32, float32, int64)."""
     if state.command is None:
         raise ValueError("RobotState.command is missing: the ULC command (the action) cannot be recorded")
     if state.joint_targets is None:
         raise ValueError("RobotState.joint_targets is missing: the joint targets cannot be recorded")
-    return np.asarray(state.command, dtype=np.float32), np.asarray(state.joint_targets, dtype=np.float32)
+    if state.mode is None:
+        raise ValueError("RobotState.mode is missing: whether the operator or the safety layer moved the robot is unknown")
+    mode = np.array([CONTROL_MODES.index(state.mode)], np.int64)
+    return np.asarray(state.command, dtype=np.float32), np.asarray(state.joint_targets, dtype=np.float32), mode
 
 
 def latency_values(command_latency: float | None) -> tuple[np.ndarray, np.ndarray]:

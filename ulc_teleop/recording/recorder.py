@@ -513,7 +513,7 @@ class Recorder:
         self._check_usable()
         if self._episode is None:
             raise RuntimeError("no episode is being recorded; call start_episode() first")
-        action, targets = F.action_vectors(state)
+        action, targets, mode = F.action_vectors(state)
         observation = F.state_vector(state)
         latency, known = F.latency_values(command_latency)
         if camera_times is None:
@@ -524,6 +524,7 @@ class Recorder:
             F.STATE: observation,
             F.ACTION: action,
             F.JOINT_TARGETS: targets,
+            F.CONTROL_MODE: mode,
             F.ROBOT_TIME: np.array([state.time], np.float64),
             F.CAMERA_TIME: np.asarray(camera_times, np.float64).reshape(len(F.CAMERAS)),
             F.COMMAND_LATENCY: latency,

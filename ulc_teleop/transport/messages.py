@@ -172,6 +172,9 @@ class Command(Message):
     operator_stamp: float
 
 
+SafetyMode = Literal["run", "hold", "damp"]
+
+
 class RobotState(Message):
     """One robot state sample; joint vectors in DDS motor order, quaternions w, x, y, z.
 
@@ -197,10 +200,13 @@ class RobotState(Message):
     base_lin_vel: Annotated[np.ndarray, Vector(3)] | None = None
     root_height: float | None = None
     joint_targets: Annotated[np.ndarray, Vector(NUM_JOINTS)] | None = None
-    # The validated ULC command the controller was given this tick (the recorded action); a
-    # ULC policy clamps it further into the ranges it was trained on.
+    # The validated ULC command the controller was given this tick (the recorded action): in HOLD the
+    # held one (velocity zero), in DAMP the last accepted one.  A ULC policy shapes it further itself.
     command: Annotated[np.ndarray, Vector(DIM)] | None = None
     object_poses: Annotated[np.ndarray, Poses()] | None = None  # the scene's free bodies, in model order (simulator)
+    # The safety mode the tick's motor command went out in (``controller.safety.Mode``'s values): a recorder
+    # labels held and damped stretches by it, so they are not taken for demonstrations.
+    mode: SafetyMode | None = None
 
     @classmethod
     def at_rest(cls, stamp: float, q: np.ndarray | None = None) -> RobotState:
