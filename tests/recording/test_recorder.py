@@ -254,9 +254,9 @@ def test_auto_codec_is_refused(tmp_path):
 class FakeRobot(threading.Thread):
     """Publishes state and commands at 50 Hz and both head cameras at 30 Hz, paced to wall time."""
 
-    def __init__(self, bus: Bus, camera_hz: float = 30.0):
+    def __init__(self, bus: Bus, camera_hz: float = 30.0, cameras: bool = True):
         super().__init__(daemon=True)
-        self.bus, self.camera_hz = bus, camera_hz
+        self.bus, self.camera_hz, self.cameras = bus, camera_hz, cameras
         self.rng = np.random.default_rng(5)
         self.published: dict[float, RobotState] = {}
         self.halt = threading.Event()
@@ -270,8 +270,8 @@ class FakeRobot(threading.Thread):
             state = make_state(tick, self.rng, time_s=t, stamp=now)
             self.published[t] = state
             self.bus.publish("state", state)
-            if t >= next_camera - 1e-9:
-                next_camera += 1.0 / self.camera_hz
+            if self.cameras and t >= next_camera - 1e-9:
+                next_camera = t + 1.0 / self.camera_hz
                 for c, topic in enumerate(("camera/left", "camera/right")):
                     self.bus.publish(topic, CameraFrame.from_image(make_image(tick, c), index=tick, time=t, stamp=now))
             tick += 1
@@ -288,6 +288,51 @@ def send_control(bus: Bus, action: str, done, task: str | None = None, timeout: 
         if wait_until(done, 1.5, step=step):
             return
     pytest.fail(f"episode {action!r} had no effect within {timeout} s")
+
+
+@pytest.mark.timeout(120)
+def test_the_recorder_reports_what_it_saved_what_it_could_not_and_when_it_stopped(tmp_path):
+    from ulc_teleop.ui.operator import Operator
+
+    root = tmp_path / "ds"
+    endpoint = free_local_endpoint()
+    with Bus(listen=[endpoint]) as robot_bus, Bus(connect=[endpoint]) as recorder_bus:
+        operator = Operator(robot_bus)  # the console's view of the recorder: its status, nothing else
+        recorder = Recorder(root, REPO_ID, image_size=SIZE, vcodec=VCODEC, min_free_bytes=0)
+        bus_recorder = BusRecorder(recorder_bus, recorder).start()
+        robot = FakeRobot(robot_bus, cameras=False)
+        robot.start()
+
+        def reported(check) -> bool:
+            return wait_until(lambda: (status := operator.recorder()) is not None and check(status), 20)
+
+        try:
+            assert reported(lambda s: s.repo_id == REPO_ID and s.episodes == 0 and not s.recording)
+            # A robot without a head camera: states arrive, no frame can be recorded, the stop saves nothing.
+            send_control(robot_bus, "start", operator.is_recording, task="blind")
+            assert reported(lambda s: s.last_event == "frame not recorded: no camera frames received yet")
+            send_control(robot_bus, "stop", lambda: not operator.is_recording())
+            assert reported(lambda s: "before any frame was recorded (no camera frames received yet): nothing saved"
+                            in s.last_event and s.episodes == 0)
+            robot.cameras = True
+            send_control(robot_bus, "start", operator.is_recording, task="seen")
+            assert reported(lambda s: s.episode_frames >= 10)
+            send_control(robot_bus, "stop", lambda: (s := operator.recorder()) is not None and s.episodes == 1)
+            assert operator.recorder().last_event.startswith("episode 0 saved (")
+            # The disk fills mid-episode: the recorder stops, and says so until someone looks.
+            send_control(robot_bus, "start", operator.is_recording, task="no room")
+            recorder.min_free_bytes = 1 << 60
+            assert reported(lambda s: s.failed and not s.recording and s.episodes == 1)
+            assert "stopped: " in operator.recorder().last_event and "free" in operator.recorder().last_event
+            time.sleep(2.5)
+            assert operator.recorder().failed  # its last word stays, however old
+        finally:
+            robot.halt.set()
+            robot.join()
+            bus_recorder.stop()
+            recorder.close()
+            operator.stop()
+    assert isinstance(bus_recorder.error, DiskFullError) and bus_recorder.saved == [0]
 
 
 @pytest.mark.timeout(120)

@@ -284,11 +284,3 @@ def test_listening_beyond_loopback_without_credentials_warns(caplog, monkeypatch
     with caplog.at_level("WARNING", logger="ulc_teleop.transport.bus"), Bus(listen=[free_local_endpoint()]):
         pass
     assert "without credentials" not in caplog.text
-
-
-def test_has_subscribers_tells_whether_anything_listens(receiver, sender):
-    assert sender.has_subscribers("episode") is False
-    receiver.latest("episode")
-    assert wait_until(lambda: sender.has_subscribers("episode") is True)
-    sender.close()
-    assert sender.has_subscribers("episode") is None  # a closed bus cannot know

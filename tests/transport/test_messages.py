@@ -21,6 +21,7 @@ from ulc_teleop.transport.messages import (
     EpisodeControl,
     Message,
     MessageError,
+    RecorderStatus,
     RobotState,
     SafetyEvent,
     decode,
@@ -82,6 +83,8 @@ def sample_messages() -> dict[str, Message]:
         "safety": SafetyEvent(kind="tilt", mode="policy", detail="pitch 0.9 rad", stamp=STAMP),
         "controller": ControllerStatus(name="ulc", mode="policy", policy_version="v1.2", stamp=STAMP),
         "request": ControlRequest(action="estop", stamp=STAMP),
+        "recorder": RecorderStatus(repo_id="me/demo", recording=True, episode_frames=12, episodes=3, stamp=STAMP,
+                                   last_event="disk full", failed=True),
     }
 
 

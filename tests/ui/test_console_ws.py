@@ -325,3 +325,19 @@ def test_console_drives_the_ulc_policy_to_walk_squat_twist_and_reach(client_ulc)
             f"the simulated {side} palm ended {gap():.3f} m from its gizmo; IK correction {sim.console.operator.retarget_result.correction}")
         assert np.linalg.norm(commands[-1].values[arm] - command_before) > 0.2, f"the {side} arm command did not follow"
     assert sim.node.loop.safety.mode is Mode.RUN
+
+
+def test_the_recording_panel_says_what_the_recorder_reports_not_what_was_asked():
+    from ulc_teleop.transport.messages import RecorderStatus
+    from ulc_teleop.ui.console import recording_text
+    from ulc_teleop.ui.operator import Recording
+
+    asked = Recording(active=True, started=time.time() - 12.0, last_action="start")
+    assert recording_text(None, asked) == "no recorder on the bus (asked: start)"
+    status = RecorderStatus(repo_id="me/demo", recording=True, episode_frames=360, episodes=2, stamp=time.time(),
+                            last_event="episode started: wave")
+    assert recording_text(status, asked) == "**● REC** 12 s, 360 frames · 2 saved in me/demo · episode started: wave"
+    idle = msgspec.structs.replace(status, recording=False, last_event="frame not recorded: no camera frames received yet")
+    assert recording_text(idle, asked).startswith("idle · 2 saved in me/demo · frame not recorded")  # asked, not recording
+    failed = msgspec.structs.replace(idle, failed=True, last_event="stopped: disk full")
+    assert recording_text(failed, asked) == "**recorder stopped** · 2 saved in me/demo · stopped: disk full"

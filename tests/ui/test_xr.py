@@ -171,7 +171,7 @@ def test_a_and_x_start_stop_and_discard_episodes_on_the_bus(operator):
     time.sleep(0.1)
     assert [e.action for e in episodes] == ["start", "stop", "start", "discard"]
     assert {e.task for e in episodes} == {"pick the cube"}  # labelled as the console labels them
-    assert not operator.recording.active and operator.recording.episodes == 1
+    assert not operator.recording.active and operator.recorder() is None  # none on this bus: nothing counted as saved
 
 
 def test_the_e_stop_fires_whatever_else_the_frame_holds(operator):

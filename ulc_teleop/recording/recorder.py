@@ -70,6 +70,7 @@ import numpy as np
 from PIL import Image
 
 from ulc_teleop.recording import features as F
+from ulc_teleop.transport import messages as M
 
 log = logging.getLogger(__name__)
 
@@ -786,13 +787,20 @@ class BusRecorder:
     Episode control messages start/stop (save)/discard/mark episodes;
     ``mark_*`` between episodes labels the last saved one.  The recorder runs
     in its own thread (:meth:`start`); a RecordingError (e.g. a full disk)
-    stops it and is kept in :attr:`error`.
+    stops it and is kept in :attr:`error`.  What it does goes back on the bus
+    (``recorder``, :class:`~ulc_teleop.transport.messages.RecorderStatus`)
+    every ``status_period`` and after each episode control, its last word
+    ``failed`` when it stopped on an error.
     """
 
-    def __init__(self, bus, recorder: Recorder, *, default_task: str = DEFAULT_TASK, command_timeout: float = 0.5):
+    def __init__(self, bus, recorder: Recorder, *, default_task: str = DEFAULT_TASK, command_timeout: float = 0.5,
+                 status_period: float = 0.25):
         self.bus, self.recorder = bus, recorder
         self.default_task = default_task
         self.command_timeout = command_timeout
+        self.status_period = status_period
+        self.last_event = ""
+        self._status_due = 0.0
         self.error: BaseException | None = None
         self.saved: list[int] = []
         self.frames = 0
@@ -877,21 +885,40 @@ class BusRecorder:
         try:
             while not self._stop.is_set():
                 with self._wake:
-                    self._wake.wait_for(lambda: self._events or self._stop.is_set(), 0.2)
+                    self._wake.wait_for(lambda: self._events or self._stop.is_set(), min(0.2, self.status_period))
                     events = list(self._events)
                     self._events.clear()
                 for kind, message in events:
                     if kind == "control":
                         self._handle(message)
+                        self._publish_status()
                     elif self.recorder.recording:
                         self._sample(message)
                 self._apply_status()
+                if time.monotonic() >= self._status_due:
+                    self._publish_status()
         except RecordingError as error:
             self.error = error
             log.error("%s", error)
         except Exception as error:  # noqa: BLE001 -- keep the reason for the caller
             self.error = error
             log.exception("bus recorder crashed")
+        if self.error is not None:
+            self.last_event = f"stopped: {self.error}"
+            self._publish_status()
+
+    def _publish_status(self) -> None:
+        recorder = self.recorder
+        self._status_due = time.monotonic() + self.status_period
+        self.bus.publish("recorder", M.RecorderStatus(
+            repo_id=recorder.repo_id, recording=recorder.recording and self.error is None,
+            episode_frames=recorder.episode_frames if recorder.recording else 0, episodes=recorder.num_episodes,
+            stamp=time.time(), last_event=self.last_event, failed=self.error is not None))
+
+    def _event(self, message: str, *args, level: int = logging.INFO) -> None:
+        """Log ``message % args`` and keep it as the newest thing the operator should know."""
+        self.last_event = message % args
+        log.log(level, "%s", self.last_event)
 
     def _apply_status(self) -> None:
         status = self._status
@@ -904,26 +931,28 @@ class BusRecorder:
         self._apply_status()
         if control.action == "start":
             if recorder.recording:
-                log.warning("episode start while recording: ignored")
+                self._event("episode start while recording: ignored", level=logging.WARNING)
                 return
             recorder.start_episode(control.task or self.default_task)
             self._next_t = None
-            log.info("episode started: %s", control.task or self.default_task)
+            self._event("episode started: %s", control.task or self.default_task)
         elif control.action == "stop":
             if not recorder.recording:
-                log.warning("episode stop while not recording: ignored")
+                self._event("episode stop while not recording: ignored", level=logging.WARNING)
                 return
             if recorder.episode_frames == 0:
                 recorder.discard_episode()
-                log.warning("episode stopped before any frame was recorded: nothing saved")
+                reasons = "; ".join(self.skipped) or "no robot state arrived"
+                self._event("episode stopped before any frame was recorded (%s): nothing saved", reasons,
+                            level=logging.WARNING)
                 return
             frames = recorder.episode_frames
             index = recorder.save_episode()
             self.saved.append(index)
-            log.info("episode %d saved (%d frames, %.2f s to save)", index, frames, recorder.last_save_s)
+            self._event("episode %d saved (%d frames, %.2f s to save)", index, frames, recorder.last_save_s)
         elif control.action == "discard":
             if recorder.recording:
-                log.info("episode discarded (%d frames)", recorder.episode_frames)
+                self._event("episode discarded (%d frames)", recorder.episode_frames)
                 recorder.discard_episode()
         elif control.action in ("mark_success", "mark_failure"):
             try:
@@ -931,7 +960,9 @@ class BusRecorder:
             except RuntimeError as error:
                 if isinstance(error, RecordingError):
                     raise
-                log.warning("%s ignored: %s", control.action, error)
+                self._event("%s ignored: %s", control.action, error, level=logging.WARNING)
+                return
+            self._event("last episode marked %s", control.action.removeprefix("mark_"))
 
     def _command_at(self, stamp: float):
         """The newest command sent at or before ``stamp`` (wall clocks): the one in effect for that state."""
@@ -946,6 +977,7 @@ class BusRecorder:
         self.skipped[reason] = count
         if count == 1:
             log.warning("frame not recorded: %s", reason)
+        self.last_event = f"frame not recorded: {reason}"
 
     def _sample(self, state) -> None:
         t = state.time

@@ -61,6 +61,7 @@ _QOS = {
     "safety": _QoS(zenoh.Priority.INTERACTIVE_HIGH, zenoh.CongestionControl.BLOCK),
     "episode": _QoS(zenoh.Priority.DATA_HIGH, zenoh.CongestionControl.BLOCK),
     "controller": _QoS(zenoh.Priority.DATA_HIGH, zenoh.CongestionControl.BLOCK),
+    "recorder": _QoS(zenoh.Priority.DATA_HIGH, zenoh.CongestionControl.BLOCK),
 }
 
 
@@ -268,13 +269,6 @@ class Bus:
         with self._lock:
             self._subscriptions.add(subscription)
         return subscription
-
-    def has_subscribers(self, topic: str) -> bool | None:
-        """Whether anything on the bus subscribes to ``topic`` (zenoh's matching status); None when unknown."""
-        try:
-            return bool(self._publisher(topic).matching_status.matching)
-        except Exception:  # noqa: BLE001 -- a closed session or an older zenoh: unknown, not an error
-            return None
 
     def latest(self, topic: str) -> Latest:
         """Subscribe to ``topic`` keeping only the newest message and its arrival time."""

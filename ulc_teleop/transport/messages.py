@@ -126,7 +126,7 @@ def _fixed_tuple(items: tuple):
     return check
 
 
-_SCALARS = {float: _real, int: _integer, str: _exact_type(str), bytes: _exact_type(bytes)}
+_SCALARS = {float: _real, int: _integer, bool: _exact_type(bool), str: _exact_type(str), bytes: _exact_type(bytes)}
 
 
 def _checker(annotation):
@@ -328,6 +328,19 @@ class ControllerStatus(Message):
     stamp: float
 
 
+class RecorderStatus(Message):
+    """What the recorder on the bus is doing, a few times a second: the console shows this, not
+    what it asked for, so an episode that was never saved is never counted."""
+
+    repo_id: str
+    recording: bool
+    episode_frames: int  # recorded so far in the episode under way
+    episodes: int  # saved in the dataset
+    stamp: float
+    last_event: str = ""  # the newest thing the operator should know: a save, a skipped frame, the error
+    failed: bool = False  # the recorder stopped on an error (``last_event``): nothing more is recorded
+
+
 TOPICS: dict[str, type[Message]] = {
     "cmd": Command,
     "state": RobotState,
@@ -337,6 +350,7 @@ TOPICS: dict[str, type[Message]] = {
     "safety": SafetyEvent,
     "controller": ControllerStatus,
     "request": ControlRequest,
+    "recorder": RecorderStatus,
 }
 
 

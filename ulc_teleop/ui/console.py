@@ -37,7 +37,7 @@ from ulc_teleop.controller.frames import quat_to_matrix, torso_yaw_roll_pitch, w
 from ulc_teleop.robots.base import RobotBackend
 from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
-from ulc_teleop.ui.operator import PRESETS, WALK_KEYS, Operator, Posture
+from ulc_teleop.ui.operator import PRESETS, WALK_KEYS, Operator, Posture, Recording
 from ulc_teleop.ui.robot_view import RobotView, yaw_quat
 from ulc_teleop.ui.xr import XrOptions, XrServer, XrTeleop
 
@@ -66,6 +66,19 @@ def _matrix_wxyz(pose: np.ndarray) -> np.ndarray:
 def _planar(pos: np.ndarray, yaw: float) -> np.ndarray:
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([[c, -s, pos[0]], [s, c, pos[1]], [0.0, 0.0, 1.0]])
+
+
+def recording_text(status: M.RecorderStatus | None, asked: Recording) -> str:
+    """The Recording panel: what the recorder reports, never what was only asked of it."""
+    if status is None:
+        pressed = f" (asked: {asked.last_action})" if asked.last_action else ""
+        return f"no recorder on the bus{pressed}"
+    if status.failed:
+        return f"**recorder stopped** · {status.episodes} saved in {status.repo_id} · {status.last_event}"
+    state = (f"**● REC** {time.time() - asked.started:.0f} s, {status.episode_frames} frames" if status.recording
+             else "idle")
+    last = f" · {status.last_event}" if status.last_event else ""
+    return f"{state} · {status.episodes} saved in {status.repo_id}{last}"
 
 
 class Telemetry:
@@ -341,12 +354,7 @@ class Console:
         trips = [f"- `{time.strftime('%H:%M:%S', time.localtime(e.stamp))}` **{e.kind}** → {e.mode}"
                  + (f": {e.detail}" if e.detail else "") for e in tel.trips]
         self.safety_md.content = "**safety**  \n" + ("\n".join(trips) if trips else "no trips")
-        rec = op.recording
-        listening = self.bus.has_subscribers("episode")
-        recorder = "no recorder" if listening is False else ("recorder listening" if listening else "recorder unknown")
-        state_text = f"**● REC** {time.time() - rec.started:.0f} s" if rec.active else "idle"
-        last = f" · last: {rec.last_action}" if rec.last_action else ""
-        self.recording_md.content = f"{state_text} · {recorder} · {rec.episodes} saved{last}"
+        self.recording_md.content = recording_text(op.recorder(), op.recording)
         result = op.retarget_result
         if self.hands_button.label != ("Release hands" if op.hands_engaged else "Engage hands"):
             self._show_headset_hands(op.hands_engaged)

@@ -42,6 +42,7 @@ from ulc_teleop.transport.bus import Bus
 
 # A robot state older than this (local arrival time) is not used to correct the palms: the IK then holds its offsets.
 STATE_FRESH_S = 0.1
+RECORDER_STALE_S = 2.0  # no status for this long: no recorder (it reports 4 times a second)
 VELOCITY_LOWER, VELOCITY_UPPER = np.array(C.LOWER[C.VELOCITY]), np.array(C.UPPER[C.VELOCITY])
 
 
@@ -156,9 +157,10 @@ class Latency:
 
 @dataclass
 class Recording:
+    """What the operator asked the recorder for; what it did comes back as its status (:meth:`Operator.recorder`)."""
+
     active: bool = False
     started: float = 0.0
-    episodes: int = 0
     last_action: str = ""
     task: str = ""
 
@@ -211,6 +213,7 @@ class Operator:
         self._state_arrival = 0.0  # local time.time() of the newest state
         self.state_arrived = threading.Event()  # set on every robot state (the console's view waits on it)
         self._state_sub = bus.subscribe("state", self._on_state)
+        self._recorder = bus.latest("recorder")
         if retargeter_factory is None:
             self.retargeter_error = "hands disabled"
             self._retargeter_ready.set()
@@ -326,14 +329,24 @@ class Operator:
                 self.limiter.reset(C.default_command())
         self.bus.publish("request", M.ControlRequest(action=action, stamp=time.time()))
 
+    def recorder(self) -> M.RecorderStatus | None:
+        """The recorder's newest status while it reports (a failed one stays: it was its last word), else None."""
+        entry = self._recorder.snapshot()
+        if entry is None or (not entry[0].failed and time.monotonic() - entry[1] > RECORDER_STALE_S):
+            return None
+        return entry[0]
+
+    def is_recording(self) -> bool:
+        """An episode is being recorded: as the recorder says, or without one reporting, as asked."""
+        status = self.recorder()
+        return self.recording.active if status is None else status.recording
+
     def episode(self, action: str, task: str = "") -> None:
         with self._lock:
             rec = self.recording
             if action == "start":
                 rec.active, rec.started, rec.task = True, time.time(), task
             elif action in ("stop", "discard"):
-                if action == "stop" and rec.active:
-                    rec.episodes += 1
                 rec.active = False
             rec.last_action = action
         self.bus.publish("episode", M.EpisodeControl(action=action, stamp=time.time(), task=task or None))
@@ -437,3 +450,4 @@ class Operator:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
         self._state_sub.undeclare()
+        self._recorder.undeclare()

@@ -175,8 +175,8 @@ class XrTeleop:
                 self.operator.request("estop")
                 self._sticks_held_since_estop = True
             if self._pressed_now("right", right, A_BUTTON):
-                self.operator.episode("stop" if self.operator.recording.active else "start", self.task())
-            if self._pressed_now("left", left, A_BUTTON) and self.operator.recording.active:
+                self.operator.episode("stop" if self.operator.is_recording() else "start", self.task())
+            if self._pressed_now("left", left, A_BUTTON) and self.operator.is_recording():
                 self.operator.episode("discard", self.task())
             head = None if frame.head is None else pose_in_robot_axes(frame.head)
             grips = [None if c is None or c.grip is None else pose_in_robot_axes(c.grip) for c in (left, right)]
@@ -393,7 +393,8 @@ class XrServer:
                 if frame is not None and latest.count != sent[topic]:
                     sent[topic] = latest.count
                     await websocket.send(bytes([eye]) + _jpeg(frame))
-            recording = self.teleop.operator.recording.active and self.bus.has_subscribers("episode") is not False
+            recorder = self.teleop.operator.recorder()
+            recording = recorder is not None and recorder.recording  # what the recorder says, not what was asked
             status = {"mode": "following" if self.teleop.hands_following else "idle", "frames": self.teleop.frames,
                       "recording": recording, "driving": self._driver is websocket}
             await websocket.send(json.dumps(status))
