@@ -48,3 +48,29 @@ def test_closing_the_node_leaves_the_motors_damping():
         node.close()
     assert np.all(robot.model.actuator_biasprm[:, 1] == 0.0) and np.all(robot.model.actuator_biasprm[:, 2] < 0.0)
     robot.disconnect()
+
+
+def test_a_reset_pose_keeps_the_sim_in_real_time_and_its_cameras_and_status_flowing():
+    import time
+
+    from ulc_teleop.transport import messages as M
+
+    robot = MujocoG1()
+    robot.connect()
+    with Bus() as bus:
+        frames, statuses = bus.latest("camera/left"), bus.latest("controller")
+        node = RobotNode(bus, robot, BaselineController(), NodeConfig(camera_fps=10.0, camera_size=(64, 48)))
+        node.run(seconds=2.0, realtime=False)  # two seconds on the sim clock, then the keyframe takes it back to 0
+        bus.publish("request", M.ControlRequest(action="reset", stamp=time.time()))
+        deadline = time.monotonic() + 5.0
+        while not node._requests and time.monotonic() < deadline:
+            time.sleep(0.01)
+        seen_frames, seen_status = frames.count, statuses.count
+        start = time.perf_counter()
+        node.run(seconds=1.0, realtime=True)
+        wall = time.perf_counter() - start
+        node.close()
+    robot.disconnect()
+    assert node.loop.state.time < 1.1  # the reset happened: the clock started again
+    assert wall > 0.9  # paced: not racing through the two seconds the clock went back
+    assert frames.count - seen_frames >= 8 and statuses.count > seen_status  # nothing waits for the old clock

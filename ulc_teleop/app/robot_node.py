@@ -120,6 +120,7 @@ class RobotNode:
         self._frame_index = 0
         self._next_camera = 0.0
         self._next_status = 0.0
+        self._clock_origin = (time.perf_counter(), 0.0)  # (wall, robot time) the real-time pacing counts from
         self.last_command_latency = float("nan")
         self._stop = threading.Event()
         self._camera_worker = CameraWorker(self) if self.config.render_thread and self.config.camera_fps > 0 else None
@@ -150,6 +151,7 @@ class RobotNode:
                 self.loop.state = self.robot.read_state()
                 self.loop.safety.rearm(self.loop.state)
                 self.loop.controller.reset(self.loop.state)  # the sim robot was moved under it
+                self._restart_clock()  # the keyframe took the sim clock back to its start
 
     def wait_for_command(self, count: int, timeout: float) -> bool:
         """Block until ``count`` commands have arrived (scripted, as-fast-as-possible runs)."""
@@ -208,21 +210,30 @@ class RobotNode:
         ``realtime`` and simulated (a real backend's step waits for the robot's clock).  Whatever
         ends it abnormally, the motors are left damping."""
         realtime = realtime and self.robot.sim is not None
-        start_wall, start_sim = time.perf_counter(), self.loop.state.time
+        self._clock_origin = (time.perf_counter(), self.loop.state.time)
+        ticked = 0.0
         try:
             while not self._stop.is_set():
+                before = self.loop.state.time
                 result = self.tick()
-                elapsed_sim = result.state.time - start_sim
-                if seconds is not None and elapsed_sim >= seconds:
+                ticked += max(result.state.time - before, 0.0)
+                if seconds is not None and ticked >= seconds:
                     break
                 if realtime:
-                    lag = elapsed_sim - (time.perf_counter() - start_wall)
+                    start_wall, start_sim = self._clock_origin
+                    lag = (result.state.time - start_sim) - (time.perf_counter() - start_wall)
                     if lag > 0:
                         time.sleep(lag)
         except BaseException:
             with contextlib.suppress(Exception):  # a robot already gone cannot be damped; the cause is what matters
                 self.robot.send_command(LowCmd.damping())
             raise
+
+    def _restart_clock(self) -> None:
+        """The robot's clock went back (a simulator reset): pace, render and report from where it is now."""
+        now = self.loop.state.time
+        self._clock_origin = (time.perf_counter(), now)
+        self._next_camera = self._next_status = now
 
     def stop(self) -> None:
         self._stop.set()
