@@ -123,6 +123,11 @@ def test_metadata_mismatch_is_refused():
     meta["history"] = 3
     with pytest.raises(IncompatiblePolicy, match="history"):
         check_metadata(meta)
+    kd = metadata_for_export()["kd"]
+    for change, match in ((dict(kp=[1.0] * 29), "stiffness"), (dict(kd=kd[:-1]), "damping"), (dict(control_hz=100.0), "100.0 Hz"),
+                          (dict(command_upper=[2.0] * C.DIM), "command space")):
+        with pytest.raises(IncompatiblePolicy, match=match):
+            check_metadata(metadata_for_export() | change)
 
 
 def test_a_per_joint_action_scale_differs_from_the_paper_on_the_waist_only():
@@ -176,6 +181,20 @@ def test_history_is_oldest_first_and_starts_full(exported, robot):
     second = controller.observation(state, C.default_command()).reshape(HISTORY, FRAME_DIM)
     np.testing.assert_allclose(second[:-1], first[1:])
     assert not np.allclose(second[-1], first[-1])
+
+
+def test_the_default_policy_is_the_one_exported_last_whatever_its_name(exported, tmp_path):
+    import shutil
+
+    from ulc_teleop.controller.ulc_policy import newest_policy
+
+    meta = json.loads(exported.with_suffix(".json").read_text())
+    assert meta["exported_at"].endswith("+00:00")  # stamped at export, UTC
+    for name, when in (("ulc_g1_v8_20261218", "2026-12-18T08:13:28+00:00"), ("ulc_g1_20270105_101500", "2027-01-05T10:15:00+00:00"),
+                       ("ulc_g1_v9_20261230", "2026-12-30T12:00:00+00:00")):
+        shutil.copy(exported, tmp_path / f"{name}.onnx")
+        (tmp_path / f"{name}.json").write_text(json.dumps(meta | {"exported_at": when}))
+    assert newest_policy(tmp_path).name == "ulc_g1_20270105_101500.onnx"  # by name it would be v9
 
 
 def test_controller_runs_exported_policy_with_its_metadata(exported, robot):

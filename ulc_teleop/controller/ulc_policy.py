@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.base import Controller
+from ulc_teleop.controller.base import CONTROL_HZ, Controller
 from ulc_teleop.controller.frames import projected_gravity, rot_x, rot_y, rot_z, torso_yaw_roll_pitch, waist_angles_for_torso
 from ulc_teleop.controller.gait import GaitClock
 from ulc_teleop.controller.integral_action import TORSO_INTEGRAL_LIMIT, ArmIntegrator, TorsoIntegrator
@@ -208,7 +208,7 @@ def metadata_for_export(action_scale: np.ndarray | None = None, **training_info)
         "command_default": C.DEFAULT.tolist(),
         "command_lower": C.LOWER.tolist(),
         "command_upper": C.UPPER.tolist(),
-        "control_hz": 50.0,
+        "control_hz": CONTROL_HZ,
         "onnx_input": "obs",
         "onnx_output": "actions",
         **training_info,
@@ -224,6 +224,14 @@ def check_metadata(meta: dict) -> tuple[int, ...]:
     action_scales_of(meta)
     if not np.allclose(meta["default_pose"], expected["default_pose"]) or not np.allclose(meta["command_default"], expected["command_default"]):
         raise IncompatiblePolicy("policy was trained around a different default pose or default command")
+    # The motors it learned to drive and the command box its inputs were scaled in: a policy run on
+    # other gains, at another rate or with another box runs on a robot it has never balanced.
+    for key, what in (("kp", "stiffness"), ("kd", "damping"), ("command_lower", "command space"),
+                      ("command_upper", "command space")):
+        if np.shape(meta.get(key)) != np.shape(expected[key]) or not np.allclose(meta[key], expected[key]):
+            raise IncompatiblePolicy(f"policy was trained with another {what} ({key!r}) than this runtime's")
+    if meta.get("control_hz") != expected["control_hz"]:
+        raise IncompatiblePolicy(f"policy was trained at {meta.get('control_hz')} Hz, this runtime runs at {CONTROL_HZ:g} Hz")
     return residual_joints_of(meta)
 
 
@@ -246,7 +254,15 @@ def action_scales_of(meta: dict) -> np.ndarray:
 
 
 def newest_policy(directory: Path = POLICY_DIR) -> Path:
-    candidates = sorted(directory.glob("*.onnx"))
+    """The policy in ``directory`` exported last (its metadata's ``exported_at``, ISO 8601 UTC), not
+    the last by name: ``ulc_g1_20270101_…`` sorts before ``ulc_g1_v8_…``."""
+    def exported_at(path: Path) -> str:
+        try:
+            return str(json.loads(path.with_suffix(".json").read_text()).get("exported_at", ""))
+        except (OSError, ValueError):
+            return ""  # unreadable metadata: the runtime refuses it when it loads, it is not picked over another
+
+    candidates = sorted(directory.glob("*.onnx"), key=lambda path: (exported_at(path), path.name))
     if not candidates:
         raise FileNotFoundError(f"no trained ULC policy shipped in {directory}; train one with `ulc-teleop train`")
     return candidates[-1]
@@ -269,6 +285,7 @@ class UlcController(Controller):
         options.intra_op_num_threads = 1
         options.inter_op_num_threads = 1
         self.session = ort.InferenceSession(str(self.path), options, providers=["CPUExecutionProvider"])
+        self._onnx_input, self._onnx_output = self.metadata.get("onnx_input", "obs"), self.metadata.get("onnx_output", "actions")
         self.policy_version = f"{self.path.stem}@{self.metadata.get('steps_trained', 0)}"
         # Evaluated over the whole command space (the paper's protocol) unless
         # asked to stay inside the ranges the curriculum reached (metadata).
@@ -333,7 +350,7 @@ class UlcController(Controller):
     def compute(self, state: LowState, command: np.ndarray) -> np.ndarray:
         command = self.shape_command(command)
         obs = self.observation(state, command).astype(np.float32)
-        action = self.session.run(None, {"obs": obs})[0][0].astype(np.float64)
+        action = self.session.run([self._onnx_output], {self._onnx_input: obs})[0][0].astype(np.float64)
         self._last_action = action
         targets = joint_targets(action, command, self.residual_joints, self.action_scale,
                                 state.pelvis_imu.quaternion if self.compensate_pelvis_tilt else None)

@@ -13,6 +13,7 @@ moment; ``--resume`` continues from the checkpoint.
 
 from __future__ import annotations
 
+import datetime as _dt
 import json
 import os
 import shutil
@@ -238,7 +239,8 @@ class Trainer:
         meta = metadata_for_export(
             action_scale=self.trained_action_scale, alpha2=alpha2, alpha3=alpha3, steps_trained=self.state.env_steps, wall_time_seconds=self.state.wall_seconds,
             distill_iterations=self.state.distill_iterations, ppo_iterations=self.state.ppo_iterations,
-            git_commit=_git_commit(), command_ranges_reached=ranges_reached(alpha2, alpha3),
+            git_commit=_git_commit(), exported_at=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+            command_ranges_reached=ranges_reached(alpha2, alpha3),
             arm_integral_gain=self.env.cfg.actions.arm_integral_gain, torso_integral_gain=self.env.cfg.actions.torso_integral_gain,
             torso_integral_limit=self.env.cfg.actions.torso_integral_limit, compensate_pelvis_tilt=self.trained_tilt_compensation,
             squat_torso_reach=squat_torso_reach_table(self.env.cfg.terminations.max_tilt),
