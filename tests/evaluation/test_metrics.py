@@ -132,6 +132,10 @@ def test_fall_detection_by_height_and_tilt():
     m = measure([[0, 0, 0.7], [0, 0, 0.2], [0, 0, 0.7]], [upright, upright, tilted], np.zeros((3, 3)), np.zeros((3, 3)),
                 [upright, upright, tilted], arms)
     assert fallen(m).tolist() == [False, True, True]
+    deepest = float(C.LOWER[C.index("height")])  # a squat a few mm short of the deepest command is not a fall
+    m = measure([[0, 0, deepest - 0.01], [0, 0, 0.24], [0, 0, 0.7]], [upright] * 3, np.zeros((3, 3)), np.zeros((3, 3)),
+                [upright] * 3, arms)
+    assert fallen(m).tolist() == [False, True, False]
 
 
 def test_summarize_seeds_mean_std_and_nulls():

@@ -8,7 +8,8 @@ One evaluation run of a scenario, per seed::
       → stochastic delayed release (mutation only)      = the *effective* command
       → ControlLoop.submit(effective); ControlLoop.tick()
       → measure the sim; errors of the measurement against the *intended* command
-    an env that falls (pelvis < 0.3 m or tilt > 1 rad) ends its episode (a fall)
+    an env that falls (pelvis below metrics.FALL_HEIGHT, 0.25 m, or tilted past
+    metrics.FALL_TILT, 1 rad) ends its episode (a fall)
     and restarts from the standing keyframe; so does one whose episode times out.
 
 Measured from the sim: velocity = base linear velocity (world) rotated into

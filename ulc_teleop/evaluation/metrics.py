@@ -62,7 +62,9 @@ CAPABILITY_FIELDS: dict[str, tuple[str, ...]] = {
 }
 assert set(CAPABILITY_FIELDS) == set(ALL_CAPABILITIES)
 
-FALL_HEIGHT = 0.3  # m, pelvis height
+# m, pelvis height: below the deepest squat the command space asks for, by a margin, so that a
+# controller missing a 0.30 m squat by millimetres is scored on its height error, not as fallen.
+FALL_HEIGHT = round(float(C.LOWER[C.index("height")]) - 0.05, 3)
 FALL_TILT = 1.0  # rad between the pelvis z axis and vertical
 
 _YAW, _ROLL, _PITCH = C.index("torso_yaw"), C.index("torso_roll"), C.index("torso_pitch")

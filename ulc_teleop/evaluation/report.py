@@ -10,7 +10,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ulc_teleop.evaluation.metrics import METRICS
+from ulc_teleop.evaluation.harness import REACH_HOLD_SECONDS, REACH_TOLERANCE
+from ulc_teleop.evaluation.metrics import FALL_HEIGHT, FALL_TILT, METRICS
 
 UNITS = {"E_v": "m/s", "E_w": "rad/s", "E_h": "m", "E_y": "rad", "E_p": "rad", "E_r": "rad", "E_a": "rad"}
 REACH_UNITS = {"height": "m", "torso_yaw": "rad", "torso_pitch": "rad", "torso_roll": "rad"}
@@ -44,7 +45,7 @@ def to_markdown(result: dict) -> str:
     lines += [
         "Errors are mean absolute errors against the command the operator intended (quintic-interpolated, "
         "before delayed release); \"/\" marks a capability the controller does not offer. "
-        "A fall (pelvis < 0.3 m or tilt > 1 rad) ends the episode.",
+        f"A fall (pelvis < {FALL_HEIGHT:g} m or tilt > {FALL_TILT:g} rad) ends the episode.",
         "",
     ]
     header = ["Scenario"] + [f"{m} ({UNITS[m]})" for m in METRICS] + ["Fall rate", "Time to fall (s)"]
@@ -65,7 +66,8 @@ def to_markdown(result: dict) -> str:
     reachable = result.get("reachable") or {}
     if reachable:
         lines += ["", "## Reachable range", "",
-                  "Held within tolerance (0.05 m / 0.1 rad) for 2 s without falling, standing; \"/\": not offered.", "",
+                  f"Held within tolerance ({REACH_TOLERANCE['height']:g} m / {REACH_TOLERANCE['torso_yaw']:g} rad) for "
+                  f"{REACH_HOLD_SECONDS:g} s without falling, standing; \"/\": not offered.", "",
                   "| Axis | Min | Max |", "|---|---|---|"]
         for axis, bounds in reachable.items():
             unit = REACH_UNITS.get(axis, "")
