@@ -28,8 +28,8 @@ import numpy as np
 import torch
 
 from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.base import CONTROL_DT
 from ulc_teleop.controller.integral_action import ARM_INTEGRAL_LIMIT
-from ulc_teleop.controller.training.env import DT
 from ulc_teleop.controller.training.recentre import SETTLE_STEPS
 from ulc_teleop.controller.training.trainer import Trainer
 from ulc_teleop.controller.ulc_policy import ACTION_SCALE
@@ -56,10 +56,10 @@ def main() -> None:
         kernel, error, actions, saturated, load, since = [], [], [], [], [], []
         previous_goal, seconds_since_change = env.commands.intended[:, C.ARMS].copy(), np.zeros(env.num_envs)
         with torch.no_grad():
-            for step in range(int(SECONDS / DT)):
+            for step in range(int(SECONDS / CONTROL_DT)):
                 obs, _, _, _ = env.step(trainer.actor(obs))
                 goal = env.commands.intended[:, C.ARMS]
-                seconds_since_change = np.where(np.any(goal != previous_goal, axis=-1), 0.0, seconds_since_change + DT)
+                seconds_since_change = np.where(np.any(goal != previous_goal, axis=-1), 0.0, seconds_since_change + CONTROL_DT)
                 previous_goal = goal.copy()
                 if step < SETTLE_STEPS:  # the same settling the re-centring measures after
                     continue

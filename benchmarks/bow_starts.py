@@ -20,8 +20,9 @@ import onnxruntime as ort
 import torch
 
 from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.base import CONTROL_DT
 from ulc_teleop.controller.training.config import task_cfg
-from ulc_teleop.controller.training.env import DT, UlcEnv
+from ulc_teleop.controller.training.env import UlcEnv
 
 
 def main() -> None:
@@ -43,11 +44,11 @@ def main() -> None:
     name = session.get_inputs()[0].name
     fell = np.zeros(args.envs, dtype=bool)
     pitch = []
-    for step in range(int(round(2.0 / DT))):
+    for step in range(int(round(2.0 / CONTROL_DT))):
         action = session.run(None, {name: env.history.reshape(args.envs, -1).astype(np.float32)})[0]
         _, _, done, _ = env.step(torch.as_tensor(action))
         fell |= done.numpy()
-        if step * DT >= 1.0:
+        if step * CONTROL_DT >= 1.0:
             pitch.append(env._measure()["torso"][:, 2])
     env.close()
     reached = np.mean(pitch, axis=0)

@@ -54,6 +54,7 @@ from __future__ import annotations
 import numpy as np
 
 from ulc_teleop.controller import commands
+from ulc_teleop.controller.base import CONTROL_DT
 
 __all__ = [
     "quintic_blend",
@@ -181,7 +182,7 @@ class QuinticInterpolator:
     mid-way (its velocity restarts from zero, as the paper's scheme implies).
     """
 
-    def __init__(self, num_envs: int, dim: int, interval: float = 1.0, dt: float = 0.02, initial=None):
+    def __init__(self, num_envs: int, dim: int, interval: float = 1.0, dt: float = CONTROL_DT, initial=None):
         _check_sizes(num_envs, dim)
         if not dt > 0.0:
             raise ValueError(f"dt must be positive; got {dt}")
@@ -342,7 +343,7 @@ class CommandProcessor:
         num_envs: int,
         dim: int,
         interval: float = 1.0,
-        dt: float = 0.02,
+        dt: float = CONTROL_DT,
         delay_p: float = 0.5,
         rng: np.random.Generator | None = None,
         delay_enabled: bool = True,
@@ -412,7 +413,7 @@ class RateLimiter:
     first input is ramped.
     """
 
-    def __init__(self, max_rate=None, dt: float = 0.02, initial=None):
+    def __init__(self, max_rate=None, dt: float = CONTROL_DT, initial=None):
         max_rate = commands.MAX_RATE if max_rate is None else max_rate
         max_rate = np.array(max_rate, dtype=np.float64).reshape(-1)
         if np.any(np.isnan(max_rate)) or np.any(max_rate < 0.0):

@@ -77,11 +77,11 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.base import CONTROL_DT  # the control tick (50 Hz)
 from ulc_teleop.controller.frames import torso_yaw_roll_pitch, yaw_of
 from ulc_teleop.controller.processing import RateLimiter, quintic_blend
 from ulc_teleop.robots.scenes import TABLE_HEIGHT, TABLE_POS, TABLETOP_BOXES
 
-DT = 0.02  # control tick (50 Hz)
 TABLE_EDGE_X = TABLE_POS[0] - 0.2  # near edge of the table top (x of its back face toward the robot)
 TABLE_FAR_X = TABLE_POS[0] + 0.4
 TABLE_HALF_Y = 0.45
@@ -290,7 +290,7 @@ class CommandPipeline:
     console does for a controller that realises the whole-body posture.
     """
 
-    def __init__(self, retargeter, dt: float = DT):
+    def __init__(self, retargeter, dt: float = CONTROL_DT):
         self.retargeter = retargeter
         self.limiter = RateLimiter(dt=dt)
         self.palm_feedback = False
@@ -396,7 +396,7 @@ class ScriptContext:
         goal_l = start_l if left is None else left
         goal_r = start_r if right is None else right
         goal_t = start_t if twist is None else float(twist)
-        steps = max(1, int(round(duration / DT)))
+        steps = max(1, int(round(duration / CONTROL_DT)))
         for i in range(1, steps + 1):
             s = float(quintic_blend(i / steps))
             self.left = interpolate_pose(start_l, goal_l, s)
@@ -616,9 +616,9 @@ class FloorLift(Task):
         # (the arms' PD sags under the load), by at most RAISE_MAX.
         goal_bottom = TABLE_HEIGHT + 0.03
         raised = 0.0
-        for _ in range(int(round(1.2 / DT))):
+        for _ in range(int(round(1.2 / CONTROL_DT))):
             error = goal_bottom - (ctx.object(self.box).position[2] - half[2])
-            raised = float(np.clip(raised + np.clip(1.0 * error, -0.05, 0.1) * DT, 0.0, self.RAISE_MAX))
+            raised = float(np.clip(raised + np.clip(1.0 * error, -0.05, 0.1) * CONTROL_DT, 0.0, self.RAISE_MAX))
             ctx.left = make_pose(chest + offsets[0] + [0, 0, raised], hand_rotation(yaw, 0.5))
             ctx.right = make_pose(chest + offsets[1] + [0, 0, raised], hand_rotation(yaw, 0.5))
             yield ctx.intent("raise")
@@ -695,7 +695,7 @@ class HandoverTwist(Task):
         # Carry: rotate the whole grip about the vertical pelvis axis to the mirrored bearing, twisting with it.
         target = -bearing
         carry = rot_z(target - bearing)
-        steps = int(round(3.2 / DT))
+        steps = int(round(3.2 / CONTROL_DT))
         start_l, start_r, start_twist = ctx.left.copy(), ctx.right.copy(), ctx.twist
         for i in range(1, steps + 1):
             s = float(quintic_blend(i / steps))

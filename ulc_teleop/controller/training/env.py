@@ -13,6 +13,7 @@ import torch
 from tensordict import TensorDict
 
 from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.base import CONTROL_DT
 from ulc_teleop.controller.frames import projected_gravity, torso_yaw_roll_pitch, world_to_heading, wrap_angle
 from ulc_teleop.controller.gait import GaitClock
 from ulc_teleop.controller.integral_action import ArmIntegrator, TorsoIntegrator
@@ -40,7 +41,6 @@ from ulc_teleop.controller.ulc_policy import (
 )
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 
-DT = 0.02
 _HIP_YAW_ANKLE_ROLL = G1_JOINTS.select(lambda n: "hip_yaw" in n or "ankle_roll" in n)
 _HIP_ROLL = G1_JOINTS.select(lambda n: "hip_roll" in n)
 _SOFT_LOWER = G1_JOINTS.lower + 0.05 * (G1_JOINTS.upper - G1_JOINTS.lower)
@@ -171,11 +171,11 @@ class UlcEnv:
         self.num_envs = self.cfg.num_envs
         self.num_actions = NUM_ACTIONS
         self.device = "cpu"
-        self.max_episode_length = int(round(self.cfg.terminations.episode_seconds / DT))
+        self.max_episode_length = int(round(self.cfg.terminations.episode_seconds / CONTROL_DT))
         self.rng = np.random.default_rng(seed)
         self.physics = BatchedPhysics(self.num_envs, self.cfg.decimation, nthread)
         self.curriculum = Curriculum(self.cfg.curriculum)
-        self.commands = CommandProcessor(self.num_envs, C.DIM, self.cfg.commands.interval, DT,
+        self.commands = CommandProcessor(self.num_envs, C.DIM, self.cfg.commands.interval, CONTROL_DT,
                                          self.cfg.commands.delay_p, self.rng, delay_enabled=True)
         model = self.physics.model
         self._default_qpos = model.key("default").qpos.copy()
@@ -297,7 +297,7 @@ class UlcEnv:
         if self.squat_torso_reach is not None:
             goals = lean_for_squat(goals, self.squat_torso_reach)
         self.commands.set_goal(goals, env_ids)
-        self._steps_to_resample[env_ids] = int(round(self.cfg.commands.resample_seconds / DT))
+        self._steps_to_resample[env_ids] = int(round(self.cfg.commands.resample_seconds / CONTROL_DT))
 
     # ---- resets and randomisation --------------------------------------------------------------
     def _randomise(self, env: int) -> None:
@@ -379,7 +379,7 @@ class UlcEnv:
         reward, kernels = self._rewards(m, intended)
         terminated = self._terminated(m)
         time_out = self.episode_length_buf.numpy() >= self.max_episode_length
-        reward += self.cfg.rewards.termination * terminated * DT
+        reward += self.cfg.rewards.termination * terminated * CONTROL_DT
         self.curriculum.record(kernels)
         self.last_kernels, self.last_time_outs = kernels, time_out
         self.previous_joint_vel[:] = m["dq"]
@@ -418,7 +418,7 @@ class UlcEnv:
         kernels["hip"] = np.exp(-R.joint_deviation(m["q"][:, _HIP_ROLL], G1_JOINTS.default[_HIP_ROLL]))
         moving = np.linalg.norm(cmd[:, 0:3], axis=-1) > 0.1
         first_contact = m["in_contact"] & ~self.previous_contact
-        self.air_time += DT
+        self.air_time += CONTROL_DT
         air_reward = R.feet_air_time(first_contact, self.air_time, moving)
         self.air_time[m["in_contact"]] = 0.0
         self.previous_contact = m["in_contact"]
@@ -452,7 +452,7 @@ class UlcEnv:
             "com_over_feet": w.com_over_feet[0] * (kernels["com"] if w.com_while_walking else np.where(moving, 1.0, kernels["com"])),
             "lin_vel_z": w.lin_vel_z * R.lin_vel_z(m["v_heading"][:, 2]),
             "power": w.power * R.power(m["torque"], m["dq"]),
-            "joint_acc": w.joint_acc * R.joint_acc(m["dq"], self.previous_joint_vel, DT),
+            "joint_acc": w.joint_acc * R.joint_acc(m["dq"], self.previous_joint_vel, CONTROL_DT),
             "action_rate": w.action_rate * R.action_rate(self.action, self.previous_action),
             "arm_action": w.arm_action * R.action_magnitude(self.action[:, ARM_JOINTS]),
             "base_orientation": w.base_orientation * R.base_orientation(
@@ -470,8 +470,8 @@ class UlcEnv:
         }
         for name, value in terms.items():
             self.episode_sums.setdefault(name, np.zeros(self.num_envs))
-            self.episode_sums[name] += value * DT
-        return sum(terms.values()) * DT, kernels
+            self.episode_sums[name] += value * CONTROL_DT
+        return sum(terms.values()) * CONTROL_DT, kernels
 
     def _log(self, done: np.ndarray) -> dict:
         log = {"curriculum/alpha2": self.curriculum.alpha2, "curriculum/alpha3": self.curriculum.alpha3}
