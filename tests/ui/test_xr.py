@@ -17,6 +17,7 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.parse
 import urllib.request
 from pathlib import Path
 
@@ -437,3 +438,16 @@ def test_the_console_shows_the_headsets_hands():
         while console.hands_button.label != "Engage hands" and time.monotonic() < deadline:
             time.sleep(0.05)
         assert console.hands_button.label == "Engage hands" and not console.ghosts["left"].visible
+
+
+def test_a_page_served_on_every_interface_is_announced_at_an_address_a_headset_can_open(operator):
+    from ulc_teleop.ui.xr import address_for_others
+
+    assert address_for_others("127.0.0.1") == "127.0.0.1"
+    server = XrServer(operator.bus, XrTeleop(operator), host="0.0.0.0", port=0).start()
+    try:
+        host = urllib.parse.urlsplit(server.url).hostname
+        assert host not in ("0.0.0.0", "") and host == address_for_others("0.0.0.0")
+        socket.getaddrinfo(host, server.port)  # a name or address this machine resolves
+    finally:
+        server.close()

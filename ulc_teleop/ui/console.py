@@ -39,7 +39,7 @@ from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
 from ulc_teleop.ui.operator import PRESETS, WALK_KEYS, Operator, Posture, Recording
 from ulc_teleop.ui.robot_view import RobotView, yaw_quat
-from ulc_teleop.ui.xr import XrOptions, XrServer, XrTeleop
+from ulc_teleop.ui.xr import XrOptions, XrServer, XrTeleop, address_for_others
 
 if TYPE_CHECKING:
     from ulc_teleop.controller.base import Controller
@@ -135,7 +135,7 @@ class Console:
 
     @property
     def url(self) -> str:
-        return f"http://{self.server.get_host()}:{self.server.get_port()}"
+        return f"http://{address_for_others(self.server.get_host())}:{self.server.get_port()}"
 
     # ---- scene ------------------------------------------------------------------------------------
 

@@ -32,6 +32,7 @@ import asyncio
 import json
 import logging
 import secrets
+import socket
 import ssl
 import threading
 import time
@@ -93,6 +94,23 @@ class XrFrame(msgspec.Struct):
 
 
 _decode_frame = msgspec.json.Decoder(XrFrame).decode
+
+
+WILDCARD_HOSTS = ("0.0.0.0", "::", "")
+
+
+def address_for_others(host: str) -> str:
+    """Where another machine (a headset, a laptop) reaches a server bound to ``host``: a wildcard
+    bind has no address of its own, so this machine's address on the network its default route
+    leaves by (no packet is sent), or its host name when it has no route."""
+    if host not in WILDCARD_HOSTS:
+        return host
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        try:
+            probe.connect(("192.0.2.1", 9))  # TEST-NET-1: only picks the outgoing interface
+            return probe.getsockname()[0]
+        except OSError:
+            return socket.gethostname()
 
 
 def pose_in_robot_axes(pose: list[float]) -> np.ndarray:
@@ -303,8 +321,8 @@ class XrServer:
 
     @property
     def url(self) -> str:
-        """The page's address, with the token that lets it drive."""
-        return f"{'https' if self._ssl else 'http'}://{self.host}:{self.port}/?token={self.token}"
+        """The page's address for the headset, with the token that lets it drive."""
+        return f"{'https' if self._ssl else 'http'}://{address_for_others(self.host)}:{self.port}/?token={self.token}"
 
     @property
     def websocket_url(self) -> str:
