@@ -13,8 +13,6 @@ from ulc_teleop.controller.processing import (
     RateLimiter,
     delayed_release_step,
     quintic_blend,
-    quintic_blend_acceleration,
-    quintic_blend_velocity,
 )
 
 DT = 0.02
@@ -34,24 +32,14 @@ def test_blend_boundary_values():
     assert quintic_blend(-0.3) == 0.0
 
 
-def test_blend_derivatives_vanish_at_ends_analytically():
-    for t in (0.0, 1.0):
-        assert quintic_blend_velocity(t) == 0.0
-        assert quintic_blend_acceleration(t) == 0.0
-    # The closed forms match the polynomial's derivatives everywhere inside.
-    t = np.linspace(0.0, 1.0, 101)
-    np.testing.assert_allclose(quintic_blend_velocity(t), 30 * t**2 - 60 * t**3 + 30 * t**4, atol=1e-12)
-    np.testing.assert_allclose(quintic_blend_acceleration(t), 60 * t - 180 * t**2 + 120 * t**3, atol=1e-12)
-
-
 def test_blend_derivatives_match_finite_differences():
     h = 1e-4
-    # Interior: central differences agree with the analytic derivatives.
+    # Interior: central differences agree with the polynomial's derivatives, 30t²(1−t)² and 60t(1−t)(1−2t).
     t = np.linspace(0.05, 0.95, 19)
     velocity = (quintic_blend(t + h) - quintic_blend(t - h)) / (2 * h)
     acceleration = (quintic_blend(t + h) - 2 * quintic_blend(t) + quintic_blend(t - h)) / h**2
-    np.testing.assert_allclose(velocity, quintic_blend_velocity(t), atol=1e-6)
-    np.testing.assert_allclose(acceleration, quintic_blend_acceleration(t), atol=1e-4)
+    np.testing.assert_allclose(velocity, 30 * t**2 * (1 - t) ** 2, atol=1e-6)
+    np.testing.assert_allclose(acceleration, 60 * t * (1 - t) * (1 - 2 * t), atol=1e-4)
     # Ends: one-sided differences from inside the interval vanish.
     s0, s1, s2 = quintic_blend([0.0, h, 2 * h])
     assert abs((s1 - s0) / h) < 1e-6
@@ -64,7 +52,6 @@ def test_blend_derivatives_match_finite_differences():
 def test_blend_is_monotonic():
     s = quintic_blend(np.linspace(0.0, 1.0, 1001))
     assert np.all(np.diff(s) > 0.0)
-    assert np.all(quintic_blend_velocity(np.linspace(0.0, 1.0, 1001)) >= 0.0)
 
 
 # ---------------------------------------------------------------- interpolator

@@ -16,7 +16,6 @@ from ulc_teleop.evaluation.metrics import (
     step_errors,
     summarize_seeds,
     tilt_of,
-    trajectory_errors,
 )
 
 ALL = ("velocity", "yaw_rate", "height", "torso_yaw", "torso_pitch", "torso_roll", "arms")
@@ -69,6 +68,14 @@ def test_measure_rotates_velocity_into_heading_frame_and_reads_torso_euler():
     np.testing.assert_allclose(m1.torso, [[0.3, 0.0, 0.2]], atol=1e-12)
     np.testing.assert_allclose(m1.yaw_rate, [0.5])
     np.testing.assert_allclose(m1.height, [0.70])
+
+
+def trajectory_errors(measurements, intended, capabilities) -> dict:
+    """Mean absolute errors of a whole trajectory, accumulated step by step as the harness does."""
+    accumulator = TrackingAccumulator(tuple(capabilities))
+    for measurement, command in zip(measurements, intended, strict=True):
+        accumulator.add(step_errors(measurement, command))
+    return accumulator.result()
 
 
 def test_synthetic_trajectory_has_the_known_errors():

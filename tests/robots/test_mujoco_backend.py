@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
 from ulc_teleop.robots.base import InvalidLowCmd, LowCmd
+from ulc_teleop.robots.g1.description import FOOT_BODIES
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 from ulc_teleop.robots.mujoco_backend import MujocoG1
 
@@ -79,5 +81,13 @@ def test_reset_returns_to_the_named_pose(robot):
 def test_foot_contact_forces_carry_the_robot_weight(robot):
     robot.send_command(LowCmd.hold(G1_JOINTS.default))
     robot.step(0.1)
-    forces = robot.sim.contact_forces()
-    assert forces[:, 2].sum() == pytest.approx(robot.model.body_mass[1:32].sum() * 9.81, rel=0.3)
+    model, data = robot.model, robot.data
+    feet = {model.body(body).id for body in FOOT_BODIES}
+    wrench, lift = np.zeros(6), 0.0
+    for i in range(data.ncon):  # the normal force of every foot contact with the floor, in the world frame
+        contact = data.contact[i]
+        bodies = {model.geom_bodyid[contact.geom1], model.geom_bodyid[contact.geom2]}
+        if bodies & feet:
+            mujoco.mj_contactForce(model, data, i, wrench)
+            lift += abs((contact.frame.reshape(3, 3).T @ wrench[:3])[2])
+    assert lift == pytest.approx(model.body_mass[1:32].sum() * 9.81, rel=0.3)

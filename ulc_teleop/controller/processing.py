@@ -58,8 +58,6 @@ from ulc_teleop.controller.base import CONTROL_DT
 
 __all__ = [
     "quintic_blend",
-    "quintic_blend_velocity",
-    "quintic_blend_acceleration",
     "delayed_release_step",
     "QuinticInterpolator",
     "DelayedRelease",
@@ -86,20 +84,6 @@ def quintic_blend(t) -> np.ndarray:
     """
     t = np.clip(np.asarray(t, dtype=np.float64), 0.0, 1.0)
     return t * t * t * (10.0 + t * (-15.0 + 6.0 * t))
-
-
-def quintic_blend_velocity(t) -> np.ndarray:
-    """ds/dt = 30t^2 - 60t^3 + 30t^4 = 30 t^2 (1 - t)^2 on [0, 1]; zero outside."""
-    t = np.asarray(t, dtype=np.float64)
-    inside = (t >= 0.0) & (t <= 1.0)
-    return np.where(inside, 30.0 * t * t * (1.0 - t) ** 2, 0.0)
-
-
-def quintic_blend_acceleration(t) -> np.ndarray:
-    """d2s/dt2 = 60t - 180t^2 + 120t^3 = 60 t (1 - t)(1 - 2t) on [0, 1]; zero outside."""
-    t = np.asarray(t, dtype=np.float64)
-    inside = (t >= 0.0) & (t <= 1.0)
-    return np.where(inside, 60.0 * t * (1.0 - t) * (1.0 - 2.0 * t), 0.0)
 
 
 def delayed_release_step(delta, accumulated, d) -> tuple[np.ndarray, np.ndarray]:

@@ -195,14 +195,6 @@ class TrackingAccumulator:
         return out
 
 
-def trajectory_errors(measurements: list[Measurement], intended: list[np.ndarray], capabilities) -> dict:
-    """Mean absolute errors of a whole trajectory (one Measurement and command per step)."""
-    acc = TrackingAccumulator(tuple(capabilities))
-    for m, cmd in zip(measurements, intended, strict=True):
-        acc.add(step_errors(m, cmd))
-    return acc.result()
-
-
 SUMMARY_KEYS: tuple[str, ...] = METRICS + ("fall_rate", "time_to_fall")
 
 

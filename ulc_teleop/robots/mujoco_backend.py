@@ -20,7 +20,6 @@ from ulc_teleop.robots.g1.mjcf import HEAD_CAMERAS, build_model
 from ulc_teleop.robots.scenes import object_qpos_addresses
 
 WRIST_BODIES = ("left_wrist_yaw_link", "right_wrist_yaw_link")
-FOOT_BODIES = ("left_ankle_roll_link", "right_ankle_roll_link")
 
 
 @dataclass(frozen=True)
@@ -42,7 +41,7 @@ class ModelIndex:
 
 
 class SimExtras:
-    """What only a simulator can tell: base pose, contacts, CoM, cameras, payload."""
+    """What only a simulator can tell: base pose and velocity, the scene's objects, cameras, payload."""
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData):
         self.model, self.data = model, data
@@ -50,7 +49,6 @@ class SimExtras:
         self._wrist_ids = [model.body(b).id for b in WRIST_BODIES]
         self._wrist_mass = model.body_mass[self._wrist_ids].copy()
         self._wrist_inertia = model.body_inertia[self._wrist_ids].copy()
-        self._pelvis = model.body("pelvis").id
         self._object_qpos = object_qpos_addresses(model)
 
     def base_position(self) -> np.ndarray:
@@ -66,32 +64,6 @@ class SimExtras:
     def base_linear_velocity(self) -> np.ndarray:
         """World-frame linear velocity of the pelvis origin."""
         return self.data.qvel[0:3].copy()
-
-    def centre_of_mass(self) -> np.ndarray:
-        return self.data.subtree_com[self._pelvis].copy()
-
-    def body_position(self, name: str) -> np.ndarray:
-        return self.data.xpos[self.model.body(name).id].copy()
-
-    def site_position(self, name: str) -> np.ndarray:
-        return self.data.site_xpos[self.model.site(name).id].copy()
-
-    def contact_forces(self, bodies=FOOT_BODIES) -> np.ndarray:
-        """Net world-frame contact force (N) on each named body, shape (len(bodies), 3)."""
-        ids = [self.model.body(b).id for b in bodies]
-        forces = np.zeros((len(ids), 3))
-        wrench = np.zeros(6)
-        for i in range(self.data.ncon):
-            contact = self.data.contact[i]
-            b1, b2 = self.model.geom_bodyid[contact.geom1], self.model.geom_bodyid[contact.geom2]
-            mujoco.mj_contactForce(self.model, self.data, i, wrench)
-            world = contact.frame.reshape(3, 3).T @ wrench[:3]
-            for k, body in enumerate(ids):
-                if body == b1:
-                    forces[k] -= world
-                elif body == b2:
-                    forces[k] += world
-        return forces
 
     def set_wrist_payload(self, left_kg: float, right_kg: float) -> None:
         """Add mass at the wrists (inertia scaled with it), as a carried load would."""

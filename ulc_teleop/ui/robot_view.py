@@ -24,10 +24,10 @@ import numpy as np
 import viser
 
 from ulc_teleop.controller.frames import quat_mul, yaw_of
-from ulc_teleop.robots.g1.description import DEFAULT_PELVIS_HEIGHT
+from ulc_teleop.robots.g1.description import DEFAULT_PELVIS_HEIGHT, FOOT_BODIES
 from ulc_teleop.robots.g1.geometry import SHAPES, Shape
 from ulc_teleop.robots.g1.mjcf import build_model
-from ulc_teleop.robots.mujoco_backend import FOOT_BODIES, ModelIndex
+from ulc_teleop.robots.mujoco_backend import ModelIndex
 from ulc_teleop.robots.scenes import object_bodies, object_qpos_addresses
 from ulc_teleop.transport.messages import RobotState
 
