@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+from ulc_teleop.controller.base import CONTROLLER_NAMES
 from ulc_teleop.controller.training.config import SYMMETRY_MODES, SymmetryCfg
 
 NOT_BUILT_EXIT = 2
@@ -330,7 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--headless", action="store_true", help="no UI: run the sim and print a status line per second")
     sim.add_argument("--seconds", type=float, default=10.0, help="headless run length in sim seconds")
     sim.add_argument("--scene", default="flat", choices=("flat", "tabletop"))
-    sim.add_argument("--controller", default="ulc", choices=("baseline", "ulc"))
+    sim.add_argument("--controller", default="ulc", choices=CONTROLLER_NAMES)
     sim.add_argument("--realtime", action="store_true", help="pace the headless sim to wall-clock time")
     _add_console_arguments(sim)
     sim.set_defaults(func=_cmd_sim)
@@ -348,7 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
     policy.set_defaults(func=_cmd_model_policy)
 
     ev = sub.add_parser("eval", help="evaluate a controller's tracking accuracy (the ULC paper's table)")
-    ev.add_argument("--controller", default="baseline", choices=("baseline", "ulc"))
+    ev.add_argument("--controller", default="baseline", choices=CONTROLLER_NAMES)
     ev.add_argument("--scenario", default="all", choices=("whole", "edge", "loaded", "mutation", "all"))
     ev.add_argument("--profile", default="quick", choices=("quick", "default", "paper"))
     ev.add_argument("--json", required=True, metavar="PATH", help="write the result as JSON here")
@@ -435,7 +436,7 @@ def build_parser() -> argparse.ArgumentParser:
     real = sub.add_parser("real", help="drive the real G1 over Unitree DDS (browser console, or --headless)")
     real.add_argument("--interface", required=True, help="network interface on the robot's network (lo: a `dds-sim` stand-in here)")
     real.add_argument("--domain", type=int, default=0, help="DDS domain id (the robot's: 0)")
-    real.add_argument("--controller", default="ulc", choices=("baseline", "ulc"))
+    real.add_argument("--controller", default="ulc", choices=CONTROLLER_NAMES)
     real.add_argument("--stand-seconds", type=_stand_seconds, default=3.0,
                       help="time to move from the current pose to the default one (at least 1 s)")
     real.add_argument("--headless", action="store_true", help="no UI: the robot node on the bus until Ctrl-C")

@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ulc_teleop.controller.base import CONTROL_DT
+from ulc_teleop.controller.base import CONTROL_DT, CONTROLLER_NAMES
 
 DEFAULT_MAX_DRIFT = 0.05  # rad, joint position RMS
 DEFAULT_MAX_HEIGHT_DRIFT = 0.03  # m, worst root height error
@@ -190,9 +190,6 @@ def _start_from_frame(robot, recording: RecordedEpisode) -> None:
     mujoco.mj_forward(model, data)
 
 
-REPLAYABLE_CONTROLLERS = ("baseline", "ulc")
-
-
 def replay_episode(root: Path | str, episode: int, controller: str | None = None, *, repo_id: str = "",
                    scene: str | None = None, max_drift: float = DEFAULT_MAX_DRIFT,
                    max_height_drift: float = DEFAULT_MAX_HEIGHT_DRIFT, max_base_drift: float = DEFAULT_MAX_BASE_DRIFT,
@@ -209,9 +206,9 @@ def replay_episode(root: Path | str, episode: int, controller: str | None = None
     meta = recording.meta
     recorded_controller = str((meta.get("controller") or recording.label.get("controller") or {}).get("name", "unknown"))
     if controller is None:
-        if recorded_controller not in REPLAYABLE_CONTROLLERS:
+        if recorded_controller not in CONTROLLER_NAMES:
             raise ReplayError(f"episode {episode} was recorded with the {recorded_controller!r} controller, which does "
-                              f"not replay; choose one with --controller ({', '.join(REPLAYABLE_CONTROLLERS)})")
+                              f"not replay; choose one with --controller ({', '.join(CONTROLLER_NAMES)})")
         controller = recorded_controller
     try:
         control = make_controller(controller)
@@ -339,7 +336,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("dataset_root", metavar="DATASET_ROOT", help="the LeRobot dataset directory")
     parser.add_argument("--repo-id", default="local/ulc_teleop", help="the dataset's repo id (a name only; nothing is downloaded)")
     parser.add_argument("--episode", type=int, required=True, metavar="K", help="episode index to replay")
-    parser.add_argument("--controller", choices=REPLAYABLE_CONTROLLERS,
+    parser.add_argument("--controller", choices=CONTROLLER_NAMES,
                         help="the controller to replay with (default: the one that recorded the episode)")
     parser.add_argument("--scene", choices=("flat", "tabletop"),
                         help="scene to replay in (default: the scripted task's scene, else flat)")

@@ -139,14 +139,10 @@ class RobotNode:
         for request in requests:
             if request.action == "estop":
                 self.loop.safety.estop(self.loop.state)
-            elif request.action == "rearm":
-                if self.loop.safety.rearm(self.loop.state):
+            elif request.action == "rearm" or (request.action == "reset" and self.robot.sim is None):
+                if self.loop.safety.rearm(self.loop.state):  # a real robot is put back by hand: only re-armed
                     self.loop.controller.reset(self.loop.state)
             elif request.action == "reset":
-                if self.robot.sim is None:  # a real robot is put back by hand: only re-arm it
-                    if self.loop.safety.rearm(self.loop.state):
-                        self.loop.controller.reset(self.loop.state)
-                    continue
                 self.robot.reset()
                 self.loop.state = self.robot.read_state()
                 self.loop.safety.rearm(self.loop.state)

@@ -14,6 +14,8 @@ import numpy as np
 from ulc_teleop.robots.base import LowState
 
 CONTROL_HZ = 50.0
+# The controllers a robot can be driven by, by name (``sim_runner.make_controller`` builds them).
+CONTROLLER_NAMES: tuple[str, ...] = ("baseline", "ulc")
 CONTROL_DT = 1.0 / CONTROL_HZ
 
 # Command groups a controller may track (metric names in parentheses):

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.base import CONTROL_DT, Controller
+from ulc_teleop.controller.base import CONTROL_DT, CONTROLLER_NAMES, Controller
 from ulc_teleop.tasks.scripted import (
     CommandPipeline,
     Frame2D,
@@ -556,7 +556,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--dataset-root", metavar="DIR", help="the dataset directory; appended to if it exists")
     parser.add_argument("--repo-id", default="local/ulc_teleop_tasks", help="LeRobot repo id (a name only: nothing is pushed)")
     parser.add_argument("--seed", type=int, default=0, help="episode k randomizes the scene from seed (S, k)")
-    parser.add_argument("--controller", default="ulc", choices=("baseline", "ulc", "oracle"),
+    parser.add_argument("--controller", default="ulc", choices=(*CONTROLLER_NAMES, "oracle"),
                         help="ulc (default: the shipped policy, as the console drives) or baseline; oracle is a "
                              "validation-only ideal tracker (gantry-held pelvis at the IK pose, not a robot controller) "
                              "for checking that the scripts work")

@@ -39,7 +39,7 @@ from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
 from ulc_teleop.ui.operator import PRESETS, WALK_KEYS, Operator, Posture, Recording
 from ulc_teleop.ui.robot_view import RobotView, yaw_quat
-from ulc_teleop.ui.xr import XrOptions, XrServer, XrTeleop, address_for_others
+from ulc_teleop.ui.xr import WILDCARD_HOSTS, XrOptions, XrServer, XrTeleop, address_for_others
 
 if TYPE_CHECKING:
     from ulc_teleop.controller.base import Controller
@@ -489,7 +489,7 @@ def run(port: int = 8080, host: str = "127.0.0.1", controller: str | Controller 
             return 2
     with SimConsole(port=port, host=host, controller=controller, scene=scene, connect=connect, listen=listen, robot=robot) as sim:
         url = sim.console.url
-        print(f"ULC teleop console: {url}" + ("  (listening on all interfaces)" if host in ("0.0.0.0", "::") else ""), flush=True)
+        print(f"ULC teleop console: {url}" + ("  (listening on all interfaces)" if host in WILDCARD_HOSTS else ""), flush=True)
         recording = camera_node = xr_server = None
         try:
             recording = _start_recorder(sim.bus, record_repo_id, dataset_root) if record_repo_id else None
