@@ -226,16 +226,18 @@ NO_SYMMETRY = SymmetryCfg()
 # curriculum gates read the kernels of this noisy policy.  Measured on that checkpoint in the
 # training env (128 envs, 10 s), deterministic / with its noise / with arm and waist noise ≤ 0.2:
 # arm kernel 0.69 / 0.52 / 0.63, torso 0.816 / 0.780 / 0.803, velocity 0.81 / 0.75 / 0.77; the
-# noise alone held α3 at T3's 0.8 torso gate.
-CPU_RESIDUAL_STD_MAX = 0.2
+# noise alone held α3 at T3's 0.8 torso gate.  Lowered to 0.1 at 561.2 M steps, with the legs' (below).
+CPU_RESIDUAL_STD_MAX = 0.1
 
 # Ceiling on the legs' action noise (the cpu profile's, since 254.6 M steps).  By then the entropy
 # bonus had grown it to 0.42–0.57, and on the 237.3 M checkpoint (training env, 128 envs, same seeds)
 # the yaw-rate kernel read 0.742 deterministic, 0.608 with the legs' noise capped at 0.3 and 0.579
 # with it (torso 0.721 / 0.720 / 0.718): the noise drowns the turning signal PPO learns from,
 # while the run's deterministic policy turned worse (E_ω 0.265 at 251.2 M) than v7 (0.226).  Under
-# the ceiling its whole-space E_ω was 0.229 at 273.4 M (v8; docs/results.md item 37).
-CPU_LEG_STD_MAX = 0.3
+# the ceiling its whole-space E_ω was 0.229 at 273.4 M (v8; docs/results.md item 37).  From 561.2 M
+# steps 0.2 (arms and waist 0.1): every joint's noise had sat at its ceiling for 300 M steps while the
+# deterministic policy, which is what runs, swung between checkpoints (docs/results.md item 54).
+CPU_LEG_STD_MAX = 0.2
 
 
 def ppo_cfg(profile: str, symmetry: SymmetryCfg = NO_SYMMETRY) -> dict:
