@@ -3,13 +3,10 @@
     python benchmarks/policy_soup.py OUT_RUN_DIR CHECKPOINT.pt [CHECKPOINT.pt ...]
     ulc-teleop model policy --run-dir OUT_RUN_DIR --out DIR --name NAME   # then export and evaluate it
 
-PPO moves this run's policy back and forth between nearby solutions from one checkpoint to the
-next (results items 51-52: stepping or standing at small sideways speeds, the deepest squat's
-walk); the mean of neighbouring checkpoints' weights sits between them.  Every floating-point
-tensor of the actor is averaged, the observation normaliser's mean and variance included (it
-has seen hundreds of millions of samples: neighbouring checkpoints differ little there); the
-last checkpoint gives everything else (critic, optimiser, curriculum, step counts), so the soup
-exports with the last one's metadata.  Prints how far each tensor's checkpoints were apart.
+The mean of neighbouring checkpoints' actors (``averaging.mean_of``; why: ``averaging``'s
+docstring); the last checkpoint gives everything else (critic, optimiser, curriculum, step
+counts), so the soup exports with the last one's metadata, and its running average is the soup
+too.  Prints how far each tensor's checkpoints were apart.
 """
 
 from __future__ import annotations
@@ -18,6 +15,9 @@ import argparse
 from pathlib import Path
 
 import torch
+
+from ulc_teleop.controller.training.averaging import ActorAverage, averaged, mean_of
+from ulc_teleop.controller.training.config import ACTOR_AVERAGE_HORIZON_STEPS
 
 
 def main() -> None:
@@ -28,16 +28,16 @@ def main() -> None:
     loaded = [torch.load(path, map_location="cpu", weights_only=False) for path in args.checkpoints]
     soup = loaded[-1]
     actors = [checkpoint["ppo"]["actor_state_dict"] for checkpoint in loaded]
-    for name, tensor in soup["ppo"]["actor_state_dict"].items():
-        if not torch.is_floating_point(tensor) or name.endswith(".count"):
-            continue
-        stack = torch.stack([actor[name].to(torch.float64) for actor in actors])
-        soup["ppo"]["actor_state_dict"][name] = stack.mean(dim=0).to(tensor.dtype)
-        print(f"{name:34s} checkpoints up to {float((stack - stack.mean(dim=0)).abs().max()):.4f} from their mean")
+    mean = mean_of(actors)
+    for name, tensor in mean.items():
+        if averaged(name, tensor):
+            spread = max(float((actor[name].to(torch.float64) - tensor).abs().max()) for actor in actors)
+            print(f"{name:34s} checkpoints up to {spread:.4f} from their mean")
+    soup["ppo"]["actor_state_dict"] = mean
+    soup["actor_average"] = ActorAverage(mean, ACTOR_AVERAGE_HORIZON_STEPS).state_dict()  # exports the soup either way
     args.out.mkdir(parents=True, exist_ok=True)
     torch.save(soup, args.out / "checkpoint.pt")
     print(f"{args.out / 'checkpoint.pt'}: the mean of {len(loaded)} actors")
-
 
 if __name__ == "__main__":
     main()

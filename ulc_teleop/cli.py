@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from ulc_teleop.controller.base import CONTROLLER_NAMES
-from ulc_teleop.controller.training.config import SYMMETRY_MODES, SymmetryCfg
+from ulc_teleop.controller.training.config import ACTOR_AVERAGE_HORIZON_STEPS, ACTOR_WEIGHTS, SYMMETRY_MODES, SymmetryCfg
 
 NOT_BUILT_EXIT = 2
 
@@ -97,12 +97,13 @@ def _cmd_model_policy(args) -> int:
     import torch
 
     from ulc_teleop.controller.training.trainer import Trainer
+    from ulc_teleop.controller.ulc_policy import POLICY_DIR
 
     run_dir = Path(args.run_dir)
     profile = torch.load(run_dir / "checkpoint.pt", weights_only=False, map_location="cpu")["profile"]
     trainer = Trainer(run_dir, profile=profile, num_envs=2, nthread=1)
     trainer.load()
-    out = trainer.export(Path(args.out), args.name) if args.out else trainer.export(name=args.name)
+    out = trainer.export(Path(args.out) if args.out else POLICY_DIR, args.name, weights=args.weights)
     print(out)
     return 0
 
@@ -346,6 +347,10 @@ def build_parser() -> argparse.ArgumentParser:
     policy.add_argument("--run-dir", default="training_runs/ulc_cpu_v2")
     policy.add_argument("--out", help="directory (default: the package's shipped policies)")
     policy.add_argument("--name", help="file stem (default: ulc_g1_<timestamp>)")
+    policy.add_argument("--weights", default=ACTOR_WEIGHTS[0], choices=ACTOR_WEIGHTS,
+                        help=f"the running average of the actor's weights (default; a time constant of "
+                             f"{ACTOR_AVERAGE_HORIZON_STEPS / 1e6:g} M env steps) or the weights PPO last updated "
+                             "(early in a run, while the policy still improves fast)")
     policy.set_defaults(func=_cmd_model_policy)
 
     ev = sub.add_parser("eval", help="evaluate a controller's tracking accuracy (the ULC paper's table)")

@@ -405,7 +405,7 @@ def test_checkpoint_resume_gives_the_same_next_update(trainer):
 def test_export_runtime_round_trip(trainer, tmp_path):
     from ulc_teleop.controller.ulc_policy import UlcController
 
-    path = trainer.export(tmp_path, "test_policy")
+    path = trainer.export(tmp_path, "test_policy", weights="last")
     controller = UlcController(path)
     obs = trainer.env.get_observations()
     with torch.no_grad():

@@ -240,6 +240,13 @@ CPU_RESIDUAL_STD_MAX = 0.1
 CPU_LEG_STD_MAX = 0.2
 
 
+# Time constant, in env steps, of the running average of the actor's weights that a run exports by
+# default (``averaging.ActorAverage``).  Its mean age equals a uniform mean over 20 M steps, the span of
+# the five checkpoints ``ulc_g1_v9`` averages (docs/results.md item 53).
+ACTOR_AVERAGE_HORIZON_STEPS = 10_000_000
+ACTOR_WEIGHTS = ("average", "last")  # what a run exports: that average, or the weights PPO last updated
+
+
 def ppo_cfg(profile: str, symmetry: SymmetryCfg = NO_SYMMETRY) -> dict:
     """rsl-rl runner config: the paper's hyperparameters, or what 2 CPU cores afford (symmetry: see ``SymmetryCfg``)."""
     paper = profile == "paper"

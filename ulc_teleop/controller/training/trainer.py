@@ -6,13 +6,15 @@ observation layout) learns its leg and waist actions by DAgger; PPO then
 continues through the height (α2) and torso/arm (α3) curriculum.
 
 A run lives in one directory: ``checkpoint.pt`` (written atomically every few
-minutes: actor, critic, optimiser, normalisers, curriculum, RNG, counters),
+minutes: actor, critic, optimiser, normalisers, curriculum, RNG, counters, and a
+running average of the actor that exports by default: ``averaging.ActorAverage``),
 ``train_log.jsonl`` (one line per chunk) and TensorBoard files.  Stop it at any
 moment; ``--resume`` continues from the checkpoint.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import os
@@ -28,7 +30,15 @@ import torch
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training import normalization, recentre
-from ulc_teleop.controller.training.config import NO_SYMMETRY, SymmetryCfg, ppo_cfg, task_cfg
+from ulc_teleop.controller.training.averaging import ActorAverage
+from ulc_teleop.controller.training.config import (
+    ACTOR_AVERAGE_HORIZON_STEPS,
+    ACTOR_WEIGHTS,
+    NO_SYMMETRY,
+    SymmetryCfg,
+    ppo_cfg,
+    task_cfg,
+)
 from ulc_teleop.controller.training.env import UlcEnv
 from ulc_teleop.controller.training.kickstart import HolosomaTargets
 from ulc_teleop.controller.training.posture import squat_torso_reach_table
@@ -66,6 +76,7 @@ class Trainer:
         self.state = RunState()
         self._mark_trained()
         self._student_opt = torch.optim.Adam(self.actor.parameters(), lr=1e-3)
+        self.actor_average = ActorAverage(self.actor.state_dict(), ACTOR_AVERAGE_HORIZON_STEPS)
 
     def _mark_trained(self) -> None:
         """Record the action space the weights are now trained under, which the config may later change."""
@@ -99,6 +110,7 @@ class Trainer:
             "symmetry": asdict(self.symmetry),  # a resume keeps it unless told otherwise
             "action_scale": self.trained_action_scale.tolist(),
             "compensate_pelvis_tilt": self.trained_tilt_compensation,
+            "actor_average": self.actor_average.state_dict(),
         }
         writer = _WRITERS.get(str(self.run_dir / "tb"))
         if writer is not None:
@@ -116,6 +128,9 @@ class Trainer:
         self.env.curriculum.load_state_dict(payload["curriculum"])
         self.runner.alg.load_kickstart_state(payload.get("kickstart"))
         self.runner.alg.cap_exploration()  # a checkpoint saved under a higher ceiling, or none, rolls out under this one
+        saved_average = payload.get("actor_average")  # a checkpoint saved before it was kept: it starts here
+        self.actor_average = (ActorAverage.from_state_dict(saved_average) if saved_average
+                              else ActorAverage(self.actor.state_dict(), ACTOR_AVERAGE_HORIZON_STEPS))
         self.state = RunState(**payload["run"])
         self.env.rng.bit_generator.state = payload["env_rng"]
         torch.set_rng_state(payload["torch_rng"])
@@ -194,6 +209,7 @@ class Trainer:
         self.set_exploration(initial_std, arm_std)
         self.env.curriculum.reset_tracking()  # the gates judge the PPO policy, not the teacher
         self.runner.alg.set_teacher(self.actor)
+        self.actor_average = ActorAverage(self.actor.state_dict(), ACTOR_AVERAGE_HORIZON_STEPS)  # PPO's, from the distilled actor
         self.state.phase = "ppo"
 
     def set_exploration(self, std: float, arm_std: float) -> None:
@@ -217,7 +233,9 @@ class Trainer:
         self.state.ppo_iterations += iterations
         self._mark_trained()
         self.runner.current_learning_iteration = self.state.ppo_iterations
-        self.state.env_steps += iterations * self.cfg["num_steps_per_env"] * self.env.num_envs
+        steps = iterations * self.cfg["num_steps_per_env"] * self.env.num_envs
+        self.state.env_steps += steps
+        self.actor_average.update(self.actor.state_dict(), steps)
         for _ in range(iterations):
             self.env.curriculum.update()
         for stale in (self.run_dir / "tb").glob("model_*.pt"):
@@ -229,12 +247,21 @@ class Trainer:
                  **{f"kernel_{k}": round(v, 3) for k, v in self.env.curriculum.judged.items()}, **sums)
 
     # ---- export ------------------------------------------------------------------------------
-    def export(self, directory: Path = POLICY_DIR, name: str | None = None) -> Path:
+    def export(self, directory: Path = POLICY_DIR, name: str | None = None, weights: str = "average") -> Path:
         """The actor as ONNX plus its metadata; the action scale is the one the weights were
-        trained under, so an older checkpoint exports right after the config moves on."""
+        trained under, so an older checkpoint exports right after the config moves on.
+
+        ``weights``: ``"average"``, the running average of the actor (``ActorAverage``, a time
+        constant of ``ACTOR_AVERAGE_HORIZON_STEPS``), or ``"last"``, the weights PPO updates.
+        The average lags a policy that is still improving fast: early in a run, export the last.
+        """
+        if weights not in ACTOR_WEIGHTS:
+            raise ValueError(f"weights must be one of {ACTOR_WEIGHTS}, not {weights!r}")
         directory.mkdir(parents=True, exist_ok=True)
         name = name or f"ulc_g1_{time.strftime('%Y%m%d_%H%M%S')}"
-        export_actor_onnx(self.actor, directory / f"{name}.onnx")
+        averaging = self.actor_average.swapped_into(self.actor) if weights == "average" else contextlib.nullcontext()
+        with averaging:
+            export_actor_onnx(self.actor, directory / f"{name}.onnx")
         alpha2, alpha3 = self.env.curriculum.alpha2, self.env.curriculum.alpha3
         meta = metadata_for_export(
             action_scale=self.trained_action_scale, alpha2=alpha2, alpha3=alpha3, steps_trained=self.state.env_steps, wall_time_seconds=self.state.wall_seconds,
@@ -244,6 +271,7 @@ class Trainer:
             arm_integral_gain=self.env.cfg.actions.arm_integral_gain, torso_integral_gain=self.env.cfg.actions.torso_integral_gain,
             torso_integral_limit=self.env.cfg.actions.torso_integral_limit, compensate_pelvis_tilt=self.trained_tilt_compensation,
             squat_torso_reach=squat_torso_reach_table(self.env.cfg.terminations.max_tilt),
+            actor_weights=weights, **({"average_horizon_steps": self.actor_average.horizon_steps} if weights == "average" else {}),
         )
         (directory / f"{name}.json").write_text(json.dumps(meta, indent=1))
         return directory / f"{name}.onnx"
