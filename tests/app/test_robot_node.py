@@ -74,3 +74,62 @@ def test_a_reset_pose_keeps_the_sim_in_real_time_and_its_cameras_and_status_flow
     assert node.loop.state.time < 1.1  # the reset happened: the clock started again
     assert wall > 0.9  # paced: not racing through the two seconds the clock went back
     assert frames.count - seen_frames >= 8 and statuses.count > seen_status  # nothing waits for the old clock
+
+
+def test_a_glitched_reading_damps_the_node_without_ending_it():
+    from ulc_teleop.controller.safety import Mode
+
+    robot = MujocoG1()
+    robot.connect()
+    with Bus() as bus:
+        states, safety = bus.latest("state"), bus.latest("safety")
+        node = RobotNode(bus, robot, BaselineController(), NodeConfig(camera_fps=0.0))
+        node.run(seconds=0.2, realtime=False)
+        published = states.count
+        step = robot.step
+
+        def glitched(dt):
+            state = step(dt)
+            state.q[3] = np.nan
+            return state
+
+        robot.step = glitched
+        node.tick()  # a state message cannot carry a NaN: before, this raised and the node died
+        robot.step = step
+        assert node.loop.safety.mode is Mode.DAMP and states.count == published
+        assert safety.wait(5.0) is not None and safety.message.kind == "non_finite_state"
+        node.run(seconds=0.1, realtime=False)  # damping, and still publishing
+        assert node.loop.safety.mode is Mode.DAMP and states.count > published
+        node.close()
+    robot.disconnect()
+
+
+def test_after_a_reset_pose_a_stopped_stream_holds_the_robot():
+    import time
+
+    from ulc_teleop.controller import commands as C
+    from ulc_teleop.controller.safety import Mode
+    from ulc_teleop.transport import messages as M
+
+    robot = MujocoG1()
+    robot.connect()
+    with Bus() as bus:
+        commands = bus.latest("cmd")
+        node = RobotNode(bus, robot, BaselineController(), NodeConfig(camera_fps=0.0))
+        walk = C.default_command()
+        walk[C.index("vx")] = 0.4
+        for seq in range(100):  # 2 s of a walking stream on the sim clock
+            sent = commands.count
+            bus.publish("cmd", M.Command(values=walk, seq=seq, operator_stamp=time.time(), stamp=time.time()))
+            commands.wait(5.0, after=sent)
+            node.tick()
+        bus.publish("request", M.ControlRequest(action="reset", stamp=time.time()))
+        deadline = time.monotonic() + 5.0
+        while not node._requests and time.monotonic() < deadline:
+            time.sleep(0.01)
+        result = None
+        for _ in range(25):  # 0.5 s with no commands after the keyframe took the clock back to 0
+            result = node.tick()
+        node.close()
+    robot.disconnect()
+    assert result.mode is Mode.HOLD and result.command[C.index("vx")] == 0.0

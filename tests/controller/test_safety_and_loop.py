@@ -72,9 +72,8 @@ def test_watchdog_holds_on_stale_stream_then_damps(loop):
     result = run(loop, 0.7)
     assert result.mode is Mode.DAMP
     assert loop.events[-1].kind == "hold_timeout"
-    before = loop.state.q
     result = loop.tick()
-    np.testing.assert_array_equal(result.targets, before)  # damping has no target: the joints where they were
+    np.testing.assert_array_equal(result.targets, result.state.q)  # damping has no target: the joints where they are
     assert np.array_equal(result.command, walk)  # the last accepted command, for when it is re-armed
 
 
@@ -100,7 +99,7 @@ def test_estop_damps_and_stays_until_rearmed(loop):
     run(loop, 0.2, C.default_command())
     loop.safety.estop(loop.state)
     assert run(loop, 0.2, C.default_command()).mode is Mode.DAMP
-    loop.safety.rearm(loop.state)
+    loop.rearm()
     assert run(loop, 0.04, C.default_command()).mode is Mode.RUN
 
 
@@ -134,7 +133,7 @@ def test_non_finite_state_damps_and_the_ulc_policy_recovers_after_rearm():
         assert result.mode is Mode.DAMP and damping_sent(loop)
         assert events[-1].kind == "non_finite_state" and "dq" in events[-1].detail
         assert run(loop, 0.2, C.default_command()).mode is Mode.DAMP  # stays until re-armed
-        loop.safety.rearm(loop.state)
+        loop.rearm()
         result = run(loop, 0.2, C.default_command())
         assert result.mode is Mode.RUN and np.all(np.isfinite(result.targets)) and not damping_sent(loop)
     finally:
@@ -154,7 +153,7 @@ def test_a_failing_controller_damps_and_the_loop_keeps_commanding(failure, event
         assert run(loop, 0.2, C.default_command()).mode is Mode.DAMP and damping_sent(loop)
         assert [e.kind for e in events] == [event]
         controller.fail = None
-        loop.safety.rearm(loop.state)
+        loop.rearm()
         assert run(loop, 0.1, C.default_command()).mode is Mode.RUN and not damping_sent(loop)
     finally:
         robot.disconnect()
@@ -187,3 +186,85 @@ def test_rearm_can_raise_the_stiffness_from_zero():
                                       stiff)  # leaving HOLD: the motors were stiff, no ramp
     finally:
         robot.disconnect()
+
+
+@pytest.mark.parametrize("reading, field", [("pelvis_quat_zero", "pelvis_imu.quaternion"), ("knee_far_past_its_stop", "q of")])
+def test_a_reading_no_robot_gives_damps(loop, reading, field):
+    run(loop, 0.2, C.default_command())
+    if reading == "pelvis_quat_zero":  # an IMU that is not up yet: zeros, which normalise to NaN gravity
+        loop.state.pelvis_imu.quaternion[:] = 0.0
+    else:
+        loop.state.q[G1_JOINTS.names.index("left_knee_joint")] = G1_JOINTS.upper[G1_JOINTS.names.index("left_knee_joint")] + 1.0
+    result = run(loop, 0.02, C.default_command())
+    assert result.mode is Mode.DAMP and damping_sent(loop)
+    assert loop.events[-1].kind == "implausible_state" and field in loop.events[-1].detail
+
+
+def test_a_bad_reading_damps_on_the_tick_it_arrives(loop):
+    run(loop, 0.2, C.default_command())
+    step = loop.robot.step
+
+    def glitched(dt):
+        state = step(dt)
+        state.dq[5] = np.inf
+        return state
+
+    loop.robot.step = glitched
+    result = loop.tick()
+    assert loop.safety.mode is Mode.DAMP and loop.events[-1].kind == "non_finite_state"  # before any caller acts on it
+    assert result.mode is Mode.RUN  # the command of that tick went out before the reading came back
+
+
+class _CountingResets(BaselineController):
+    resets = 0
+
+    def reset(self, state=None):
+        self.resets += 1
+        super().reset(state)
+
+
+def test_a_rearm_out_of_damping_starts_the_controller_afresh_and_a_running_loop_ignores_it():
+    robot = MujocoG1()
+    robot.connect()
+    controller = _CountingResets()
+    loop = ControlLoop(robot, controller)
+    try:
+        run(loop, 0.1, C.default_command())
+        assert not loop.rearm() and controller.resets == 1  # running: nothing to leave
+        loop.safety.estop(loop.state)
+        run(loop, 0.1, C.default_command())
+        assert loop.rearm() and controller.resets == 2
+        assert run(loop, 0.1, C.default_command()).mode is Mode.RUN
+    finally:
+        robot.disconnect()
+
+
+def test_a_limited_loop_ramps_a_command_jump_at_the_command_rates():
+    from ulc_teleop.controller.processing import RateLimiter
+
+    robot = MujocoG1()
+    robot.connect()
+    loop = ControlLoop(robot, BaselineController(), limiter=RateLimiter())
+    try:
+        jump = C.default_command()
+        jump[C.index("vx")], jump[C.index("torso_yaw")] = 0.5, 1.2
+        loop.submit(jump)
+        given = loop.tick().command
+        steps = C.MAX_RATE * 0.02
+        assert given[C.index("vx")] == pytest.approx(steps[C.index("vx")])
+        assert given[C.index("torso_yaw")] == pytest.approx(steps[C.index("torso_yaw")])
+        result = run(loop, 1.0, jump)
+        np.testing.assert_allclose(result.command, jump)  # there within 1 s (0.5 m/s at 1 m/s², 1.2 rad at 1.5 rad/s)
+    finally:
+        robot.disconnect()
+
+
+def test_a_restart_after_a_simulator_reset_forgets_the_command_and_the_watchdog_counts_again(loop):
+    walk = C.default_command()
+    walk[C.index("vx")] = 0.5
+    run(loop, 2.0, walk)
+    loop.robot.reset(loop.robot.pose)  # the keyframe takes the clock back to 0
+    loop.restart()
+    np.testing.assert_array_equal(loop.command, C.default_command())
+    result = run(loop, 0.5)  # no commands since the reset
+    assert result.mode is Mode.HOLD and result.command[C.index("vx")] == 0.0

@@ -222,7 +222,11 @@ def test_the_robot_node_runs_the_dds_robot_without_simulator_ground_truth(dds_ro
         node.tick()
         assert node.loop.safety.mode.value != "damp" and node.loop.safety.config.rearm_ramp_seconds > 0
         # one re-arm, the one out of DAMP: none ramped the stiffness under the standing robot
-        wait_for(lambda: [e.kind for e in events if e.kind in ("estop", "rearm")] == ["estop", "rearm"])
+        def estop_and_rearms() -> list[str]:
+            return [e.kind for e in events if e.kind in ("estop", "rearm")]
+
+        wait_for(lambda: estop_and_rearms() == ["estop", "rearm"])
+        assert estop_and_rearms() == ["estop", "rearm"]
         safety.undeclare()
         node.close()
         state = states.wait(2.0)

@@ -27,7 +27,8 @@ import numpy as np
 from ulc_teleop.app.camera_node import publish_stereo
 from ulc_teleop.controller.base import Controller
 from ulc_teleop.controller.loop import ControlLoop, TickResult
-from ulc_teleop.controller.safety import SafetyConfig, SafetyEvent, SafetyLayer
+from ulc_teleop.controller.processing import RateLimiter
+from ulc_teleop.controller.safety import SafetyConfig, SafetyEvent, SafetyLayer, non_finite_fields
 from ulc_teleop.robots.base import LowCmd, RobotBackend
 from ulc_teleop.robots.kinematics import PelvisHeightEstimator
 from ulc_teleop.transport import messages as M
@@ -110,7 +111,8 @@ class RobotNode:
         if robot.sim is None:  # the cameras here are the simulator's renderings
             ramp = max(self.config.safety.rearm_ramp_seconds, REAL_REARM_RAMP_SECONDS)
             self.config = replace(self.config, camera_fps=0.0, safety=replace(self.config.safety, rearm_ramp_seconds=ramp))
-        self.loop = ControlLoop(robot, controller, SafetyLayer(config=self.config.safety, on_event=self._on_safety))
+        self.loop = ControlLoop(robot, controller, SafetyLayer(config=self.config.safety, on_event=self._on_safety),
+                                limiter=RateLimiter())  # no publisher can step the motors' command
         self._pelvis_height = PelvisHeightEstimator() if robot.sim is None else None
         self._commands = bus.latest("cmd")
         self._handled_commands = 0
@@ -140,14 +142,11 @@ class RobotNode:
             if request.action == "estop":
                 self.loop.safety.estop(self.loop.state)
             elif request.action == "rearm" or (request.action == "reset" and self.robot.sim is None):
-                if self.loop.safety.rearm(self.loop.state):  # a real robot is put back by hand: only re-armed
-                    self.loop.controller.reset(self.loop.state)
+                self.loop.rearm()  # a real robot is put back by hand: only re-armed
             elif request.action == "reset":
                 self.robot.reset()
-                self.loop.state = self.robot.read_state()
-                self.loop.safety.rearm(self.loop.state)
-                self.loop.controller.reset(self.loop.state)  # the sim robot was moved under it
-                self._restart_clock()  # the keyframe took the sim clock back to its start
+                self.loop.restart()  # the sim robot was moved under it and its clock went back
+                self._restart_clock()
 
     def wait_for_command(self, count: int, timeout: float) -> bool:
         """Block until ``count`` commands have arrived (scripted, as-fast-as-possible runs)."""
@@ -176,6 +175,8 @@ class RobotNode:
 
     def _publish_state(self, result: TickResult) -> None:
         s, sim = result.state, self.robot.sim
+        if non_finite_fields(s):  # the loop has damped on it; the state message cannot carry it, the safety event says why
+            return
         if sim is None:
             truth = dict(root_height=self._pelvis_height(s.q, s.pelvis_imu.quaternion))
         else:

@@ -3,7 +3,10 @@
 The loop owns nothing but the wiring.  Commands arrive through
 :meth:`ControlLoop.submit` (from the bus or a script), pass the validator
 (NaN rejected, ranges clamped) and are timestamped in robot time for the
-watchdog.  An e-stop held on the robot itself damps it.  A controller that raises damps the robot (``controller_error``)
+watchdog; with a ``limiter`` (the robot node has one) the controller is given
+the command moved toward the latest one at ``commands.MAX_RATE``, whoever sent
+it (a console restarted at the standing command, a script, a stream resuming
+after a hold).  An e-stop held on the robot itself damps it.  A controller that raises damps the robot (``controller_error``)
 instead of ending the loop, so the motors keep getting commands and an e-stop
 or re-arm still reaches them.  Stepping the sim as fast as possible makes a run
 deterministic.
@@ -17,6 +20,7 @@ import numpy as np
 
 from ulc_teleop.controller.base import CONTROL_DT, Controller
 from ulc_teleop.controller.commands import VELOCITY, CommandValidator, default_command
+from ulc_teleop.controller.processing import RateLimiter
 from ulc_teleop.controller.safety import Mode, SafetyEvent, SafetyLayer
 from ulc_teleop.robots.base import LowState, RobotBackend
 
@@ -34,7 +38,7 @@ class TickResult:
 
     state: LowState  # after the tick
     command: np.ndarray  # what the controller was given: in HOLD the held command, in DAMP the last accepted one
-    targets: np.ndarray  # the position targets sent; in DAMP (no stiffness, no target) the joints' positions
+    targets: np.ndarray  # the position targets sent; in DAMP (no stiffness, no target) the joints' positions after the tick
     mode: Mode  # the mode the motor command was sent in
 
 
@@ -44,12 +48,34 @@ class ControlLoop:
     controller: Controller
     safety: SafetyLayer = field(default_factory=SafetyLayer)
     validator: CommandValidator = field(default_factory=CommandValidator)
+    limiter: RateLimiter | None = None  # None: the controller is given each command as it came (the evaluation's goals)
 
     def __post_init__(self):
+        self.restart()
+
+    def restart(self) -> None:
+        """Start from the robot as it is now, at the standing command, the watchdog counting from now.
+
+        Also what a simulator reset needs: the keyframe takes the robot's clock back, and a command
+        stamped on the old clock would look fresh until the clock caught up with it.
+        """
         self.state = self.robot.read_state()
         self.command = default_command()
         self.command_time = self.state.time
+        if self.limiter is not None:
+            self.limiter.reset(self.command)
+        self.safety.rearm(self.state)
         self.controller.reset(self.state)
+
+    def rearm(self) -> bool:
+        """Leave HOLD or DAMP on purpose (``SafetyLayer.rearm``); the controller starts afresh from the
+        robot as it is.  False, and nothing changed, when the loop was running."""
+        if not self.safety.rearm(self.state):
+            return False
+        if self.limiter is not None:  # from standing in place, whatever it was given before
+            self.limiter.reset(hold_command(self.command))
+        self.controller.reset(self.state)
+        return True
 
     def submit(self, command) -> np.ndarray:
         """Accept an operator command now; returns the command actually used."""
@@ -62,22 +88,22 @@ class ControlLoop:
         return self.command
 
     def tick(self) -> TickResult:
-        previous = self.safety.mode
         if self.robot.estop_pressed():
             self.safety.trip("robot_estop", Mode.DAMP, self.state, "e-stop held on the robot")
         mode = self.safety.update(self.state, self.state.time - self.command_time)
         targets, command = None, self.command
         if mode is not Mode.DAMP:
-            if previous is Mode.DAMP:
-                self.controller.reset(self.state)
             command = self.command if mode is Mode.RUN else hold_command(self.command)
+            if self.limiter is not None:
+                command = self.limiter.step(command)
             try:
                 targets = self.controller.compute(self.state, command)
             except Exception as error:  # noqa: BLE001 - any controller failure must end in damping, not a dead loop
                 self.safety.trip("controller_error", Mode.DAMP, self.state, f"{type(error).__name__}: {error}")
         low_cmd = self.safety.command(self.state, targets)
         sent_mode = self.safety.mode
-        sent_targets = np.array(self.state.q if sent_mode is Mode.DAMP else low_cmd.q)
         self.robot.send_command(low_cmd)
         self.state = self.robot.step(CONTROL_DT)
+        self.safety.check_state(self.state)  # a bad reading damps now, before anyone acts on it
+        sent_targets = np.array(self.state.q if sent_mode is Mode.DAMP else low_cmd.q)
         return TickResult(self.state, command.copy(), sent_targets, sent_mode)

@@ -10,11 +10,11 @@ and (3) decides the mode:
           its motor gains, so there is none: no controller output means DAMP);
   DAMP  → zero stiffness, joint damping only (the robot sinks, slowly and safely).
 
-A stale command stream (watchdog) or an operator hold request puts the robot in
-HOLD; after ``hold_seconds`` in HOLD without recovery, or on an e-stop or a base
+A stale command stream (watchdog) puts the robot in HOLD; after ``hold_seconds`` in HOLD without recovery, or on an e-stop or a base
 tilt beyond ``max_tilt``, it goes to DAMP.  So does a state or a controller
-output that is not finite: a glitched sensor sample or a poisoned policy must
-never become a stiff target (NaN passes every clamp).  Fresh commands bring HOLD (not DAMP)
+output that is not finite, or a reading no robot can give (an IMU quaternion
+that is not a rotation, a joint far past its hard stop): a glitched sensor sample
+or a poisoned policy must never become a stiff target (NaN passes every clamp).  Fresh commands bring HOLD (not DAMP)
 back to RUN.  Leaving DAMP needs an explicit :meth:`SafetyLayer.rearm`, after
 which the stiffness can rise from zero over ``rearm_ramp_seconds`` (the real
 robot's path does), so a robot that sank is not snapped back to its targets; a
@@ -44,7 +44,7 @@ class Mode(enum.Enum):
 
 @dataclass(frozen=True)
 class SafetyEvent:
-    kind: str  # watchdog, tilt, estop, robot_estop, hold_timeout, nan_command, non_finite_state, non_finite_targets, no_targets, controller_error, rearm, recovered
+    kind: str  # watchdog, tilt, estop, robot_estop, hold_timeout, nan_command, non_finite_state, implausible_state, non_finite_targets, no_targets, controller_error, rearm, recovered
     mode: Mode
     detail: str
     time: float
@@ -57,6 +57,22 @@ class SafetyConfig:
     max_tilt: float = 1.0  # rad between the pelvis z axis and vertical
     limit_margin: float = 0.02  # rad kept clear of the hard joint limits
     rearm_ramp_seconds: float = 0.0  # after a re-arm, kp rises from 0 to full along a quintic over this long
+    quaternion_norm_tolerance: float = 0.1  # |‖q‖ − 1| beyond this: not a rotation (an IMU not yet up reports zeros)
+    joint_reading_margin: float = 0.3  # rad past a hard joint limit that no encoder of a working joint reads
+
+
+def implausible_fields(state: LowState, config: SafetyConfig) -> list[str]:
+    """Finite readings no working robot gives: IMU quaternions that are not rotations, joints far past their limits."""
+    bad = []
+    for imu in ("pelvis_imu", "torso_imu"):
+        norm = float(np.linalg.norm(getattr(state, imu).quaternion))
+        if abs(norm - 1.0) > config.quaternion_norm_tolerance:
+            bad.append(f"{imu}.quaternion (norm {norm:.2f})")
+    beyond = np.flatnonzero((state.q < G1_JOINTS.lower - config.joint_reading_margin)
+                            | (state.q > G1_JOINTS.upper + config.joint_reading_margin))
+    if beyond.size:
+        bad.append("q of " + ", ".join(G1_JOINTS.names[i] for i in beyond))
+    return bad
 
 
 def non_finite_fields(state: LowState) -> list[str]:
@@ -121,15 +137,23 @@ class SafetyLayer:
         self.on_event(SafetyEvent("rearm", Mode.RUN, "operator re-armed", state.time))
         return True
 
-    def update(self, state: LowState, command_age: float) -> Mode:
-        """Advance the mode for this tick from the state's finiteness, tilt, command age and hold time."""
-        bad = non_finite_fields(state)
-        if bad:
+    def check_state(self, state: LowState) -> bool:
+        """Damp on a reading that is not finite or not plausible; True when the state can be acted on."""
+        if bad := non_finite_fields(state):
             self.trip("non_finite_state", Mode.DAMP, state, "non-finite " + ", ".join(bad))
+            return False
+        if bad := implausible_fields(state, self.config):
+            self.trip("implausible_state", Mode.DAMP, state, "implausible " + ", ".join(bad))
+            return False
+        return True
+
+    def update(self, state: LowState, command_age: float) -> Mode:
+        """Advance the mode for this tick from the state's readings, tilt, command age and hold time."""
+        if not self.check_state(state):
             return self.mode
         gravity = projected_gravity(state.pelvis_imu.quaternion)
         tilt = float(np.arccos(np.clip(-gravity[2], -1.0, 1.0)))
-        if tilt > self.config.max_tilt:
+        if not tilt <= self.config.max_tilt:  # NaN-proof, though check_state leaves none
             self.trip("tilt", Mode.DAMP, state, f"base tilt {tilt:.2f} rad > {self.config.max_tilt:.2f}")
         stale = command_age > self.config.watchdog_seconds
         if self.mode is Mode.RUN and stale:

@@ -294,12 +294,10 @@ class UlcController(Controller):
         # Commands are clamped into the ranges the policy was trained on: beyond
         # them it has never balanced, so the robot goes to the nearest pose it knows
         # (and each arm's joint deviations together: ``limit_arm_excursion``).
-        self.trained_low, self.trained_high = C.LOWER.copy(), C.UPPER.copy()
-        for name, (low, high) in self.ranges_reached.items():
-            i = C.index(name)
-            self.trained_low[i], self.trained_high[i] = max(low, C.LOWER[i]), min(high, C.UPPER[i])
+        self.trained_low, self.trained_high = C.range_bounds(self.ranges_reached)
         self.arm_excursion_limit = ARM_EXCURSION_LIMIT
         self._history = np.zeros((HISTORY, FRAME_DIM), dtype=np.float32)
+        self._fresh = True  # the first observation fills the whole history
         self._last_action = np.zeros(NUM_ACTIONS)
         self._clock = GaitClock(1)
         self.arm_integrator = ArmIntegrator(1, float(self.metadata.get("arm_integral_gain", 0.0)))
@@ -330,7 +328,7 @@ class UlcController(Controller):
         self._clock.step(command[C.VELOCITY])
         frame = observation_frame(state.q, state.dq, state.pelvis_imu.gyroscope,
                                   projected_gravity(state.pelvis_imu.quaternion), self._last_action, command, self._clock.features()[0])
-        if getattr(self, "_fresh", True):
+        if self._fresh:
             self._history[:] = frame  # start with a full history of the current frame
             self._fresh = False
         else:
