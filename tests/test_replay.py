@@ -85,3 +85,26 @@ def test_replay_defaults_to_the_recording_controller_and_says_when_it_cannot(rec
     assert main(["replay", str(copy), "--repo-id", REPO_ID, "--episode", "0", "--controller", "baseline",
                  "--max-drift", "1e-9"]) == 1
     assert "recorded with oracle, replayed with baseline" in capsys.readouterr().out
+
+
+def test_replay_refuses_an_unreadable_trajectory_and_a_clock_that_goes_back(recorded, tmp_path, capsys):
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    copy = tmp_path / "ds"
+    shutil.copytree(recorded, copy)
+    trajectory = next((copy / "meta/ulc_teleop_tasks").glob("episode_*.npz"))
+    trajectory.write_bytes(b"not a zip file")  # as a kill mid-write left it before writes were atomic
+    assert main(["replay", str(copy), "--repo-id", REPO_ID, "--episode", "0"]) == 2
+    assert f"{trajectory} is unreadable" in capsys.readouterr().err
+    shutil.rmtree(copy)
+    shutil.copytree(recorded, copy)
+    data = next((copy / "data").glob("*/*.parquet"))
+    table = pq.read_table(data)
+    times = np.asarray(table["timing.robot_time"].to_pylist(), dtype=np.float64)
+    times[len(times) // 2:] -= times[len(times) // 2]  # a reset pose half-way, recorded before episodes split on it
+    column = table.schema.get_field_index("timing.robot_time")
+    pq.write_table(table.set_column(column, table.schema.field(column), pa.array(times.tolist(), table.schema.field(column).type)), data)
+    assert main(["replay", str(copy), "--repo-id", REPO_ID, "--episode", "0"]) == 2
+    assert "robot time goes back" in capsys.readouterr().err

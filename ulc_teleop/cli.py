@@ -144,6 +144,18 @@ def _cmd_dataset_check(args) -> int:
     return run(args)
 
 
+def _cmd_dataset_recover(args) -> int:
+    from ulc_teleop.recording.recorder import RecordingError, recover_dataset
+
+    try:
+        actions = recover_dataset(Path(args.path))
+    except RecordingError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print("\n".join(actions) if actions else f"{args.path} is at its last saved episode: nothing to recover")
+    return 0
+
+
 def _cmd_task(args) -> int:
     from ulc_teleop.tasks.runner import run_cli
 
@@ -426,6 +438,9 @@ def build_parser() -> argparse.ArgumentParser:
     check = dataset_sub.add_parser("check", help="load a dataset, decode its frames, report episodes and recording problems")
     add_check_arguments(check)
     check.set_defaults(func=_cmd_dataset_check)
+    recover = dataset_sub.add_parser("recover", help="roll a dataset whose save was interrupted back to its last saved episode")
+    recover.add_argument("path")
+    recover.set_defaults(func=_cmd_dataset_recover)
 
     from ulc_teleop.replay import add_arguments as add_replay_arguments
     from ulc_teleop.tasks.runner import add_arguments as add_task_arguments

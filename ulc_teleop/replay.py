@@ -38,14 +38,15 @@ replayed at all.
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
+import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ulc_teleop import report_json
 from ulc_teleop.controller.base import CONTROL_DT, CONTROLLER_NAMES
 
 DEFAULT_MAX_DRIFT = 0.05  # rad, joint position RMS
@@ -83,6 +84,7 @@ def load_episode(root: Path | str, episode: int) -> RecordedEpisode:
     import pyarrow.parquet as pq
 
     from ulc_teleop.recording import features as F
+    from ulc_teleop.recording.recorder import latest_commit, read_sidecar
     from ulc_teleop.tasks.runner import read_task_sidecar, trajectory_path
 
     root = Path(root)
@@ -95,11 +97,16 @@ def load_episode(root: Path | str, episode: int) -> RecordedEpisode:
             raise ReplayError(f"{root} has no {key!r} feature: not recorded by ulc_teleop")
     if list(info["features"][F.ACTION]["names"]) != list(F.ACTION_NAMES):
         raise ReplayError(f"{root}: its action layout differs from this version's ULC command layout")
-    if not 0 <= episode < int(info["total_episodes"]):
-        raise ReplayError(f"{root} holds episodes 0..{int(info['total_episodes']) - 1}; there is no episode {episode}")
+    # Only what the recorder committed: a save in progress, or one a crash interrupted, is not an episode yet.
+    manifest = latest_commit(root)
+    total = int(info["total_episodes"] if manifest is None else manifest["episodes"])
+    if not 0 <= episode < total:
+        raise ReplayError(f"{root} holds episodes 0..{total - 1}; there is no episode {episode}")
     columns = ["episode_index", "frame_index", F.ROBOT_TIME, F.ACTION, F.STATE]
     parts = []
     for path in sorted(root.glob("data/*/*.parquet")):
+        if manifest is not None and path.relative_to(root).as_posix() not in manifest["files"]:
+            continue
         table = pq.read_table(path, columns=columns)
         table = table.filter(pc.equal(table["episode_index"], episode))
         if table.num_rows:
@@ -109,15 +116,19 @@ def load_episode(root: Path | str, episode: int) -> RecordedEpisode:
     rows = {name: np.concatenate([np.asarray(part[name].to_pylist(), dtype=np.float64) for part in parts]) for name in columns}
     order = np.argsort(rows["frame_index"], kind="stable")
     robot_time = rows[F.ROBOT_TIME].reshape(len(order), -1)[order, 0]
+    if np.any(np.diff(robot_time) <= 0.0):
+        raise ReplayError(f"episode {episode}'s robot time goes back (a reset pose while it was recorded): "
+                          "no single replay follows it")
     meta = read_task_sidecar(root).get("episodes", {}).get(str(episode), {})
     base_pos = None
     path = trajectory_path(root, episode)
     if path.is_file():
-        with np.load(path) as trajectory:
-            if len(trajectory["robot_time"]) == len(robot_time) and np.allclose(trajectory["robot_time"], robot_time, atol=1e-6):
-                base_pos = np.array(trajectory["base_pos"])
-    from ulc_teleop.recording.recorder import read_sidecar
-
+        try:
+            with np.load(path) as trajectory:
+                if len(trajectory["robot_time"]) == len(robot_time) and np.allclose(trajectory["robot_time"], robot_time, atol=1e-6):
+                    base_pos = np.array(trajectory["base_pos"])
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile) as error:
+            raise ReplayError(f"{path} is unreadable ({type(error).__name__}: {error})") from error
     label = read_sidecar(root).get("episodes", {}).get(str(episode), {})
     return RecordedEpisode(index=episode, fps=int(info["fps"]), task=str(label.get("task") or meta.get("task") or ""),
                            robot_time=robot_time, action=rows[F.ACTION][order], state=rows[F.STATE][order],
@@ -303,14 +314,6 @@ def format_report(report: DriftReport) -> str:
     return "\n".join(lines)
 
 
-def _json_default(value):
-    if isinstance(value, (np.floating, np.integer)):
-        return value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    raise TypeError(type(value).__name__)
-
-
 def run(args) -> int:
     """``ulc-teleop replay``."""
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -328,7 +331,7 @@ def run(args) -> int:
     print(format_report(report))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(report.to_dict(), indent=1, default=_json_default))
+        Path(args.json).write_text(report_json.dumps(report.to_dict()))
     return 0 if report.ok else 1
 
 

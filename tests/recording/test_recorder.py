@@ -37,7 +37,6 @@ from ulc_teleop.recording.recorder import (
     latest_commit,
     read_sidecar,
     recording_in_progress,
-    recover,
     uncommitted,
 )
 from ulc_teleop.robots.g1.joints import G1_JOINTS
@@ -588,8 +587,15 @@ def test_kill_9_inside_save_episode_is_rolled_back(tmp_path):
             child.kill()
     left = uncommitted(root)
     assert any("info.json" in item for item in left) and any("data/" in item for item in left)
-    recover(root)
-    assert uncommitted(root) == []
+    from ulc_teleop.cli import main
+    from ulc_teleop.recording.check import check_dataset
+    from ulc_teleop.replay import load_episode
+
+    report = check_dataset(root, REPO_ID, decode=False)
+    assert not report.ok and "ulc-teleop dataset recover" in report.errors[0]  # not "corrupted": what to do
+    assert load_episode(root, 1).frames == 5  # replay reads only what was saved
+    assert main(["dataset", "recover", str(root)]) == 0
+    assert uncommitted(root) == [] and check_dataset(root, REPO_ID, decode=False).ok
     dataset = load(root)
     assert dataset.num_episodes == 2 and dataset.num_frames == 10
     with Recorder(root, REPO_ID) as recorder:
@@ -695,5 +701,61 @@ def test_low_free_space_refuses_to_start_or_continue(tmp_path, monkeypatch):
     assert (root / SIDECAR).exists() and uncommitted(root) == []
 
 
-def test_recording_error_is_a_runtime_error():
-    assert issubclass(DiskFullError, RecordingError) and issubclass(RecordingError, RuntimeError)
+
+@pytest.mark.parametrize("fps", [0, 51, 60, 29.97])
+def test_a_dataset_fps_the_recorder_cannot_keep_is_refused(tmp_path, fps):
+    with pytest.raises(ValueError, match="fps must be a whole number from 1 to the 50 Hz control rate"):
+        Recorder(tmp_path / "ds", REPO_ID, fps=fps, image_size=SIZE, vcodec=VCODEC)
+    assert not (tmp_path / "ds").exists()
+
+
+def test_appending_to_a_dataset_with_an_extra_feature_is_refused(tmp_path):
+    import json
+
+    root = tmp_path / "ds"
+    with Recorder(root, REPO_ID, image_size=SIZE, vcodec=VCODEC) as recorder:
+        record_episode(recorder, 2, np.random.default_rng(0), "one")
+    info = json.loads((root / "meta/info.json").read_text())
+    info["features"]["timing.extra"] = {"dtype": "float32", "shape": [1], "names": None}
+    (root / "meta/info.json").write_text(json.dumps(info))
+    from ulc_teleop.recording.recorder import commit
+
+    commit(root)  # as if recorded so: not a leftover to roll back
+    with pytest.raises(ValueError, match=r"another schema \(differs in \['timing.extra'\]\)"):
+        Recorder(root, REPO_ID)
+
+
+@pytest.mark.timeout(120)
+def test_a_robot_clock_that_goes_back_splits_the_episode(tmp_path):
+    """A simulator's reset pose takes robot time back to 0 and teleports the robot: two episodes, each in order."""
+    root, rng = tmp_path / "ds", np.random.default_rng(4)
+    with Bus(listen=[free_local_endpoint()]) as bus:
+        recorder = Recorder(root, REPO_ID, image_size=SIZE, vcodec=VCODEC)
+        bus_recorder = BusRecorder(bus, recorder).start()
+
+        def tick(k: int) -> None:
+            t = round(0.02 * k, 6)
+            for c, camera in enumerate(("head_left", "head_right")):
+                bus.publish(F.CAMERA_TOPICS[camera], CameraFrame.from_image(make_image(k, c), index=k, time=t, stamp=time.time()))
+            time.sleep(0.01)  # the images are there before their state
+            bus.publish("state", make_state(k, rng, time_s=t))
+            time.sleep(0.01)
+
+        try:
+            send_control(bus, "start", lambda: recorder.recording, task="reach")
+            for k in range(1, 31):
+                tick(k)
+            for k in range(1, 16):  # the clock restarted
+                tick(k)
+            assert wait_until(lambda: len(bus_recorder.saved) == 1 and recorder.episode_frames >= 3, 20)
+            send_control(bus, "stop", lambda: len(bus_recorder.saved) == 2)
+        finally:
+            bus_recorder.stop()
+            recorder.close()
+    assert bus_recorder.error is None
+    raw = load(root).hf_dataset.with_format(None)
+    for episode in (0, 1):
+        times = np.array([r["timing.robot_time"] for r in raw if r["episode_index"] == episode])
+        assert len(times) >= 3 and np.all(np.diff(times) > 0)
+    assert read_sidecar(root)["episodes"]["1"]["task"] == "reach"
+    assert max(r["timing.robot_time"] for r in raw if r["episode_index"] == 1) <= 0.3 + 1e-9

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ulc_teleop import report_json
 from ulc_teleop.evaluation.harness import REACH_HOLD_SECONDS, REACH_TOLERANCE
 from ulc_teleop.evaluation.metrics import FALL_HEIGHT, FALL_TILT, METRICS
 
@@ -22,7 +23,7 @@ _COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 
 def write_json(result: dict, path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=2) + "\n")
+    path.write_text(report_json.dumps(result, indent=2) + "\n")
     return path
 
 

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 from dataclasses import asdict, dataclass, field
@@ -33,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ulc_teleop import report_json
 from ulc_teleop.recording import features as F
 
 FROZEN_MEAN_ABS_DIFF = 0.5  # grey levels: below this two decoded frames count as identical
@@ -107,6 +107,19 @@ def _check(root: Path, report: DatasetReport, decode: bool) -> None:
     except (ValueError, KeyError, TypeError) as error:
         report.errors.append(f"meta/info.json is unreadable: {error}")
         return
+    from ulc_teleop.recording.recorder import read_sidecar, recording_in_progress, uncommitted
+
+    if recording_in_progress(root):
+        report.warnings.append("a recorder is writing to this dataset now: this report covers its saved episodes")
+    elif leftovers := uncommitted(root):
+        listed = ", ".join(leftovers[:5]) + (" ..." if len(leftovers) > 5 else "")
+        if all(item.endswith("(staging directory)") for item in leftovers):
+            report.warnings.append(f"an interrupted recording left staging directories: {listed}")
+        else:  # LeRobot may not open it as it stands, and what it would open is not what was saved
+            report.errors.append(f"a save was interrupted (a crash or a kill while an episode was written): {listed}. "
+                                 f"`ulc-teleop dataset recover {root}` rolls it back to its last saved episode "
+                                 "(so does the next recording into it)")
+            return
     if info["total_episodes"] == 0:
         report.warnings.append("the dataset has no episodes yet")
         return
@@ -134,20 +147,12 @@ def _check(root: Path, report: DatasetReport, decode: bool) -> None:
     if report.errors:
         return  # LeRobot would fall back to downloading from the hub
 
-    from ulc_teleop.recording.recorder import read_sidecar, recording_in_progress, uncommitted
-
     try:
         sidecar = read_sidecar(root)
     except ValueError as error:
         report.errors.append(f"meta/ulc_teleop.json is unreadable: {error}")
         sidecar = {}
     report.controller = sidecar.get("controller", {})
-    leftovers = uncommitted(root)
-    if recording_in_progress(root):
-        report.warnings.append("a recorder is writing to this dataset now: this report covers its saved episodes")
-    elif leftovers:
-        report.warnings.append("an interrupted recording left files that the next recording session removes: "
-                               + ", ".join(leftovers[:5]) + (" ..." if len(leftovers) > 5 else ""))
 
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -340,16 +345,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     report = check_dataset(Path(args.path), args.repo_id, decode=not args.no_decode)
-    print(json.dumps(report.to_dict(), indent=1, default=_json_default) if args.json else format_report(report))
+    print(report_json.dumps(report.to_dict()) if args.json else format_report(report))
     if not report.ok:
         return 1
     return 1 if args.strict and report.warnings else 0
-
-
-def _json_default(value):
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return str(value)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -50,12 +50,21 @@ import math
 import numpy as np
 
 from ulc_teleop.controller import commands
+from ulc_teleop.controller.base import CONTROL_HZ
 from ulc_teleop.controller.frames import torso_yaw_roll_pitch
 from ulc_teleop.controller.safety import Mode
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 
 ROBOT_TYPE = "unitree_g1_29dof"
 DEFAULT_FPS = 30
+
+
+def checked_fps(fps) -> int:
+    """A dataset fps the recorders can keep: 1 to the control rate.  Above it there is no new state
+    to record, and LeRobot's timestamps (k / fps) would run faster than the robot."""
+    if not (isinstance(fps, int | np.integer) and 1 <= fps <= CONTROL_HZ):
+        raise ValueError(f"fps must be a whole number from 1 to the {CONTROL_HZ:g} Hz control rate, not {fps!r}")
+    return int(fps)
 DEFAULT_IMAGE_SIZE = (320, 240)  # width, height
 
 CAMERAS: tuple[str, ...] = ("head_left", "head_right")

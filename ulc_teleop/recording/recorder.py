@@ -136,7 +136,8 @@ def _fsync(path: Path) -> None:
         os.close(fd)
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
+def write_atomic(path: Path, data: bytes) -> None:
+    """Replace ``path`` by ``data`` so that a crash leaves the old file or the new one, never a part."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "wb") as handle:
@@ -196,7 +197,7 @@ def commit(root: Path) -> Path:
             _fsync(tmp / Path(rel).name)
     manifest = {"episodes": info["total_episodes"], "frames": info["total_frames"], "files": files,
                 "time": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}
-    _write_atomic(tmp / "manifest.json", json.dumps(manifest, indent=1).encode())
+    write_atomic(tmp / "manifest.json", json.dumps(manifest, indent=1).encode())
     _fsync(tmp)
     number = int(previous["dir"].name[7:]) + 1 if previous else 0
     final = state / f"commit-{number:06d}"
@@ -256,7 +257,7 @@ def recover(root: Path) -> list[str]:
         saved, live = manifest["dir"] / Path(rel).name, root / rel
         if saved.exists():
             if not live.exists() or live.read_bytes() != saved.read_bytes():
-                _write_atomic(live, saved.read_bytes())
+                write_atomic(live, saved.read_bytes())
                 actions.append(f"restored {rel}")
         elif live.exists():
             live.unlink()
@@ -268,6 +269,21 @@ def recover(root: Path) -> list[str]:
     if actions:
         log.warning("recovered %s to its last commit (%d episodes): %s", root, manifest["episodes"], "; ".join(actions))
     return actions
+
+
+def recover_dataset(root: Path) -> list[str]:
+    """:func:`recover` for a person (``ulc-teleop dataset recover``): refused while a recorder writes to
+    ``root`` or when it is not a dataset this project recorded."""
+    root = Path(root)
+    if not (root / "meta/info.json").is_file():
+        raise RecordingError(f"{root} is not a LeRobot dataset (no meta/info.json)")
+    if latest_commit(root) is None:
+        raise RecordingError(f"{root} has no saved state to go back to: not recorded by ulc_teleop")
+    fd = _lock(root)  # raises while a recorder writes to it
+    try:
+        return recover(root)
+    finally:
+        os.close(fd)
 
 
 def _lock(root: Path) -> int:
@@ -406,6 +422,7 @@ class Recorder:
 
     def _setup(self, fps, image_size, vcodec, crf) -> None:
         from lerobot.configs import RGBEncoderConfig
+        from lerobot.utils.constants import DEFAULT_FEATURES
 
         existing = (self.root / "meta/info.json").exists()
         if existing:
@@ -423,9 +440,9 @@ class Recorder:
             if image_size is not None and tuple(image_size) != self.image_size:
                 raise ValueError(f"{self.root} records {self.image_size[0]}x{self.image_size[1]} images; cannot append {image_size[0]}x{image_size[1]}")
             expected = F.schema_of(F.dataset_features(self.image_size))
-            found = F.schema_of({k: v for k, v in info["features"].items() if k in expected})
+            found = F.schema_of({k: v for k, v in info["features"].items() if k not in DEFAULT_FEATURES})  # LeRobot's own
             if found != expected or info.get("robot_type") != F.ROBOT_TYPE:
-                diff = sorted(k for k in expected if expected[k] != found.get(k))
+                diff = sorted(k for k in expected.keys() | found.keys() if expected.get(k) != found.get(k))
                 raise ValueError(f"{self.root} has another schema (differs in {diff or ['robot_type']}); record into a new root")
             recorded_codec = (info["features"][key].get("info") or {}).get("video.codec")
             recorded_codec = {"av1": "libsvtav1"}.get(recorded_codec, recorded_codec)
@@ -433,7 +450,7 @@ class Recorder:
                 raise ValueError(f"{self.root} is encoded with {recorded_codec}; cannot append {vcodec} videos")
             vcodec = vcodec or recorded_codec or DEFAULT_VCODEC
         else:
-            self.fps = int(fps or F.DEFAULT_FPS)
+            self.fps = F.DEFAULT_FPS if fps is None else F.checked_fps(fps)
             self.image_size = tuple(image_size or F.DEFAULT_IMAGE_SIZE)
             vcodec = vcodec or DEFAULT_VCODEC
         self.vcodec = vcodec
@@ -471,6 +488,11 @@ class Recorder:
     @property
     def recording(self) -> bool:
         return self._episode is not None
+
+    @property
+    def episode_task(self) -> str | None:
+        """The task of the episode being recorded (None when none is)."""
+        return None if self._episode is None else self._episode["task"]
 
     @property
     def episode_frames(self) -> int:
@@ -654,7 +676,7 @@ class Recorder:
         return {"format": SIDECAR_FORMAT, "robot_type": F.ROBOT_TYPE, "controller": dict(self._controller), "episodes": {}}
 
     def _write_sidecar(self) -> None:
-        _write_atomic(self.root / SIDECAR, json.dumps(self._sidecar, indent=1).encode())
+        write_atomic(self.root / SIDECAR, json.dumps(self._sidecar, indent=1).encode())
 
     def _image(self, image: np.ndarray) -> np.ndarray:
         image = np.asarray(image)
@@ -803,8 +825,7 @@ class BusRecorder:
         self._status_due = 0.0
         self.error: BaseException | None = None
         self.saved: list[int] = []
-        self.frames = 0
-        self.skipped: dict[str, int] = {}
+        self.skipped: dict[str, int] = {}  # frames not recorded in the current episode, by reason
         self._wake = threading.Condition()
         self._events: deque = deque(maxlen=EVENT_BACKLOG)  # ("state" | "control", message), in arrival order
         self._images: dict[str, deque] = {camera: deque(maxlen=IMAGE_BACKLOG) for camera in F.CAMERA_TOPICS}
@@ -933,8 +954,7 @@ class BusRecorder:
             if recorder.recording:
                 self._event("episode start while recording: ignored", level=logging.WARNING)
                 return
-            recorder.start_episode(control.task or self.default_task)
-            self._next_t = None
+            self._start(control.task or self.default_task)
             self._event("episode started: %s", control.task or self.default_task)
         elif control.action == "stop":
             if not recorder.recording:
@@ -964,6 +984,30 @@ class BusRecorder:
                 return
             self._event("last episode marked %s", control.action.removeprefix("mark_"))
 
+    def _start(self, task: str) -> None:
+        self.recorder.start_episode(task)
+        self._next_t = None
+        self.skipped = {}
+
+    def _split_at_clock_reset(self, before: float, after: float) -> None:
+        """The robot's clock went back (a simulator's reset pose): the robot jumped with it, so the
+        frames before and after it are two episodes.  The one so far is saved; recording goes on."""
+        for images in self._images.values():  # keep only the images taken on the new clock
+            times = [image.time for image in images]
+            restarts = [i for i in range(1, len(times)) if times[i] < times[i - 1]]
+            kept = list(images)[restarts[-1]:] if restarts else []
+            images.clear()
+            images.extend(kept)
+        task = self.recorder.episode_task
+        if self.recorder.episode_frames:
+            index = self.recorder.save_episode()
+            self.saved.append(index)
+            self._event("robot time went back (%.3f s -> %.3f s, a reset pose): episode %d saved, recording goes on "
+                        "in a new episode", before, after, index, level=logging.WARNING)
+        else:
+            self.recorder.discard_episode()
+        self._start(task)
+
     def _command_at(self, stamp: float):
         """The newest command sent at or before ``stamp`` (wall clocks): the one in effect for that state."""
         return _newest_at_or_before(self._commands, "stamp", stamp)
@@ -982,8 +1026,7 @@ class BusRecorder:
     def _sample(self, state) -> None:
         t = state.time
         if self._next_t is not None and t < self._last_t:
-            log.warning("robot time went back (%.3f s -> %.3f s): sampling re-anchored", self._last_t, t)
-            self._next_t = None
+            self._split_at_clock_reset(self._last_t, t)
         if self._next_t is not None and t < self._next_t - 1e-9:
             return
         left, right = self._image_at("head_left", t), self._image_at("head_right", t)
@@ -1001,7 +1044,6 @@ class BusRecorder:
         except ValueError as error:
             self._skip(str(error))
             return
-        self.frames += 1
         self._last_t = t
         fps = self.recorder.fps
         if self._next_t is None:

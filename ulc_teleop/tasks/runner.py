@@ -28,6 +28,7 @@ base pose at every recorded frame into ``meta/ulc_teleop_tasks/episode_NNNNNN.np
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import sys
@@ -38,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ulc_teleop import report_json
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.base import CONTROL_DT, CONTROLLER_NAMES, Controller
 from ulc_teleop.tasks.scripted import (
@@ -297,21 +299,15 @@ def trajectory_path(root: Path | str, episode: int) -> Path:
     return Path(root) / TRAJECTORY_DIR / f"episode_{episode:06d}.npz"
 
 
-def _write_json_atomic(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
-
-
 def _store_episode(root: Path, index: int, entry: dict, trajectory: dict[str, np.ndarray]) -> None:
+    from ulc_teleop.recording.recorder import write_atomic
+
     sidecar = read_task_sidecar(root) or {"format": TASK_SIDECAR_FORMAT, "episodes": {}}
-    path = trajectory_path(root, index)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as handle:
-        np.savez_compressed(handle, **trajectory)
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **trajectory)
+    write_atomic(trajectory_path(root, index), buffer.getvalue())
     sidecar["episodes"][str(index)] = entry
-    _write_json_atomic(root / TASK_SIDECAR, sidecar)
+    write_atomic(root / TASK_SIDECAR, json.dumps(sidecar, indent=1).encode())
 
 
 # ------------------------------------------------------------------------------------------ running tasks
@@ -545,7 +541,7 @@ def run_cli(args) -> int:
                 "wall_seconds": summary.wall_seconds, "episodes_per_hour": summary.episodes_per_hour,
                 "realtime_factor": summary.realtime_factor}
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(data, indent=1, default=float))
+        Path(args.json).write_text(report_json.dumps(data))
     return 0
 
 
