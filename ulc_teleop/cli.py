@@ -211,20 +211,19 @@ def _cmd_real(args) -> int:
             cameras.close()
         print(f"ulc-teleop real: {error}", file=sys.stderr)
         return 1
-    try:
+
+    def stand_up() -> None:  # last, when everything else is built: the robot node takes over right after it
         print(f"connected; moving to the default pose over {args.stand_seconds:.1f} s (L2 + B on the remote stops it)",
               flush=True)
-        try:
-            move_to_default(robot, args.stand_seconds)
-        except StandUpAborted as error:
-            print(f"ulc-teleop real: {error}", file=sys.stderr)
-            return 1
+        move_to_default(robot, args.stand_seconds)
+
+    try:
         if not args.headless:
             from ulc_teleop.ui.console import run as run_console
 
             return run_console(port=args.port, host=args.host, controller=controller, connect=args.connect,
                                listen=args.listen, record_repo_id=args.record, dataset_root=args.dataset_root, robot=robot,
-                               cameras=cameras, xr=xr)
+                               cameras=cameras, xr=xr, before_node=stand_up)
         from ulc_teleop.app.camera_node import CameraNode
         from ulc_teleop.app.robot_node import NodeConfig, RobotNode
         from ulc_teleop.transport.bus import Bus
@@ -232,8 +231,10 @@ def _cmd_real(args) -> int:
         with Bus(connect=args.connect, listen=args.listen) as bus:
             node = RobotNode(bus, robot, controller, NodeConfig(camera_fps=0.0))
             camera_node = CameraNode(bus, cameras).start() if cameras is not None else None
-            print("robot node on the bus; Ctrl-C damps the motors and stops", flush=True)
             try:
+                stand_up()
+                node.loop.restart()  # from the robot as it stands now
+                print("robot node on the bus; Ctrl-C damps the motors and stops", flush=True)
                 with contextlib.suppress(KeyboardInterrupt):
                     node.run(realtime=False)  # the backend paces each tick on the robot's clock
             finally:
@@ -241,6 +242,9 @@ def _cmd_real(args) -> int:
                 if camera_node is not None:
                     camera_node.close()
         return 0
+    except StandUpAborted as error:
+        print(f"ulc-teleop real: {error}", file=sys.stderr)
+        return 1
     finally:
         if cameras is not None:
             cameras.close()

@@ -341,3 +341,33 @@ def test_the_recording_panel_says_what_the_recorder_reports_not_what_was_asked()
     assert recording_text(idle, asked).startswith("idle · 2 saved in me/demo · frame not recorded")  # asked, not recording
     failed = msgspec.structs.replace(idle, failed=True, last_event="stopped: disk full")
     assert recording_text(failed, asked) == "**recorder stopped** · 2 saved in me/demo · stopped: disk full"
+
+
+def test_before_node_runs_last_and_the_node_takes_over_from_the_robot_as_it_left_it():
+    """The real robot's stand-up goes here: nothing may leave the motors uncommanded after it."""
+    from ulc_teleop.controller.base import CONTROL_DT
+    from ulc_teleop.robots.base import LowCmd
+    from ulc_teleop.robots.g1.joints import G1_JOINTS
+
+    seen = {}
+
+    def stand_up():  # as move_to_default: the robot moves for a while under commands of its own
+        seen["node_running"] = session.node_running
+        for _ in range(25):
+            session.robot.send_command(LowCmd.hold(G1_JOINTS.default))
+            session.robot.step(CONTROL_DT)
+        seen["time"] = session.robot.read_state().time
+
+    session = SimConsole(port=free_port(), controller="baseline", scene="flat", before_node=stand_up)
+    with session:
+        assert seen["node_running"] is False
+        assert session.node.loop.command_time >= seen["time"] - 1e-9  # the watchdog counts from after it
+
+    def abort():
+        raise RuntimeError("stand-up aborted")
+
+    port = free_port()
+    with pytest.raises(RuntimeError, match="aborted"):
+        SimConsole(port=port, controller="baseline", scene="flat", before_node=abort).start()
+    with SimConsole(port=port, controller="baseline", scene="flat") as again:  # the aborted one let its port go
+        assert again.node_running

@@ -892,7 +892,9 @@ class BusRecorder:
         for subscription in self._subscriptions:
             subscription.undeclare()
         self._subscriptions = []
-        if self.recorder.recording:
+        if self.is_alive():  # still saving: touching the episode from here would race it
+            log.error("the recorder thread did not stop within %.0f s; the next session rolls back what it left", timeout)
+        elif self.recorder.recording:
             log.warning("recorder stopped during an episode (%d frames): discarded", self.recorder.episode_frames)
             self.recorder.discard_episode()
 

@@ -25,6 +25,7 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -419,7 +420,10 @@ class SimConsole:
     """
 
     def __init__(self, *, port: int = 8080, host: str = "127.0.0.1", controller: str | Controller = "ulc", scene: str = "flat",
-                 connect: list[str] | None = None, listen: list[str] | None = None, robot: RobotBackend | None = None):
+                 connect: list[str] | None = None, listen: list[str] | None = None, robot: RobotBackend | None = None,
+                 before_node: Callable[[], None] | None = None):
+        """``before_node``: run by :meth:`start` after everything is built, just before the robot node
+        takes over the motors (the real robot's stand-up: no gap without a controller after it)."""
         from ulc_teleop.app.robot_node import NodeConfig, RobotNode
         from ulc_teleop.robots.mujoco_backend import MujocoG1
         from ulc_teleop.sim_runner import make_controller
@@ -436,6 +440,7 @@ class SimConsole:
         self.console = Console(self.bus, host=host, port=port, scene=scene, command_range=getattr(control, "command_range", None),
                                palm_feedback="height" in control.capabilities)
         self._node_thread = threading.Thread(target=self._run_node, name="robot-node", daemon=True)
+        self._before_node = before_node
 
     def _run_node(self) -> None:
         try:
@@ -456,6 +461,14 @@ class SimConsole:
 
     def start(self) -> SimConsole:
         self.console.start()  # commands flow before the robot's watchdog starts counting
+        try:
+            if self._before_node is not None:
+                self._before_node()
+        except BaseException:
+            self.console.close()
+            self.bus.close()
+            raise
+        self.node.loop.restart()  # from the robot as it is now, not as it was when the node was built
         self._node_thread.start()
         return self
 
@@ -475,10 +488,10 @@ class SimConsole:
 def run(port: int = 8080, host: str = "127.0.0.1", controller: str | Controller = "ulc", scene: str = "flat",
         connect: list[str] | None = None, listen: list[str] | None = None,
         record_repo_id: str | None = None, dataset_root: str | None = None, robot: RobotBackend | None = None,
-        cameras: HeadCamera | None = None, xr: XrOptions | None = None) -> int:
-    """``ulc-teleop sim`` (or, given ``robot``, its built controller and maybe its opened head camera,
-    ``ulc-teleop real``): serve the console, and with ``xr`` the VR headset's page beside it, until
-    Ctrl-C (exit 2 when the controller cannot be built)."""
+        cameras: HeadCamera | None = None, xr: XrOptions | None = None, before_node: Callable[[], None] | None = None) -> int:
+    """``ulc-teleop sim`` (or, given ``robot``, its built controller, maybe its opened head camera and
+    its stand-up as ``before_node``, ``ulc-teleop real``): serve the console, and with ``xr`` the VR
+    headset's page beside it, until Ctrl-C (exit 2 when the controller cannot be built)."""
     from ulc_teleop.sim_runner import make_controller
 
     if isinstance(controller, str):
@@ -487,7 +500,8 @@ def run(port: int = 8080, host: str = "127.0.0.1", controller: str | Controller 
         except (ImportError, OSError, ValueError) as error:
             print(f"ulc-teleop sim: cannot build the {controller!r} controller: {error}", file=sys.stderr)
             return 2
-    with SimConsole(port=port, host=host, controller=controller, scene=scene, connect=connect, listen=listen, robot=robot) as sim:
+    with SimConsole(port=port, host=host, controller=controller, scene=scene, connect=connect, listen=listen, robot=robot,
+                    before_node=before_node) as sim:
         url = sim.console.url
         print(f"ULC teleop console: {url}" + ("  (listening on all interfaces)" if host in WILDCARD_HOSTS else ""), flush=True)
         recording = camera_node = xr_server = None
