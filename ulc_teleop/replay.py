@@ -97,6 +97,8 @@ def load_episode(root: Path | str, episode: int) -> RecordedEpisode:
             raise ReplayError(f"{root} has no {key!r} feature: not recorded by ulc_teleop")
     if list(info["features"][F.ACTION]["names"]) != list(F.ACTION_NAMES):
         raise ReplayError(f"{root}: its action layout differs from this version's ULC command layout")
+    if list(info["features"][F.STATE]["names"]) != list(F.STATE_NAMES):
+        raise ReplayError(f"{root}: its observation.state layout differs from this version's")
     # Only what the recorder committed: a save in progress, or one a crash interrupted, is not an episode yet.
     manifest = latest_commit(root)
     total = int(info["total_episodes"] if manifest is None else manifest["episodes"])

@@ -526,12 +526,10 @@ def run_cli(args) -> int:
         from ulc_teleop.recording.recorder import parse_size
 
         image_size = parse_size(args.image_size)
-    from ulc_teleop.recording.recorder import RecordingError
-
     try:
         summary = run_task(args.name, args.episodes, args.dataset_root, args.repo_id, seed=args.seed, controller=args.controller,
                            fps=args.fps, image_size=image_size, vcodec=args.vcodec, max_seconds=args.max_seconds)
-    except (ValueError, RecordingError) as error:
+    except (ValueError, RuntimeError, OSError) as error:  # RuntimeError: a RecordingError, or a bus that timed out
         print(f"ulc-teleop task: {error}", file=sys.stderr)
         return 1
     print(format_summary(summary))
