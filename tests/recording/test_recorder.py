@@ -133,8 +133,15 @@ def wait_until(condition, timeout: float, poll: float = 0.02, step=None) -> bool
 def test_features_follow_the_command_layout_and_joint_table():
     features = F.dataset_features((320, 240))
     assert features["action"]["names"] == list(commands.FIELDS) and features["action"]["shape"] == (commands.DIM,)
-    assert features["action.joint_targets"]["names"] == list(G1_JOINTS.names)
-    assert features["control.mode"]["names"] == list(typing.get_args(SafetyMode)) == ["run", "hold", "damp"]
+    assert features["control.joint_targets"]["names"] == list(G1_JOINTS.names)
+    assert list(F.CONTROL_MODES) == list(typing.get_args(SafetyMode)) == ["run", "hold", "damp"]
+    assert features["control.mode"]["names"] == ["mode"]  # LeRobot's names label dimensions
+    from lerobot.configs.types import FeatureType
+    from lerobot.utils.constants import ACTION
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    outputs = [key for key, feature in dataset_to_policy_features(features).items() if feature.type is FeatureType.ACTION]
+    assert outputs == [ACTION]  # a policy trained on these datasets outputs the ULC command alone
     names = features["observation.state"]["names"]
     assert len(names) == F.STATE_DIM == 29 + 29 + 4 + 3 + 1 + 3
     assert names[:29] == [f"{j}.q" for j in G1_JOINTS.names] and names[29:58] == [f"{j}.dq" for j in G1_JOINTS.names]
@@ -170,6 +177,7 @@ def test_round_trip_two_episodes_then_append(tmp_path):
     dataset = load(root)
     assert dataset.num_episodes == 2 and dataset.num_frames == 15 and dataset.fps == 30
     assert dataset.meta.robot_type == "unitree_g1_29dof"
+    assert read_sidecar(root)["control_modes"] == ["run", "hold", "damp"]  # what control.mode's values mean
     raw = dataset.hf_dataset.with_format(None)  # python floats: float64 columns exactly as stored
     position = 0
     for index, states, lefts, rights, latencies in (first, second):
@@ -178,7 +186,7 @@ def test_round_trip_two_episodes_then_append(tmp_path):
             assert int(item["episode_index"]) == index and int(item["frame_index"]) == i
             np.testing.assert_array_equal(item["observation.state"].numpy(), F.state_vector(state))
             np.testing.assert_array_equal(item["action"].numpy(), np.float32(state.command))
-            np.testing.assert_array_equal(item["action.joint_targets"].numpy(), np.float32(state.joint_targets))
+            np.testing.assert_array_equal(item["control.joint_targets"].numpy(), np.float32(state.joint_targets))
             assert int(item["control.mode"]) == F.CONTROL_MODES.index(state.mode)
             assert raw[position]["timing.robot_time"] == state.time  # float64, exact
             assert float(item["timing.command_latency"]) == np.float32(latencies[i] or 0.0)
@@ -473,7 +481,7 @@ def test_records_the_simulated_robot_node(tmp_path):
     modes = np.asarray(dataset.hf_dataset.with_format("numpy")["control.mode"]).ravel()
     assert modes[0] == F.CONTROL_MODES.index("run") and modes[-1] == F.CONTROL_MODES.index("damp")
     item = dataset[len(dataset) - 1]  # damping: the joint targets are where the joints were, not the zeros sent
-    np.testing.assert_allclose(item["action.joint_targets"].numpy(), item["observation.state"][F.Q].numpy(), atol=0.05)
+    np.testing.assert_allclose(item["control.joint_targets"].numpy(), item["observation.state"][F.Q].numpy(), atol=0.05)
     item = dataset[0]
     assert 0.5 < float(item["observation.state"][F.ROOT_HEIGHT]) < 1.0  # the pelvis, standing
     assert read_sidecar(root)["episodes"]["0"]["controller"]["name"] == "hold"  # from the node's ControllerStatus

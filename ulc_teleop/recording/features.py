@@ -18,12 +18,15 @@ Per frame:
 ``action`` float32 (21)
     the ULC command the controller was given at that tick (names = ``commands.FIELDS``): the
     operator's, or while the safety layer holds the robot the held one (velocity zero).
-``action.joint_targets`` float32 (29)
+``control.joint_targets`` float32 (29)
     the joint position targets sent to the motors (names = joint names); while damping, when the
-    motors have no stiffness and so no target, the joints' measured positions.
+    motors have no stiffness and so no target, the joints' measured positions.  Not ``action.*``:
+    LeRobot makes every key that starts with ``action`` a policy output, and a policy trained on
+    these datasets outputs the ULC command, ``action``, alone.
 ``control.mode`` int64 (1)
-    the safety mode the tick ran in, an index into :data:`CONTROL_MODES` (0 run, 1 hold, 2 damp):
-    a frame that is not ``run`` shows the safety layer acting, not the operator.
+    the safety mode the tick ran in, an index into :data:`CONTROL_MODES` (0 run, 1 hold, 2 damp; the
+    sidecar ``meta/ulc_teleop.json`` lists them as ``control_modes``): a frame that is not ``run``
+    shows the safety layer acting, not the operator.
 ``timing.robot_time`` float64 (1)
     robot clock of the recorded state sample, seconds.
 ``timing.camera_time`` float64 (2)
@@ -73,7 +76,7 @@ IMAGE_KEYS: dict[str, str] = {camera: f"observation.images.{camera}" for camera 
 
 STATE = "observation.state"
 ACTION = "action"
-JOINT_TARGETS = "action.joint_targets"
+JOINT_TARGETS = "control.joint_targets"
 ROBOT_TIME = "timing.robot_time"
 CAMERA_TIME = "timing.camera_time"  # not "image": LeRobot treats any key containing "image" as an image
 COMMAND_LATENCY = "timing.command_latency"
@@ -117,7 +120,7 @@ def dataset_features(image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE) -> dict[s
         CAMERA_TIME: {"dtype": "float64", "shape": (len(CAMERAS),), "names": list(CAMERAS)},
         COMMAND_LATENCY: {"dtype": "float32", "shape": (1,), "names": None},
         COMMAND_LATENCY_KNOWN: {"dtype": "int64", "shape": (1,), "names": None},
-        CONTROL_MODE: {"dtype": "int64", "shape": (1,), "names": list(CONTROL_MODES)},
+        CONTROL_MODE: {"dtype": "int64", "shape": (1,), "names": ["mode"]},  # names label dimensions, not values
     })
     return features
 
@@ -145,7 +148,7 @@ def state_vector(state) -> np.ndarray:
 
 
 def action_vectors(state) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(``action``, ``action.joint_targets``, ``control.mode``) of a RobotState (float32, float32, int64)."""
+    """(``action``, ``control.joint_targets``, ``control.mode``) of a RobotState (float32, float32, int64)."""
     if state.command is None:
         raise ValueError("RobotState.command is missing: the ULC command (the action) cannot be recorded")
     if state.joint_targets is None:

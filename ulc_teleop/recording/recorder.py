@@ -673,7 +673,8 @@ class Recorder:
             )
 
     def _new_sidecar(self) -> dict:
-        return {"format": SIDECAR_FORMAT, "robot_type": F.ROBOT_TYPE, "controller": dict(self._controller), "episodes": {}}
+        return {"format": SIDECAR_FORMAT, "robot_type": F.ROBOT_TYPE, "control_modes": list(F.CONTROL_MODES),
+                "controller": dict(self._controller), "episodes": {}}
 
     def _write_sidecar(self) -> None:
         write_atomic(self.root / SIDECAR, json.dumps(self._sidecar, indent=1).encode())
