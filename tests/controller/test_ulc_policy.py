@@ -183,6 +183,31 @@ def test_history_is_oldest_first_and_starts_full(exported, robot):
     assert not np.allclose(second[-1], first[-1])
 
 
+def test_the_observation_carries_the_previous_ticks_command_and_gait_phase_as_the_training_env_does(exported, robot):
+    """``UlcEnv.step`` builds the observation after a step, from the command and clock that step ran on."""
+    from ulc_teleop.controller.gait import GaitClock
+    from ulc_teleop.controller.ulc_policy import OBSERVATION
+
+    offsets = np.cumsum([0] + [term.size for term in OBSERVATION])
+    where = {term.name: slice(offsets[i], offsets[i + 1]) for i, term in enumerate(OBSERVATION)}
+    controller = UlcController(exported)
+    state = robot.read_state()
+    controller.reset(state)
+    walk = C.default_command()
+    walk[C.index("vx")] = 0.4
+    commands = (C.default_command(), walk, walk, walk)
+    frames = [controller.observation(state, command).reshape(HISTORY, FRAME_DIM)[-1] for command in commands]
+    clock, phases = GaitClock(1), []
+    for command in commands:
+        phases.append(clock.features()[0].copy())
+        clock.step(command[None, C.VELOCITY])
+    for i, frame in enumerate(frames):
+        observed = commands[max(i - 1, 0)]  # the first tick after a reset has no previous one
+        np.testing.assert_allclose(frame[where["command"]], observed - C.DEFAULT)
+        np.testing.assert_allclose(frame[where["gait_phase"]], phases[i])
+    assert not np.allclose(phases[3], phases[2])  # the clock runs while walking: the test sees the timing
+
+
 def test_the_default_policy_is_the_one_exported_last_whatever_its_name(exported, tmp_path):
     import shutil
 

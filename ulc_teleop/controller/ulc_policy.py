@@ -299,6 +299,7 @@ class UlcController(Controller):
         self._history = np.zeros((HISTORY, FRAME_DIM), dtype=np.float32)
         self._fresh = True  # the first observation fills the whole history
         self._last_action = np.zeros(NUM_ACTIONS)
+        self._previous_command: np.ndarray | None = None  # the command the last tick ran on (``observation``)
         self._clock = GaitClock(1)
         self.arm_integrator = ArmIntegrator(1, float(self.metadata.get("arm_integral_gain", 0.0)))
         self.torso_integrator = TorsoIntegrator(1, float(self.metadata.get("torso_integral_gain", 0.0)),
@@ -317,6 +318,7 @@ class UlcController(Controller):
         self.arm_integrator.reset()
         self.torso_integrator.reset()
         self._fresh = True
+        self._previous_command = None
 
     @property
     def last_residual(self) -> np.ndarray:
@@ -325,9 +327,14 @@ class UlcController(Controller):
         return self.action_scale * self._last_action
 
     def observation(self, state: LowState, command: np.ndarray) -> np.ndarray:
-        self._clock.step(command[C.VELOCITY])
+        """The policy's input for this tick, timed as the training env builds it (``UlcEnv.step``): at the
+        end of the previous control step, so with the command and gait phase that step ran on.  This
+        tick's ``command`` acts through the targets now and enters the observation on the next tick."""
+        observed = command if self._previous_command is None else self._previous_command
         frame = observation_frame(state.q, state.dq, state.pelvis_imu.gyroscope,
-                                  projected_gravity(state.pelvis_imu.quaternion), self._last_action, command, self._clock.features()[0])
+                                  projected_gravity(state.pelvis_imu.quaternion), self._last_action, observed, self._clock.features()[0])
+        self._clock.step(command[C.VELOCITY])
+        self._previous_command = command.copy()
         if self._fresh:
             self._history[:] = frame  # start with a full history of the current frame
             self._fresh = False

@@ -282,6 +282,27 @@ def test_a_share_of_resets_loads_both_wrists_with_the_heaviest_payload():
     assert np.ptp(payloads[~heavy]) > 0.8 * (high - low)  # the rest stays uniform over the range
 
 
+def test_the_base_mass_goes_on_the_torso_and_no_body_ever_weighs_nothing():
+    env = UlcEnv(TaskCfg(num_envs=1), seed=0, nthread=1)
+    model = env.physics.models[0]
+    torso, pelvis = model.body("torso_link").id, model.body("pelvis").id
+    assert env._base == torso
+    default = model.body_mass.copy()
+    torsos = []
+    for _ in range(300):
+        env._randomise(0)
+        assert model.body_mass[1:].min() > 0.0  # body 0 is the world
+        assert model.body_mass[pelvis] == default[pelvis]
+        torsos.append(model.body_mass[torso] - env._base_mass)  # the model's own 7.8 kg
+    env.close()
+    low, high = TaskCfg().events.base_mass
+    assert low <= min(torsos) < low + 0.5 and high - 0.5 < max(torsos) <= high
+    cfg = TaskCfg(num_envs=1)
+    cfg.events.base_mass_body = "pelvis"  # 3.8 kg: ±5 kg would make it negative
+    with pytest.raises(ValueError, match="mass of zero or less"):
+        UlcEnv(cfg, seed=0, nthread=1)
+
+
 def test_a_share_of_resets_starts_in_a_held_bow_past_the_waists_reach():
     cfg = TaskCfg(num_envs=64)
     cfg.events.bow_start_fraction = 0.5

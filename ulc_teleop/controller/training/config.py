@@ -142,7 +142,11 @@ class EventsCfg:
     # than 1.8 kg in 1 % of episodes, and at 69 M steps the policy fell in 31 % of the loaded
     # evaluation's episodes against 4 % without the load (docs/results.md).
     heavy_load_fraction: float = 0.25
+    # Added to one body's mass at every reset: the paper's base mass ±5 kg, on the 7.8 kg torso as
+    # Isaac Lab's G1 tasks put it.  Until 565.4 M steps it went on the 3.8 kg pelvis, whose mass it
+    # made negative in 12 % of the resets (MuJoCo accepts that: gravity pushed that body up).
     base_mass: tuple[float, float] = (-5.0, 5.0)
+    base_mass_body: str = "torso_link"
     reset_joint_noise: float = 0.05
     # Share of resets that start in a balanced bow past the waist's reach (our choice; the
     # paper starts every episode standing), its torso pitch goal held for the first goal's

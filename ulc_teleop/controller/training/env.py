@@ -179,7 +179,11 @@ class UlcEnv:
                                          self.cfg.commands.delay_p, self.rng, delay_enabled=True)
         model = self.physics.model
         self._default_qpos = model.key("default").qpos.copy()
-        self._pelvis_mass = model.body("pelvis").mass[0]
+        self._base = model.body(self.cfg.events.base_mass_body).id
+        self._base_mass = model.body_mass[self._base]
+        if not self._base_mass + self.cfg.events.base_mass[0] > 0.0:
+            raise ValueError(f"base_mass {self.cfg.events.base_mass} kg would take {self.cfg.events.base_mass_body} "
+                             f"({self._base_mass:.2f} kg) to a mass of zero or less")
         self._wrists = [model.body(b).id for b in ("left_wrist_yaw_link", "right_wrist_yaw_link")]
         self._wrist_mass = model.body_mass[self._wrists].copy()
         self._floor = model.geom("floor").id
@@ -304,7 +308,7 @@ class UlcEnv:
         ev = self.cfg.events
         model = self.physics.models[env]
         model.geom_friction[self._floor, 0] = self.rng.uniform(*ev.static_friction)
-        model.body_mass[model.body("pelvis").id] = self._pelvis_mass + self.rng.uniform(*ev.base_mass)
+        model.body_mass[self._base] = self._base_mass + self.rng.uniform(*ev.base_mass)
         heavy = self.rng.random() < ev.heavy_load_fraction
         self.payload[env] = ev.wrist_mass[1] if heavy else self.rng.uniform(*ev.wrist_mass, size=2)
         model.body_mass[self._wrists] = self._wrist_mass + self.payload[env]
