@@ -78,7 +78,13 @@ class ObservationsCfg:
 
 @dataclass
 class RewardsCfg:
-    """weight, and σ for the exp kernels (reward = w·exp(−err²/σ²))."""
+    """weight, and σ for the exp kernels (reward = w·exp(−err²/σ²)).
+
+    Two of the paper's terms are not here: the stumble term (−2·Σ 1(‖f_xy‖ > 5|f_z|)) and the
+    non-ankle contact term (−1 per contact over 1 N).  The training collision profile lets only
+    the feet touch the floor, and the feet's touch sensors give the normal force alone, so
+    neither can be measured (nor can a knee or hand touch the floor in training or evaluation).
+    """
 
     track_velocity: tuple[float, float] = (1.0, 0.5)
     # A second, sharper velocity kernel (our choice; weight 0, off, in the paper's task).  With
@@ -135,6 +141,9 @@ class TerminationsCfg:
 
 @dataclass
 class EventsCfg:
+    # The floor's friction coefficient (MuJoCo takes the larger of the floor's and the feet's 0.6).
+    # MuJoCo's contact has one sliding coefficient, so the paper's dynamic friction [0.4, 0.7] has
+    # no separate place, and restitution [0, 0.005] is not randomised (its soft contacts do not bounce).
     static_friction: tuple[float, float] = (0.7, 1.0)
     wrist_mass: tuple[float, float] = (0.0, 2.0)
     # Share of resets that put the top of ``wrist_mass`` on both wrists (our choice): a
