@@ -183,8 +183,8 @@ def test_history_is_oldest_first_and_starts_full(exported, robot):
     assert not np.allclose(second[-1], first[-1])
 
 
-def test_the_observation_carries_the_previous_ticks_command_and_gait_phase_as_the_training_env_does(exported, robot):
-    """``UlcEnv.step`` builds the observation after a step, from the command and clock that step ran on."""
+def test_the_observation_carries_this_ticks_command_and_the_gait_phase_stepped_on_it(exported, robot):
+    """One tick ahead of the training env's observation, on purpose (``UlcController.observation``)."""
     from ulc_teleop.controller.gait import GaitClock
     from ulc_teleop.controller.ulc_policy import OBSERVATION
 
@@ -197,15 +197,12 @@ def test_the_observation_carries_the_previous_ticks_command_and_gait_phase_as_th
     walk[C.index("vx")] = 0.4
     commands = (C.default_command(), walk, walk, walk)
     frames = [controller.observation(state, command).reshape(HISTORY, FRAME_DIM)[-1] for command in commands]
-    clock, phases = GaitClock(1), []
-    for command in commands:
-        phases.append(clock.features()[0].copy())
+    clock = GaitClock(1)
+    for command, frame in zip(commands, frames, strict=True):
         clock.step(command[None, C.VELOCITY])
-    for i, frame in enumerate(frames):
-        observed = commands[max(i - 1, 0)]  # the first tick after a reset has no previous one
-        np.testing.assert_allclose(frame[where["command"]], observed - C.DEFAULT)
-        np.testing.assert_allclose(frame[where["gait_phase"]], phases[i])
-    assert not np.allclose(phases[3], phases[2])  # the clock runs while walking: the test sees the timing
+        np.testing.assert_allclose(frame[where["command"]], command - C.DEFAULT)
+        np.testing.assert_allclose(frame[where["gait_phase"]], clock.features()[0])
+    assert not np.allclose(frames[3][where["gait_phase"]], frames[2][where["gait_phase"]])  # the clock runs: the test sees it
 
 
 def test_the_default_policy_is_the_one_exported_last_whatever_its_name(exported, tmp_path):

@@ -299,7 +299,6 @@ class UlcController(Controller):
         self._history = np.zeros((HISTORY, FRAME_DIM), dtype=np.float32)
         self._fresh = True  # the first observation fills the whole history
         self._last_action = np.zeros(NUM_ACTIONS)
-        self._previous_command: np.ndarray | None = None  # the command the last tick ran on (``observation``)
         self._clock = GaitClock(1)
         self.arm_integrator = ArmIntegrator(1, float(self.metadata.get("arm_integral_gain", 0.0)))
         self.torso_integrator = TorsoIntegrator(1, float(self.metadata.get("torso_integral_gain", 0.0)),
@@ -318,7 +317,6 @@ class UlcController(Controller):
         self.arm_integrator.reset()
         self.torso_integrator.reset()
         self._fresh = True
-        self._previous_command = None
 
     @property
     def last_residual(self) -> np.ndarray:
@@ -327,14 +325,17 @@ class UlcController(Controller):
         return self.action_scale * self._last_action
 
     def observation(self, state: LowState, command: np.ndarray) -> np.ndarray:
-        """The policy's input for this tick, timed as the training env builds it (``UlcEnv.step``): at the
-        end of the previous control step, so with the command and gait phase that step ran on.  This
-        tick's ``command`` acts through the targets now and enters the observation on the next tick."""
-        observed = command if self._previous_command is None else self._previous_command
-        frame = observation_frame(state.q, state.dq, state.pelvis_imu.gyroscope,
-                                  projected_gravity(state.pelvis_imu.quaternion), self._last_action, observed, self._clock.features()[0])
+        """The policy's input for this tick, with this tick's command and the gait phase stepped on it.
+
+        One tick ahead of training: ``UlcEnv.step`` builds each observation at the end of a step, so
+        the policy trained seeing the command and phase of the step before the one its action runs on.
+        Given those here instead, ``ulc_g1_v9`` fell more (12 seeds, all four scenarios: 12 episodes of
+        384 against 8; edge E_ω 0.445 against 0.426, whole space within 0.001; docs/results.md item
+        54), so the runtime keeps the 20 ms lead.
+        """
         self._clock.step(command[C.VELOCITY])
-        self._previous_command = command.copy()
+        frame = observation_frame(state.q, state.dq, state.pelvis_imu.gyroscope,
+                                  projected_gravity(state.pelvis_imu.quaternion), self._last_action, command, self._clock.features()[0])
         if self._fresh:
             self._history[:] = frame  # start with a full history of the current frame
             self._fresh = False
