@@ -77,6 +77,8 @@ def test_a_reset_pose_keeps_the_sim_in_real_time_and_its_cameras_and_status_flow
 
 
 def test_a_glitched_reading_damps_the_node_without_ending_it():
+    import time
+
     from ulc_teleop.controller.safety import Mode
 
     robot = MujocoG1()
@@ -85,6 +87,7 @@ def test_a_glitched_reading_damps_the_node_without_ending_it():
         states, safety = bus.latest("state"), bus.latest("safety")
         node = RobotNode(bus, robot, BaselineController(), NodeConfig(camera_fps=0.0))
         node.run(seconds=0.2, realtime=False)
+        assert states.wait(5.0, after=9) is not None  # the run's 10 states delivered (the bus is asynchronous)
         published = states.count
         step = robot.step
 
@@ -96,8 +99,9 @@ def test_a_glitched_reading_damps_the_node_without_ending_it():
         robot.step = glitched
         node.tick()  # a state message cannot carry a NaN: before, this raised and the node died
         robot.step = step
-        assert node.loop.safety.mode is Mode.DAMP and states.count == published
         assert safety.wait(5.0) is not None and safety.message.kind == "non_finite_state"
+        time.sleep(0.3)  # time for a state, had one been published, to arrive
+        assert node.loop.safety.mode is Mode.DAMP and states.count == published
         node.run(seconds=0.1, realtime=False)  # damping, and still publishing
         assert node.loop.safety.mode is Mode.DAMP and states.count > published
         node.close()
@@ -114,14 +118,12 @@ def test_after_a_reset_pose_a_stopped_stream_holds_the_robot():
     robot = MujocoG1()
     robot.connect()
     with Bus() as bus:
-        commands = bus.latest("cmd")
         node = RobotNode(bus, robot, BaselineController(), NodeConfig(camera_fps=0.0))
         walk = C.default_command()
         walk[C.index("vx")] = 0.4
         for seq in range(100):  # 2 s of a walking stream on the sim clock
-            sent = commands.count
             bus.publish("cmd", M.Command(values=walk, seq=seq, operator_stamp=time.time(), stamp=time.time()))
-            commands.wait(5.0, after=sent)
+            assert node.wait_for_command(seq + 1, 5.0)  # each one reaches the node before its tick
             node.tick()
         bus.publish("request", M.ControlRequest(action="reset", stamp=time.time()))
         deadline = time.monotonic() + 5.0
