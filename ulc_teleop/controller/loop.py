@@ -4,11 +4,12 @@ The loop owns nothing but the wiring.  Commands arrive through
 :meth:`ControlLoop.submit` (from the bus or a script), pass the validator
 (NaN rejected, ranges clamped) and are timestamped in robot time for the
 watchdog (their arrival, not their sender's stamp: the operator's clock is
-another machine's, so a burst of delayed commands counts as a live stream); with a ``limiter`` (the robot node has one) the controller is given
-the command moved toward the latest one at ``commands.MAX_RATE``, whoever sent
-it (a console restarted at the standing command, a script, a stream resuming
-after a hold).  An e-stop held on the robot itself damps it.  A controller that raises damps the robot (``controller_error``)
-instead of ending the loop, so the motors keep getting commands and an e-stop
+another machine's, so a burst of delayed commands counts as a live stream).
+With a ``limiter`` (the robot node has one) the controller is given the command
+moved toward the latest one at ``commands.MAX_RATE``, whoever sent it (a
+console restarted at the standing command, a script, a stream resuming after a
+hold).  An e-stop held on the robot itself damps it.  A controller that raises
+damps the robot (``controller_error``) instead of ending the loop, so the motors keep getting commands and an e-stop
 or re-arm still reaches them.  Stepping the sim as fast as possible makes a run
 deterministic.
 """

@@ -10,7 +10,8 @@ and (3) decides the mode:
           its motor gains, so there is none: no controller output means DAMP);
   DAMP  → zero stiffness, joint damping only (the robot sinks, slowly and safely).
 
-A stale command stream (watchdog) puts the robot in HOLD; after ``hold_seconds`` in HOLD without recovery, or on an e-stop or a base
+A stale command stream (watchdog) puts the robot in HOLD; after ``hold_seconds``
+in HOLD without recovery, or on an e-stop or a base
 tilt beyond ``max_tilt``, it goes to DAMP.  So does a state or a controller
 output that is not finite, or a reading no robot can give (an IMU quaternion
 that is not a rotation, a joint far past its hard stop): a glitched sensor sample
