@@ -9,7 +9,14 @@ import pytest
 import torch
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.training.config import CPU_LEG_STD_MAX, CPU_RESIDUAL_STD_MAX, CurriculumCfg, TaskCfg, task_cfg
+from ulc_teleop.controller.training.config import (
+    CPU_BASE_ORIENTATION,
+    CPU_LEG_STD_MAX,
+    CPU_RESIDUAL_STD_MAX,
+    CurriculumCfg,
+    TaskCfg,
+    task_cfg,
+)
 from ulc_teleop.controller.training.env import Curriculum, UlcEnv, sample_goals
 from ulc_teleop.controller.training.posture import pelvis_pitch, pelvis_pitch_allowance
 from ulc_teleop.controller.ulc_policy import OBS_DIM
@@ -181,6 +188,7 @@ def test_the_cpu_profile_charges_pelvis_pitch_beyond_what_the_command_needs():
     """A lean-back or small bend is the waist's; only a bend past the waist's reach (or a squat) may pitch the pelvis."""
     env = UlcEnv(task_cfg("cpu", 4), seed=0, nthread=1)
     assert env.cfg.rewards.pelvis_pitch_by_need and not TaskCfg().rewards.pelvis_pitch_by_need
+    assert env.cfg.rewards.base_orientation == CPU_BASE_ORIENTATION == 2 * TaskCfg().rewards.base_orientation
     m = env._measure()
     command = np.tile(C.DEFAULT, (4, 1))
     pitch_field = C.index("torso_pitch")

@@ -297,6 +297,14 @@ PROFILES = {"paper": 8192, "cpu": 256}  # envs: 256 is where 2 cores peak (5,600
 CPU_WAIST_YAW_ACTION_SCALE = 0.05
 CPU_WAIST_TILT_ACTION_SCALE = 0.1  # the waist roll's and pitch's
 
+# The cpu profile's weight on the base-orientation term (the paper's: −5.0), since 576.1 M steps
+# (session 33).  v9 and the run's policy stand with the pelvis pitched 0.25–0.30 rad forward beyond
+# anything the command needs (v8: 0.11), which the term charges only 0.43 reward/s of 13.8 at
+# standing: the waist then sits near its back limit (a backward lean held at −0.45 rad reaches
+# −0.27, arms raised forward pitch the torso 0.36–0.66 rad), and on a twisted torso the forward
+# pelvis appears as roll the waist roll must spend its ±0.52 rad on (docs/results.md items 54–55).
+CPU_BASE_ORIENTATION = -10.0
+
 
 def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     """The task for a profile: the paper's gates, or the cpu profile's.
@@ -488,6 +496,9 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     started so, in bows of 0.53-1.13 rad, the 463.9 M policy stood up to
     0.69-0.75 rad within a second, without falling, as from standing it
     stops there; PPO had never seen a deep bow held.
+    The base-orientation term weighs twice the paper's (``CPU_BASE_ORIENTATION``,
+    since 576.1 M steps, session 33): the policy held its pelvis 0.25–0.30 rad
+    forward while standing, past what any command needs.
     Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
@@ -507,6 +518,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.rewards.track_torso_coarse = (1.0, cfg.rewards.track_torso_coarse[1])
         cfg.rewards.com_while_walking = False
         cfg.rewards.pelvis_pitch_by_need = True
+        cfg.rewards.base_orientation = CPU_BASE_ORIENTATION
         cfg.commands.locomotion_fraction = 0.2
         cfg.commands.resample_seconds = 2.0
         cfg.actions.waist_action_scale = (CPU_WAIST_YAW_ACTION_SCALE, CPU_WAIST_TILT_ACTION_SCALE, CPU_WAIST_TILT_ACTION_SCALE)
