@@ -386,49 +386,83 @@ def test_bus_recorder_samples_at_dataset_fps(tmp_path):
 
 
 @pytest.mark.timeout(120)
-def test_bus_recorder_that_wakes_late_records_every_state_between_start_and_stop(tmp_path):
-    """A thread held up (a starved CPU, an episode being saved) still samples the states in arrival order."""
-    root, rng = tmp_path / "ds", np.random.default_rng(3)
+class _LateFeed:
+    """Feeds a BusRecorder whose thread has not started: each message published and waited for until queued."""
+
+    def __init__(self, bus: Bus, bus_recorder: BusRecorder, rng):
+        self.bus, self.bus_recorder, self.rng = bus, bus_recorder, rng
+        self.published = {}
+
+    def arrive(self, topic: str, message, queued) -> None:
+        """Publish and wait until it is queued (or counted as dropped): each topic has its own delivery thread."""
+        def size() -> int:
+            return len(queued) + sum(m for kind, m in list(queued) if kind == "dropped") if queued is self.bus_recorder._events else len(queued)
+
+        before = size()
+        self.bus.publish(topic, message)
+        assert wait_until(lambda: size() > before, 10), topic
+
+    def tick(self, k: int) -> None:
+        t = round(0.02 * k, 6)
+        self.published[t] = make_state(k, self.rng, time_s=t)
+        self.bus.publish("cmd", Command(values=commands.default_command(), seq=k, stamp=time.time(), operator_stamp=time.time()))
+        if k % 2 == 0:  # the cameras at 25 Hz
+            for c, camera in enumerate(("head_left", "head_right")):
+                image = CameraFrame.from_image(make_image(k, c), index=k, time=t, stamp=time.time())
+                self.arrive(F.CAMERA_TOPICS[camera], image, self.bus_recorder._images[camera])
+        self.arrive("state", self.published[t], self.bus_recorder._events)
+
+    def episode(self, action: str, task: str | None = None) -> None:
+        self.arrive("episode", EpisodeControl(action=action, stamp=time.time(), task=task), self.bus_recorder._events)
+
+
+def record_late(root: Path, rng, ticks: int):
+    """States 0..ticks with an episode started after state 0 and stopped before the last, all queued
+    before the recorder's thread starts; returns the BusRecorder (stopped) and its feed."""
     with Bus(listen=[free_local_endpoint()]) as bus:  # its own publications reach its subscribers
         recorder = Recorder(root, REPO_ID, image_size=SIZE, vcodec=VCODEC)
         bus_recorder = BusRecorder(bus, recorder)  # subscribed, but its thread not started yet
-        published = {}
-
-        def arrive(topic: str, message, queued) -> None:
-            """Publish and wait until it is queued: each topic has its own delivery thread."""
-            before = len(queued)
-            bus.publish(topic, message)
-            assert wait_until(lambda: len(queued) > before, 10), topic
-
-        def tick(k: int) -> None:
-            t = round(0.02 * k, 6)
-            published[t] = make_state(k, rng, time_s=t)
-            bus.publish("cmd", Command(values=commands.default_command(), seq=k, stamp=time.time(), operator_stamp=time.time()))
-            if k % 2 == 0:  # the cameras at 25 Hz
-                for c, camera in enumerate(("head_left", "head_right")):
-                    image = CameraFrame.from_image(make_image(k, c), index=k, time=t, stamp=time.time())
-                    arrive(F.CAMERA_TOPICS[camera], image, bus_recorder._images[camera])
-            arrive("state", published[t], bus_recorder._events)
-
-        tick(0)
-        arrive("episode", EpisodeControl(action="start", stamp=time.time(), task="late"), bus_recorder._events)
-        for k in range(1, 10):
-            tick(k)
-        arrive("episode", EpisodeControl(action="stop", stamp=time.time()), bus_recorder._events)
-        tick(10)
+        feed = _LateFeed(bus, bus_recorder, rng)
+        feed.tick(0)
+        feed.episode("start", task="late")
+        for k in range(1, ticks):
+            feed.tick(k)
+        feed.episode("stop")
+        feed.tick(ticks)
         bus_recorder.start()
         try:
             assert bus_recorder.wait_for_episodes(1, 60)
         finally:
             bus_recorder.stop()
             recorder.close()
+    return bus_recorder, feed
+
+
+def test_bus_recorder_that_wakes_late_records_every_state_between_start_and_stop(tmp_path):
+    """A thread held up (a starved CPU, an episode being saved) still samples the states in arrival order."""
+    root = tmp_path / "ds"
+    bus_recorder, feed = record_late(root, np.random.default_rng(3), ticks=10)
     assert bus_recorder.error is None and bus_recorder.skipped == {}
     raw = load(root).hf_dataset.with_format(None)
     # the first state after the start, then the first at or after each 1/30 s slot -- and nothing after the stop
     assert [r["timing.robot_time"] for r in raw] == pytest.approx([0.02, 0.06, 0.10, 0.12, 0.16])
     assert [r["timing.camera_time"] for r in raw] == [pytest.approx([t, t]) for t in (0.0, 0.04, 0.08, 0.12, 0.16)]
     for r in raw:
-        np.testing.assert_array_equal(np.float32(r["observation.state"]), F.state_vector(published[round(r["timing.robot_time"], 6)]))
+        np.testing.assert_array_equal(np.float32(r["observation.state"]), F.state_vector(feed.published[round(r["timing.robot_time"], 6)]))
+
+
+def test_a_recorder_far_behind_drops_states_never_episode_control_and_says_so(tmp_path, monkeypatch):
+    """Past the backlog the newest states are dropped and counted against the episode; the stop still saves it."""
+    import ulc_teleop.recording.recorder as recorder_module
+
+    monkeypatch.setattr(recorder_module, "EVENT_BACKLOG", 4)
+    root = tmp_path / "ds"
+    bus_recorder, _ = record_late(root, np.random.default_rng(4), ticks=10)
+    # queued: state 0, start, states 1-3; states 4-9 dropped; stop queued; state 10 dropped after it
+    assert bus_recorder.error is None
+    assert bus_recorder.skipped == {"the recorder fell over 4 states behind: states dropped": 6}
+    assert bus_recorder.saved == [0]
+    assert [r["timing.robot_time"] for r in load(root).hf_dataset.with_format(None)] == pytest.approx([0.02, 0.06])
 
 
 class _Hold:

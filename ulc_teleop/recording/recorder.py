@@ -801,7 +801,11 @@ class BusRecorder:
     States and episode control messages are queued in arrival order and
     handled in that order, so a recorder thread that wakes late (a starved
     CPU, an episode being saved) still sees every state, and an episode holds
-    exactly the states that arrived between its start and its stop.  Each
+    exactly the states that arrived between its start and its stop.  Should it
+    fall more than ``EVENT_BACKLOG`` states behind, the newest states are
+    dropped, never a control message, and the episode they fell in counts them
+    as frames not recorded (:attr:`skipped`, the status's ``last_event``; the
+    gap shows in ``timing.robot_time``).  Each
     frame takes each camera's newest image taken at or before the state's
     robot time; a state older than every image kept (the thread fell more
     than ``IMAGE_BACKLOG`` frames behind) is skipped, never paired with a
@@ -826,9 +830,11 @@ class BusRecorder:
         self._status_due = 0.0
         self.error: BaseException | None = None
         self.saved: list[int] = []
-        self.skipped: dict[str, int] = {}  # frames not recorded in the current episode, by reason
+        self.skipped: dict[str, int] = {}  # states not recorded in the current episode, by reason
         self._wake = threading.Condition()
-        self._events: deque = deque(maxlen=EVENT_BACKLOG)  # ("state" | "control", message), in arrival order
+        # ("state" | "control", message) in arrival order, and ("dropped", count) where states overflowed it
+        self._events: deque = deque()
+        self._queued_states = 0
         self._images: dict[str, deque] = {camera: deque(maxlen=IMAGE_BACKLOG) for camera in F.CAMERA_TOPICS}
         self._commands: deque = deque(maxlen=256)  # ~5 s of 50 Hz commands
         self._status = None
@@ -856,8 +862,19 @@ class BusRecorder:
 
     def _queue(self, kind: str, message) -> None:
         with self._wake:
+            if kind == "state" and self._queued_states >= EVENT_BACKLOG:
+                self._note_dropped_state()
+                return
+            self._queued_states += kind == "state"
             self._events.append((kind, message))
             self._wake.notify()
+
+    def _note_dropped_state(self) -> None:
+        """Count a state the full backlog could not take, in place: consecutive drops share one marker."""
+        if self._events and self._events[-1][0] == "dropped":
+            self._events[-1] = ("dropped", self._events[-1][1] + 1)
+        else:
+            self._events.append(("dropped", 1))
 
     def _on_command(self, message) -> None:
         self._commands.append(message)  # deque.append is atomic: no lock needed
@@ -912,11 +929,16 @@ class BusRecorder:
                     self._wake.wait_for(lambda: self._events or self._stop.is_set(), min(0.2, self.status_period))
                     events = list(self._events)
                     self._events.clear()
+                    self._queued_states = 0
                 for kind, message in events:
                     if kind == "control":
                         self._handle(message)
                         self._publish_status()
-                    elif self.recorder.recording:
+                    elif not self.recorder.recording:
+                        continue
+                    elif kind == "dropped":
+                        self._skip(f"the recorder fell over {EVENT_BACKLOG} states behind: states dropped", message)
+                    else:
                         self._sample(message)
                 self._apply_status()
                 if time.monotonic() >= self._status_due:
@@ -1019,10 +1041,10 @@ class BusRecorder:
         """The camera's newest image taken at or before robot time ``t`` (None when there is none)."""
         return _newest_at_or_before(self._images[camera], "time", t)
 
-    def _skip(self, reason: str) -> None:
-        count = self.skipped.get(reason, 0) + 1
-        self.skipped[reason] = count
-        if count == 1:
+    def _skip(self, reason: str, frames: int = 1) -> None:
+        count = self.skipped.get(reason, 0)
+        self.skipped[reason] = count + frames
+        if count == 0:
             log.warning("frame not recorded: %s", reason)
         self.last_event = f"frame not recorded: {reason}"
 
