@@ -81,3 +81,59 @@ def test_hands_hold_the_palm_feedback_while_the_operator_walks():
     finally:
         operator.stop()
         bus.close()
+
+
+def _command_counter(bus: Bus) -> tuple[list, object]:
+    received = []
+    return received, bus.subscribe("cmd", received.append)
+
+
+def test_bad_operator_input_is_refused_at_the_call_and_the_stream_goes_on():
+    bus = Bus()
+    received, subscription = _command_counter(bus)
+    operator = Operator(bus, retargeter_factory=None).start()
+    try:
+        with pytest.raises(ValueError, match="finite"):
+            operator.set_posture(height=float("nan"))
+        with pytest.raises(ValueError, match="finite"):
+            operator.set_posture(torso=(0.0, float("inf"), 0.0))
+        with pytest.raises(ValueError, match="4x4"):
+            operator.set_hand_target("left", np.eye(3))
+        with pytest.raises(ValueError, match="4x4"):
+            operator.set_hand_target("left", np.full((4, 4), np.nan))
+        assert operator.manual.height == C.DEFAULT[C.HEIGHT]
+        before = len(received)
+        assert _wait(lambda: len(received) > before + 5)
+        assert operator.tick_error is None and np.all(np.isfinite(received[-1].values))
+    finally:
+        operator.stop()
+        subscription.undeclare()
+        bus.close()
+
+
+def test_a_failing_tick_sends_nothing_says_why_and_the_stream_resumes(monkeypatch):
+    bus = Bus()
+    received, subscription = _command_counter(bus)
+    operator = Operator(bus, retargeter_factory=None)
+    working_step = operator.limiter.step
+    broken = {"on": True}
+
+    def step(target):
+        if broken["on"]:
+            raise RuntimeError("limiter broke")
+        return working_step(target)
+
+    monkeypatch.setattr(operator.limiter, "step", step)
+    operator.start()
+    try:
+        assert _wait(lambda: operator.tick_error == "RuntimeError: limiter broke")
+        stalled = len(received)
+        time.sleep(0.2)
+        assert len(received) == stalled and operator._thread.is_alive()  # nothing sent, the loop still running
+        broken["on"] = False
+        assert _wait(lambda: len(received) > stalled + 5)
+        assert operator.tick_error is None
+    finally:
+        operator.stop()
+        subscription.undeclare()
+        bus.close()

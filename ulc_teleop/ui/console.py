@@ -20,6 +20,7 @@ thread at real time, viser server); ``ulc-teleop sim`` starts it.
 
 from __future__ import annotations
 
+import logging
 import ssl
 import sys
 import threading
@@ -41,6 +42,8 @@ from ulc_teleop.transport.bus import Bus
 from ulc_teleop.ui.operator import PRESETS, WALK_KEYS, Operator, Posture, Recording
 from ulc_teleop.ui.robot_view import RobotView, yaw_quat
 from ulc_teleop.ui.xr import WILDCARD_HOSTS, XrOptions, XrServer, XrTeleop, address_for_others
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from ulc_teleop.controller.base import Controller
@@ -88,13 +91,14 @@ class Telemetry:
     def __init__(self, bus: Bus):
         self.controller = bus.latest("controller")
         self.camera = bus.latest("camera/left")
-        self.trips: deque[M.SafetyEvent] = deque(maxlen=8)
+        # The newest 8, newest first: replaced whole by the bus's thread, so the view thread reads a snapshot.
+        self.trips: tuple[M.SafetyEvent, ...] = ()
         self.mode = "?"
         self.velocity = np.zeros(3)  # vx, vy (heading frame), wz; low-passed
         self._subs = [bus.subscribe("safety", self._on_safety), bus.subscribe("state", self._on_state)]
 
     def _on_safety(self, event: M.SafetyEvent) -> None:
-        self.trips.appendleft(event)
+        self.trips = (event, *self.trips[:7])
         self.mode = event.mode
 
     def _on_state(self, state: M.RobotState) -> None:
@@ -335,6 +339,7 @@ class Console:
             f"**controller** `{status.name if status else '-'}` · **mode** `{mode.upper() if mode else '-'}`  \n"
             f"**policy** {status.policy_version.replace('/', '/\u200b') if status else '-'}  \n"
             f"3D view {self.view.rate:.0f} Hz · camera {self.camera_rate:.0f} fps · cmd #{op.seq}"
+            + (f" · **commands stopped: {op.tick_error}**" if op.tick_error else "")
             + (f"  \n{self.xr.describe()}" if self.xr is not None else "")
         )
         if state is not None and state.command is not None:
@@ -371,30 +376,39 @@ class Console:
     # ---- loops ------------------------------------------------------------------------------------
 
     def _view_loop(self) -> None:
-        """Pose the robot on every new state (at most ``view_hz``), show new camera frames, refresh the panels."""
+        """Pose the robot on every new state (at most ``view_hz``), show new camera frames, refresh the panels.
+
+        A pass that raises is logged (once per distinct error) and the loop goes on: the view must
+        not stop showing safety trips because one state or frame could not be drawn."""
         min_period = 1.0 / self.view_hz
         last_state, last_frame, last_view, next_panel = None, -1, 0.0, 0.0
         frame_times: deque[float] = deque(maxlen=32)
         arrived = self.operator.state_arrived
+        last_failure = None
         while not self._stop.is_set():
             pending = self.operator.state is not last_state  # a state came too soon after the last view: show it on time
             arrived.wait(max(last_view + min_period - time.perf_counter(), 0.0) if pending else 0.1)
             arrived.clear()
             now = time.perf_counter()
-            state = self.operator.state
-            if state is not None and state is not last_state and now - last_view >= min_period * 0.95:
-                self.view.update(state, extra=self._follow_robot)
-                last_state, last_view = state, now
-            frame = self.telemetry.camera.message
-            if frame is not None and frame.index != last_frame:
-                self.camera_image.image = frame.image
-                last_frame = frame.index
-                frame_times.append(now)
-                span = frame_times[-1] - frame_times[0]
-                self.camera_rate = (len(frame_times) - 1) / span if span > 0 else 0.0
-            if now >= next_panel:
-                next_panel = now + 1.0 / PANEL_HZ
-                self._refresh_panels()
+            try:
+                state = self.operator.state
+                if state is not None and state is not last_state and now - last_view >= min_period * 0.95:
+                    last_state, last_view = state, now
+                    self.view.update(state, extra=self._follow_robot)
+                frame = self.telemetry.camera.message
+                if frame is not None and frame.index != last_frame:
+                    last_frame = frame.index
+                    self.camera_image.image = frame.image
+                    frame_times.append(now)
+                    span = frame_times[-1] - frame_times[0]
+                    self.camera_rate = (len(frame_times) - 1) / span if span > 0 else 0.0
+                if now >= next_panel:
+                    next_panel = now + 1.0 / PANEL_HZ
+                    self._refresh_panels()
+            except Exception as error:  # noqa: BLE001 -- keep the console alive; say what failed
+                if repr(error) != last_failure:
+                    log.exception("console view pass failed")
+                last_failure = repr(error)
 
     def start(self) -> Console:
         self.operator.start()

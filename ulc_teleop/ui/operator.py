@@ -26,6 +26,7 @@ event came in (the held input is re-read every tick).
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections import deque
@@ -39,6 +40,8 @@ from ulc_teleop.controller.base import CONTROL_DT
 from ulc_teleop.controller.processing import RateLimiter
 from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
+
+log = logging.getLogger(__name__)
 
 # A robot state older than this (local arrival time) is not used to correct the palms: the IK then holds its offsets.
 STATE_FRESH_S = 0.1
@@ -200,6 +203,7 @@ class Operator:
         self.retarget_result = None
         self.retargeter = None
         self.retargeter_error: str | None = None
+        self.tick_error: str | None = None  # why the last tick sent no command (None: it did)
         self._retargeter_factory = retargeter_factory
         self._retargeter_ready = threading.Event()
         self._pending_input: float | None = None  # arrival time of the newest unconsumed input event
@@ -243,7 +247,12 @@ class Operator:
             self.walk.stop()
 
     def set_posture(self, height: float | None = None, torso: tuple[float, float, float] | None = None) -> None:
-        """Slider input; ignored while the hands drive the posture."""
+        """Slider input; ignored while the hands drive the posture.  A non-finite value is refused
+        (ValueError) here, where its sender sees it, not in the loop that streams the commands."""
+        if not np.all(np.isfinite([0.0 if height is None else height, *(torso if torso is not None else ())])):
+            raise ValueError(f"posture must be finite: height {height}, torso {torso}")
+        if torso is not None and len(torso) != 3:
+            raise ValueError(f"torso must be (yaw, roll, pitch), got {len(torso)} values")
         with self._lock:
             if self.hands_engaged:
                 return
@@ -306,7 +315,12 @@ class Operator:
             return self.manual
 
     def set_hand_target(self, side: str, pose: np.ndarray) -> None:
-        """A palm target moved (gizmo drag): 4x4 pose in the robot frame."""
+        """A palm target moved (gizmo drag): 4x4 pose in the robot frame (anything else: ValueError)."""
+        pose = np.asarray(pose, dtype=np.float64)
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            raise ValueError(f"a palm target must be a finite 4x4 pose, got shape {pose.shape}")
+        if side not in ("left", "right"):
+            raise ValueError(f"side must be 'left' or 'right', got {side!r}")
         with self._lock:
             if self.hand_targets is None:
                 return
@@ -426,11 +440,23 @@ class Operator:
                     self.latency.record("total", state.stamp - sent[1])
 
     def run(self) -> None:
-        """Tick at CONTROL_HZ until :meth:`stop` (drift-free pacing)."""
+        """Tick at CONTROL_HZ until :meth:`stop` (drift-free pacing).
+
+        A tick that raises sends nothing (the robot's watchdog holds it once the stream goes
+        stale), is logged once per distinct error and kept in :attr:`tick_error` for the console
+        until a tick succeeds; the loop goes on, so the stream resumes when its cause is gone.
+        """
         period = CONTROL_DT
         next_tick = time.perf_counter()
         while not self._stop.is_set():
-            self.tick()
+            try:
+                self.tick()
+                self.tick_error = None
+            except Exception as error:  # noqa: BLE001 -- one bad tick must not end the operator's stream
+                message = f"{type(error).__name__}: {error}"
+                if message != self.tick_error:
+                    log.exception("operator tick failed; no command sent")
+                self.tick_error = message
             next_tick += period
             delay = next_tick - time.perf_counter()
             if delay > 0:
