@@ -71,6 +71,23 @@ def test_command_pipeline_is_the_live_operator_path():
     assert np.all(np.abs(jumped - command) <= step + 1e-9)
 
 
+def test_command_pipeline_sends_only_what_the_controller_takes():
+    """As the console does, commands are clamped into the controller's range, the twist's torso yaw included."""
+    from ulc_teleop.controller import commands as C
+    from ulc_teleop.retarget import Retargeter
+    from ulc_teleop.robots.g1.joints import G1_JOINTS
+    from ulc_teleop.tasks.scripted import CommandPipeline, Intent, Observation
+
+    pipeline = CommandPipeline(Retargeter(), command_range={"torso_yaw": (-0.2, 0.2), "vx": (-0.1, 0.1)})
+    obs = Observation(t=0.0, q=np.array(G1_JOINTS.default), torso=np.zeros(3), base_pos=np.array([0.0, 0.0, 0.76]),
+                      base_yaw=0.0, objects={})
+    left, right = pipeline.engage(obs)
+    for _ in range(100):
+        command = pipeline.command(Intent(np.array([0.5, 0.0, 0.0]), left, right, 0.6, "test"))
+    assert command[C.index("torso_yaw")] == pytest.approx(0.2)
+    assert command[C.index("vx")] == pytest.approx(0.1)
+
+
 def test_command_pipeline_palm_feedback_takes_the_twist_out():
     """With feedback, a robot that realises the IK's posture plus the twist leaves no correction; one that does not twist does."""
     from scipy.spatial.transform import Rotation
@@ -85,8 +102,8 @@ def test_command_pipeline_palm_feedback_takes_the_twist_out():
         return Observation(t=0.0, q=q, torso=np.zeros(3), base_pos=np.zeros(3), base_yaw=0.0, objects={}, pelvis_quat=quat)
 
     def run(twists: bool) -> np.ndarray:
-        pipeline = CommandPipeline(Retargeter())
-        pipeline.enable_palm_feedback({"torso_yaw": (-0.5, 0.5)})
+        pipeline = CommandPipeline(Retargeter(), command_range={"torso_yaw": (-1.0, 1.0)})
+        pipeline.enable_palm_feedback()
         ik = pipeline.retargeter
         obs = observe(np.array(G1_JOINTS.default), np.eye(4))
         left, right = pipeline.engage(obs)
@@ -110,7 +127,7 @@ def test_command_pipeline_holds_the_palm_feedback_while_walking():
     from ulc_teleop.tasks.scripted import CommandPipeline, Intent, Observation
 
     pipeline = CommandPipeline(Retargeter())
-    pipeline.enable_palm_feedback({})
+    pipeline.enable_palm_feedback()
     q = np.array(G1_JOINTS.default)
     q[G1_JOINTS.index["left_elbow_joint"]] += 0.3  # the real arm is not where the IK puts it
     quat = np.roll(Rotation.from_matrix(np.eye(3)).as_quat(), 1)

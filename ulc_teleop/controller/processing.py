@@ -438,3 +438,12 @@ class RateLimiter:
         # Land on the target exactly when it is in reach; otherwise take a full step.
         self._value = np.where(within, target, self._value + np.sign(diff) * limit)
         return self._value.copy()
+
+
+def ramp_within(limiter: RateLimiter, target, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """The operator side's last step before a command goes out: ``target`` clamped into a controller's
+    range (``commands.range_bounds``), ramped by ``limiter``, and kept inside the command space.  The
+    console's operator and the scripted tasks both send through it, so a task records only commands
+    an operator could send."""
+    return np.clip(limiter.step(np.clip(target, lower, upper)), commands.LOWER, commands.UPPER)
+

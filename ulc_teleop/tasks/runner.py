@@ -281,8 +281,9 @@ def make_task_controller(name: str, pipeline: CommandPipeline):
     from ulc_teleop.sim_runner import make_controller
 
     control = make_controller(name, trained_ranges=True)
+    pipeline.limit_to(control.command_range)  # what the console would let an operator send it
     if "height" in control.capabilities:  # a whole-body controller (ULC): hands closed through the robot, as in the console
-        pipeline.enable_palm_feedback(control.command_range)
+        pipeline.enable_palm_feedback()
     return control
 
 

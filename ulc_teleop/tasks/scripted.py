@@ -79,7 +79,7 @@ from scipy.spatial.transform import Rotation
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.base import CONTROL_DT  # the control tick (50 Hz)
 from ulc_teleop.controller.frames import torso_yaw_roll_pitch, yaw_of
-from ulc_teleop.controller.processing import RateLimiter, quintic_blend
+from ulc_teleop.controller.processing import RateLimiter, quintic_blend, ramp_within
 from ulc_teleop.robots.scenes import TABLE_HEIGHT, TABLE_POS, TABLETOP_BOXES
 
 TABLE_EDGE_X = TABLE_POS[0] - 0.2  # near edge of the table top (x of its back face toward the robot)
@@ -287,18 +287,25 @@ class CommandPipeline:
     applied as described in the module docstring.  ``last_result`` keeps the
     IK's reachability (palm position errors) for logging.  With
     :meth:`enable_palm_feedback` the measured palms go back into the IK, as the
-    console does for a controller that realises the whole-body posture.
+    console does for a controller that realises the whole-body posture.  Commands
+    are clamped into ``command_range`` (the controller's, as the console's are)
+    before the rate limiter.
     """
 
-    def __init__(self, retargeter, dt: float = CONTROL_DT):
+    def __init__(self, retargeter, dt: float = CONTROL_DT, command_range: dict[str, tuple[float, float]] | None = None):
         self.retargeter = retargeter
         self.limiter = RateLimiter(dt=dt)
+        self.lower, self.upper = C.range_bounds(command_range)
         self.palm_feedback = False
         self.reset()
 
-    def enable_palm_feedback(self, command_range: dict[str, tuple[float, float]] | None) -> None:
-        """Feed the measured palms back into the IK, kept inside the controller's ``command_range``."""
-        self.retargeter.limit_to(*C.range_bounds(command_range))
+    def limit_to(self, command_range: dict[str, tuple[float, float]] | None) -> None:
+        """Clamp commands into a controller's ``command_range`` from now on."""
+        self.lower, self.upper = C.range_bounds(command_range)
+
+    def enable_palm_feedback(self) -> None:
+        """Feed the measured palms back into the IK, kept inside the commands' range."""
+        self.retargeter.limit_to(self.lower, self.upper)
         self.palm_feedback = True
 
     def reset(self) -> None:
@@ -331,7 +338,7 @@ class CommandPipeline:
             target[C.index("torso_yaw")] += intent.twist
             self.last_result = result
             self.twist = float(intent.twist)
-        return np.clip(self.limiter.step(np.clip(target, C.LOWER, C.UPPER)), C.LOWER, C.UPPER)
+        return ramp_within(self.limiter, target, self.lower, self.upper)
 
 
     def _measured_palms(self, obs: Observation | None, twist: float, pivot) -> tuple[np.ndarray, np.ndarray] | None:

@@ -37,7 +37,7 @@ import numpy as np
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.base import CONTROL_DT
-from ulc_teleop.controller.processing import RateLimiter
+from ulc_teleop.controller.processing import RateLimiter, ramp_within
 from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
 
@@ -390,7 +390,7 @@ class Operator:
                 self.retarget_result = result
                 self.hand_solution = self.retargeter.palm_poses()
                 self.latency.record("retarget_solve", result.solve_seconds)
-            values = np.clip(self.limiter.step(np.clip(target, self.lower, self.upper)), C.LOWER, C.UPPER)
+            values = ramp_within(self.limiter, target, self.lower, self.upper)
             self.seq += 1
             stamp = time.time()
             message = M.Command(values=values, seq=self.seq, stamp=stamp, operator_stamp=now if event is None else event)
