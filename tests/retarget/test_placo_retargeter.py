@@ -350,3 +350,23 @@ def test_palm_feedback_is_bounded_and_ignores_bad_measurements(retargeter):
     assert np.linalg.norm(result.correction[0]) == pytest.approx(Retargeter.MAX_PALM_CORRECTION)
     np.testing.assert_array_equal(result.correction[1], np.zeros(3))
     _within_command_ranges(result)
+
+
+def test_a_qp_placo_cannot_solve_holds_the_ik_and_is_counted_in_the_tick_result(monkeypatch):
+    ik = Retargeter()
+    left, right = ik.engage()
+    ok = ik.solve(left, right)
+    assert ok.qp_failures == 0
+    q_before = ik.joint_positions()
+
+    def unsolvable(*args, **kwargs):
+        raise RuntimeError("QP infeasible")
+
+    monkeypatch.setattr(ik.solver, "solve", unsolvable)
+    moved = left.copy()
+    moved[:3, 3] += (0.05, 0.0, 0.0)
+    failed = ik.solve(moved, right)
+    assert failed.qp_failures >= ik.iterations_per_tick
+    np.testing.assert_array_equal(ik.joint_positions(), q_before)  # held, never raised
+    monkeypatch.undo()
+    assert ik.solve(moved, right).qp_failures == 0

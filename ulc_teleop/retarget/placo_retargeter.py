@@ -106,6 +106,7 @@ class RetargetResult:
     rotation_error: np.ndarray  # (2,) rad
     solve_seconds: float
     correction: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))  # m, per palm: the feedback offset in use
+    qp_failures: int = 0  # this tick's QP steps placo could not solve (the IK state held through them)
 
     def apply_to(self, command: np.ndarray) -> np.ndarray:
         """Copy of a 21-vector ULC command with height, torso and arms replaced, clamped to commands.LOWER/UPPER.
@@ -404,7 +405,7 @@ class Retargeter:
         self._aimed: dict[str, np.ndarray] = {}  # what the palm tasks track: the targets plus the feedback correction
         self._correction = np.zeros((2, 3))
         self._feet_anchor = np.eye(4)
-        self.qp_failures = 0  # QP steps placo could not solve (state held); should stay 0
+        self.qp_failures = 0  # QP steps placo could not solve (state held) since built; each tick's in its result
         self.engage()
 
     def limit_to(self, lower: np.ndarray, upper: np.ndarray) -> None:
@@ -589,11 +590,13 @@ class Retargeter:
             self._aimed[side] = self._targets[side].copy()
             self._aimed[side][:3, 3] += self._correction[i]
             self._palm_tasks[side].T_world_frame = self._aimed[side]
+        failures = self.qp_failures
         for _ in range(self.iterations_per_tick):
             self._iterate()
         self.robot.update_kinematics()
         result = self._result(goals)
         result.solve_seconds = time.perf_counter() - start
+        result.qp_failures = self.qp_failures - failures
         return result
 
     def _update_correction(self, measured: tuple[np.ndarray, np.ndarray]) -> None:

@@ -370,8 +370,9 @@ class Console:
         if op.hands_engaged and result is not None:
             error = result.position_error * 100
             real = "" if op.hand_error is None else f"hands L {op.hand_error[0] * 100:.1f} cm, R {op.hand_error[1] * 100:.1f} cm from targets · "
+            failed = f" · **IK failed {result.qp_failures} of its steps: hands held**" if result.qp_failures else ""
             self.hands_md.content = (f"{real}IK error L {error[0]:.1f} cm, R {error[1]:.1f} cm · "
-                                     f"solve {result.solve_seconds * 1e3:.1f} ms")
+                                     f"solve {result.solve_seconds * 1e3:.1f} ms{failed}")
 
     # ---- loops ------------------------------------------------------------------------------------
 
