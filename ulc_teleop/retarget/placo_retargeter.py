@@ -123,6 +123,8 @@ class RetargetResult:
 
 
 # ----------------------------------------------------------------------------- rotation helpers
+# Scalar twins of frames.rot_x/rot_y/rot_z/yaw_of/zxy_angles, kept for the IK's per-iteration hot path:
+# 1.6 µs a matrix against frames' batched 22 µs (measured), several per QP step.
 
 
 def _rot_x(a: float) -> np.ndarray:

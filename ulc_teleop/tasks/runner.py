@@ -42,6 +42,7 @@ import numpy as np
 from ulc_teleop import report_json
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.base import CONTROL_DT, CONTROLLER_NAMES, Controller
+from ulc_teleop.controller.frames import rot_z, zxy_angles
 from ulc_teleop.tasks.scripted import (
     CommandPipeline,
     Frame2D,
@@ -53,7 +54,6 @@ from ulc_teleop.tasks.scripted import (
     get_task,
     object_pose,
     observation_from_state,
-    rot_z,
 )
 
 TASK_SIDECAR = "meta/ulc_teleop_tasks.json"
@@ -241,7 +241,7 @@ class OracleController(Controller):
                 # (yaw, roll, pitch: R = Rz Rx Ry relative to the pelvis) that realise it on the IK's pelvis:
                 torso = rot_z(pipeline.twist) @ np.array(ik.robot.get_T_world_frame("torso_link"))[:3, :3]
                 waist = [G1_JOINTS.names.index(f"waist_{n}_joint") for n in ("yaw", "roll", "pitch")]
-                targets[waist] = _zxy(pelvis[:3, :3].T @ torso)
+                targets[waist] = zxy_angles(pelvis[:3, :3].T @ torso)
             self._gantry(pelvis)
         targets[ARM_JOINTS] = command[C.ARMS]
         return targets
@@ -268,11 +268,6 @@ class OracleController(Controller):
         data.qpos[0:3] = position
         data.qpos[3:7] = Rotation.from_matrix(rotation).as_quat(scalar_first=True)
         self._last = (position, rotation)
-
-
-def _zxy(r: np.ndarray) -> np.ndarray:
-    """(z, x, y) angles of R = Rz(a) Rx(b) Ry(c)."""
-    return np.array([np.arctan2(-r[0, 1], r[1, 1]), np.arcsin(np.clip(r[2, 1], -1.0, 1.0)), np.arctan2(-r[2, 0], r[2, 2])])
 
 
 def make_task_controller(name: str, pipeline: CommandPipeline):

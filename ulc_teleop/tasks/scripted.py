@@ -78,7 +78,7 @@ from scipy.spatial.transform import Rotation
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.base import CONTROL_DT  # the control tick (50 Hz)
-from ulc_teleop.controller.frames import torso_yaw_roll_pitch, yaw_of
+from ulc_teleop.controller.frames import axis_quat, rot_y, rot_z, torso_yaw_roll_pitch, yaw_of
 from ulc_teleop.controller.processing import RateLimiter, quintic_blend, ramp_within
 from ulc_teleop.robots.scenes import TABLE_HEIGHT, TABLE_POS, TABLETOP_BOXES
 
@@ -99,16 +99,6 @@ PARKED = {
 # ------------------------------------------------------------------------------------------ geometry
 
 
-def rot_z(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def rot_y(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
 def make_pose(position, rotation=None) -> np.ndarray:
     pose = np.eye(4)
     pose[:3, 3] = position
@@ -120,10 +110,6 @@ def make_pose(position, rotation=None) -> np.ndarray:
 def hand_rotation(yaw: float, pitch: float) -> np.ndarray:
     """Palm orientation: fingers (x) along heading ``yaw``, tipped down by ``pitch``; plate normal (y) horizontal."""
     return rot_z(yaw) @ rot_y(pitch)
-
-
-def quat_of_yaw(yaw: float) -> np.ndarray:
-    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
 def wrap(angle: float) -> float:
@@ -210,11 +196,11 @@ def apply_scene(robot, init: SceneInit) -> None:
     model, data = robot.model, robot.data
     x, y, yaw = init.robot
     data.qpos[0:2] = (x, y)
-    data.qpos[3:7] = quat_of_yaw(yaw)
+    data.qpos[3:7] = axis_quat(2, yaw)
     for name, (ox, oy, oz, oyaw) in init.objects.items():
         qpos, dof = _free_joint_address(model, name)
         data.qpos[qpos:qpos + 3] = (ox, oy, oz)
-        data.qpos[qpos + 3:qpos + 7] = quat_of_yaw(oyaw)
+        data.qpos[qpos + 3:qpos + 7] = axis_quat(2, oyaw)
         data.qvel[dof:dof + 6] = 0.0
     data.qvel[0:6] = 0.0
     mujoco.mj_forward(model, data)

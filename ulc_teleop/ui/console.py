@@ -35,12 +35,12 @@ import viser
 
 from ulc_teleop.app.camera_node import CameraNode
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.frames import quat_to_matrix, torso_yaw_roll_pitch, world_to_heading
+from ulc_teleop.controller.frames import axis_quat, quat_to_matrix, torso_yaw_roll_pitch, world_to_heading
 from ulc_teleop.robots.base import RobotBackend
 from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
 from ulc_teleop.ui.operator import PRESETS, WALK_KEYS, Operator, Posture, Recording
-from ulc_teleop.ui.robot_view import RobotView, yaw_quat
+from ulc_teleop.ui.robot_view import RobotView
 from ulc_teleop.ui.xr import WILDCARD_HOSTS, XrOptions, XrServer, XrTeleop, address_for_others
 
 log = logging.getLogger(__name__)
@@ -175,7 +175,7 @@ class Console:
             feet = _planar(*self.view.feet_frame()) @ self._anchor_offset
             pos, yaw = np.array([feet[0, 2], feet[1, 2], 0.0]), float(np.arctan2(feet[1, 0], feet[0, 0]))
         self.robot_frame.position = pos
-        self.robot_frame.wxyz = yaw_quat(yaw)
+        self.robot_frame.wxyz = axis_quat(2, yaw)
         solution = self.operator.hand_solution
         if self.operator.hands_engaged and solution is not None:
             for side, pose in zip(SIDES, solution):

@@ -19,7 +19,7 @@ from ulc_teleop.recording import features as F
 from ulc_teleop.transport import messages as M
 from ulc_teleop.ui.robot_view import RobotView
 
-_ZERO3, _ZERO29 = np.zeros(3), np.zeros(29)
+_ZERO3, _ZERO_JOINTS = np.zeros(3), np.zeros(M.NUM_JOINTS)
 
 
 def load_episode(root: Path, repo_id: str, episode: int):
@@ -46,7 +46,7 @@ def _to_uint8(chw) -> np.ndarray:
 def state_message(row: np.ndarray, index: int, fps: float) -> M.RobotState:
     quat = row[F.PELVIS_QUAT].astype(np.float64)
     return M.RobotState(
-        tick=index, time=index / fps, q=row[F.Q], dq=row[F.DQ], tau_est=_ZERO29, pelvis_quat=quat,
+        tick=index, time=index / fps, q=row[F.Q], dq=row[F.DQ], tau_est=_ZERO_JOINTS, pelvis_quat=quat,
         pelvis_gyro=row[F.PELVIS_GYRO], pelvis_accel=_ZERO3, torso_quat=quat, torso_gyro=_ZERO3, stamp=0.0,
         base_pos=np.array([0.0, 0.0, float(row[F.ROOT_HEIGHT])]), base_quat=quat, root_height=float(row[F.ROOT_HEIGHT]),
     )

@@ -86,10 +86,6 @@ def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     return mat.reshape(3, 3) @ v
 
 
-def yaw_quat(yaw: float) -> np.ndarray:
-    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
-
-
 # ----------------------------------------------------------------------------- instances
 
 
