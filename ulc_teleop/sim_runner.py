@@ -68,9 +68,11 @@ def run_headless(seconds: float, scene: str = "flat", controller: str = "ulc", r
         safety = bus.subscribe("safety", lambda e: print(f"safety: {e.kind} -> {e.mode}: {e.detail}", flush=True))
         wall_start = time.perf_counter()
         next_report, state_time = 1.0, robot.read_state().time
+        source = M.new_source("scripted")
         for seq in range(int(round(seconds / CONTROL_DT))):
             now = time.time()
-            bus.publish("cmd", M.Command(values=scripted_command(state_time), seq=seq, stamp=now, operator_stamp=now))
+            bus.publish("cmd", M.Command(values=scripted_command(state_time), seq=seq, stamp=now, operator_stamp=now,
+                                         source=source))
             node.wait_for_command(seq + 1, COMMAND_WAIT)
             result = node.tick()
             state_time = result.state.time

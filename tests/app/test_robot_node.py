@@ -135,3 +135,49 @@ def test_after_a_reset_pose_a_stopped_stream_holds_the_robot():
         node.close()
     robot.disconnect()
     assert result.mode is Mode.HOLD and result.command[C.index("vx")] == 0.0
+
+
+def test_the_node_follows_one_command_source_and_says_when_another_is_ignored_or_taken_over():
+    """Two consoles on one bus do not take turns at the motors; the second takes over once the first is silent."""
+    import time
+
+    from ulc_teleop.controller import commands as C
+    from ulc_teleop.transport import messages as M
+
+    robot = MujocoG1()
+    robot.connect()
+    events = []
+    with Bus() as bus:
+        safety = bus.subscribe("safety", events.append)
+        node = RobotNode(bus, robot, BaselineController(), NodeConfig(camera_fps=0.0))
+        vx = C.index("vx")
+        first, second = M.new_source("console"), M.new_source("console")
+        assert first != second
+
+        def send(source: str, speed: float, seq: int) -> None:
+            values = C.default_command()
+            values[vx] = speed
+            bus.publish("cmd", M.Command(values=values, seq=seq, stamp=time.time(), operator_stamp=time.time(), source=source))
+
+        send(first, 0.1, 0)
+        assert node.wait_for_command(1, 5.0)
+        for seq in range(1, 40):  # both stream, interleaved
+            send(second, 0.4, seq)
+            send(first, 0.1, seq)
+            assert node.wait_for_command(seq + 1, 5.0)
+            result = node.tick()
+            assert result.command[vx] <= 0.1 + 1e-9  # never the second stream's 0.4
+        assert node._commands.followed == first
+        time.sleep(node.config.safety.watchdog_seconds + 0.1)  # the first console closes
+        taken = node._commands.count
+        send(second, 0.4, 40)
+        assert node.wait_for_command(taken + 1, 5.0) and node._commands.followed == second
+        node.tick()
+        deadline = time.monotonic() + 5.0
+        while len(events) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        node.close()
+        safety.undeclare()
+    robot.disconnect()
+    reports = [e.detail for e in events if e.kind == "command_source"]
+    assert reports == [f"commands from {second} ignored: following {first}", f"now following {second} ({first} went silent)"]

@@ -1,7 +1,7 @@
 """The robot node: controller + robot backend, speaking on the bus.
 
-It subscribes to ``cmd`` (ULC commands) and ``request`` (e-stop, re-arm,
-reset), runs the 50 Hz control loop, and publishes ``state`` every tick, the
+It subscribes to ``cmd`` (ULC commands, from one source at a time:
+:class:`CommandSources`) and ``request`` (e-stop, re-arm, reset), runs the 50 Hz control loop, and publishes ``state`` every tick, the
 head cameras at ``camera_fps``, ``safety`` events as they happen and
 ``controller`` status once a second.  The watchdog runs on robot time since
 the last command arrived, so a silent operator makes the robot stand still,
@@ -33,6 +33,70 @@ from ulc_teleop.robots.base import LowCmd, RobotBackend
 from ulc_teleop.robots.kinematics import PelvisHeightEstimator
 from ulc_teleop.transport import messages as M
 from ulc_teleop.transport.bus import Bus
+
+
+class CommandSources:
+    """The ``cmd`` topic, followed one source at a time.
+
+    Two senders on one bus (a second console, one left open) would otherwise
+    take turns at the motors every tick, and a forgotten one would keep the
+    watchdog fed.  The first source heard is followed; commands from any
+    other are dropped, each new one reported once (:meth:`take_reports`),
+    until the followed source has been silent for ``release_after`` seconds
+    (wall time): then the next source heard is followed instead.
+    """
+
+    def __init__(self, bus: Bus, release_after: float):
+        self.release_after = release_after
+        self.followed: str | None = None
+        self._newest: M.Command | None = None
+        self._heard = -float("inf")  # monotonic arrival of the followed source's newest command
+        self._count = 0
+        self._ignored: set[str] = set()
+        self._reports: list[str] = []
+        self._changed = threading.Condition()
+        self.subscription = bus.subscribe("cmd", self._on_command)
+
+    def _on_command(self, command: M.Command) -> None:
+        now = time.monotonic()
+        with self._changed:
+            if command.source != self.followed:
+                if self.followed is not None and now - self._heard <= self.release_after:
+                    if command.source not in self._ignored:
+                        self._ignored.add(command.source)
+                        self._reports.append(f"commands from {command.source or 'an unnamed source'} ignored: "
+                                             f"following {self.followed or 'an unnamed source'}")
+                    return
+                if self.followed is not None:
+                    self._reports.append(f"now following {command.source or 'an unnamed source'} "
+                                         f"({self.followed or 'an unnamed source'} went silent)")
+                self.followed = command.source
+                self._ignored.discard(command.source)
+            self._newest, self._heard = command, now
+            self._count += 1
+            self._changed.notify_all()
+
+    @property
+    def count(self) -> int:
+        """Commands taken from followed sources so far."""
+        return self._count
+
+    @property
+    def message(self) -> M.Command | None:
+        return self._newest
+
+    def wait(self, timeout: float, after: int) -> bool:
+        """Block until more than ``after`` commands were taken (or ``timeout``); True if they were."""
+        with self._changed:
+            return self._changed.wait_for(lambda: self._count > after, timeout)
+
+    def take_reports(self) -> list[str]:
+        with self._changed:
+            reports, self._reports = self._reports, []
+        return reports
+
+    def undeclare(self) -> None:
+        self.subscription.undeclare()
 
 
 @dataclass
@@ -114,7 +178,7 @@ class RobotNode:
         self.loop = ControlLoop(robot, controller, SafetyLayer(config=self.config.safety, on_event=self._on_safety),
                                 limiter=RateLimiter())  # no publisher can step the motors' command
         self._pelvis_height = PelvisHeightEstimator() if robot.sim is None else None
-        self._commands = bus.latest("cmd")
+        self._commands = CommandSources(bus, release_after=self.config.safety.watchdog_seconds)
         self._handled_commands = 0
         self._requests: list[M.ControlRequest] = []
         self._lock = threading.Lock()
@@ -150,11 +214,14 @@ class RobotNode:
 
     def wait_for_command(self, count: int, timeout: float) -> bool:
         """Block until ``count`` commands have arrived (scripted, as-fast-as-possible runs)."""
-        return self._commands.wait(timeout, after=count - 1) is not None
+        return self._commands.wait(timeout, after=count - 1)
 
     # ---- one tick ------------------------------------------------------------------------------
     def tick(self) -> TickResult:
         self._apply_requests()
+        for report in self._commands.take_reports():
+            self.bus.publish("safety", M.SafetyEvent(kind="command_source", mode=self.loop.safety.mode.value,
+                                                     stamp=time.time(), detail=report))
         count = self._commands.count
         if count > self._handled_commands:
             self._handled_commands = count

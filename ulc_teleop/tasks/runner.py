@@ -55,6 +55,7 @@ from ulc_teleop.tasks.scripted import (
     object_pose,
     observation_from_state,
 )
+from ulc_teleop.transport import messages as M
 
 TASK_SIDECAR = "meta/ulc_teleop_tasks.json"
 TRAJECTORY_DIR = "meta/ulc_teleop_tasks"
@@ -94,6 +95,7 @@ class SimSession:
         self.robot = MujocoG1(scene=scene, realtime=False)
         self.robot.connect()
         self.bus = Bus()
+        self._source = M.new_source("task")
         self._state = self.bus.latest("state")
         self._cameras = (self.bus.latest("camera/left"), self.bus.latest("camera/right"))
         self._states_seen = 0
@@ -118,10 +120,8 @@ class SimSession:
 
     def step(self, command: np.ndarray) -> Step:
         """Publish ``command`` on ``cmd``, tick the node once, and collect what it published."""
-        from ulc_teleop.transport import messages as M
-
         now = time.time()
-        self.bus.publish("cmd", M.Command(values=command, seq=self._seq, stamp=now, operator_stamp=now))
+        self.bus.publish("cmd", M.Command(values=command, seq=self._seq, stamp=now, operator_stamp=now, source=self._source))
         self._seq += 1
         if not self.node.wait_for_command(self._seq, MESSAGE_TIMEOUT):
             raise RuntimeError(f"command {self._seq} did not reach the robot node within {MESSAGE_TIMEOUT} s")

@@ -20,6 +20,7 @@ import math
 import numbers
 import types
 import typing
+import uuid
 from functools import cache
 from typing import Annotated, Literal
 
@@ -163,13 +164,20 @@ class Command(Message):
 
     ``operator_stamp`` is the wall time of the operator input this command came
     from, so receivers can account input-to-robot latency; ``stamp`` is when it
-    was sent.
+    was sent.  ``source`` names the stream (one id per sender: a console, a task
+    run): the robot node follows one source at a time (``new_source``).
     """
 
     values: Annotated[np.ndarray, Vector(DIM)]
     seq: int
     stamp: float
     operator_stamp: float
+    source: str = ""
+
+
+def new_source(kind: str) -> str:
+    """A command stream's id: ``kind`` and a random suffix, new for every sender instance."""
+    return f"{kind}-{uuid.uuid4().hex[:8]}"
 
 
 SafetyMode = Literal["run", "hold", "damp"]
@@ -304,7 +312,9 @@ class EpisodeControl(Message):
 
 
 class SafetyEvent(Message):
-    """A safety reaction, e.g. kind ``watchdog``, ``tilt``, ``estop``, ``nan_command`` or ``non_finite_state`` (all kinds: ``controller.safety.SafetyEvent``)."""
+    """A safety reaction, e.g. kind ``watchdog``, ``tilt``, ``estop``, ``nan_command`` or ``non_finite_state`` (all kinds:
+    ``controller.safety.SafetyEvent``), or the robot node's ``command_source`` (a second command stream ignored, or
+    followed once the first went silent; ``app.robot_node.CommandSources``)."""
 
     kind: str
     mode: str

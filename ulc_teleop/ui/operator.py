@@ -196,6 +196,7 @@ class Operator:
         self.recording = Recording()
         self.last_command = C.default_command()
         self.seq = 0
+        self.source = M.new_source("console")  # this operator's command stream, as the robot node tells streams apart
         self.hands_engaged = False
         self.hand_targets: tuple[np.ndarray, np.ndarray] | None = None
         self.hand_solution: tuple[np.ndarray, np.ndarray] | None = None  # IK palms (what is commanded)
@@ -393,7 +394,8 @@ class Operator:
             values = ramp_within(self.limiter, target, self.lower, self.upper)
             self.seq += 1
             stamp = time.time()
-            message = M.Command(values=values, seq=self.seq, stamp=stamp, operator_stamp=now if event is None else event)
+            message = M.Command(values=values, seq=self.seq, stamp=stamp, operator_stamp=now if event is None else event,
+                                source=self.source)
             if event is not None:
                 self.latency.record("input_to_command", stamp - event)
             if hand_event is not None and solved_at is not None:
