@@ -212,10 +212,10 @@ def _cmd_real(args) -> int:
         print(f"ulc-teleop real: {error}", file=sys.stderr)
         return 1
 
-    def stand_up() -> None:  # last, when everything else is built: the robot node takes over right after it
-        print(f"connected; moving to the default pose over {args.stand_seconds:.1f} s (L2 + B on the remote stops it)",
-              flush=True)
-        move_to_default(robot, args.stand_seconds)
+    def stand_up(node) -> None:  # last, when everything else is built: the robot node takes over right after it
+        print(f"connected; moving to the default pose over {args.stand_seconds:.1f} s "
+              "(L2 + B on the remote or an e-stop on the bus stops it)", flush=True)
+        move_to_default(robot, args.stand_seconds, estop_requested=node.estop_requested)
 
     try:
         if not args.headless:
@@ -232,7 +232,7 @@ def _cmd_real(args) -> int:
             node = RobotNode(bus, robot, controller, NodeConfig(camera_fps=0.0))
             camera_node = CameraNode(bus, cameras).start() if cameras is not None else None
             try:
-                stand_up()
+                stand_up(node)
                 node.loop.restart()  # from the robot as it stands now
                 print("robot node on the bus; Ctrl-C damps the motors and stops", flush=True)
                 with contextlib.suppress(KeyboardInterrupt):

@@ -181,3 +181,24 @@ def test_the_node_follows_one_command_source_and_says_when_another_is_ignored_or
     robot.disconnect()
     reports = [e.detail for e in events if e.kind == "command_source"]
     assert reports == [f"commands from {second} ignored: following {first}", f"now following {second} ({first} went silent)"]
+
+
+def test_an_estop_sent_before_the_node_ticks_is_seen_by_estop_requested():
+    """What the real robot's stand-up polls: the node is built, on the bus, not ticking yet."""
+    import time
+
+    from ulc_teleop.transport import messages as M
+
+    robot = MujocoG1()
+    robot.connect()
+    with Bus() as bus:
+        node = RobotNode(bus, robot, BaselineController(), NodeConfig(camera_fps=0.0))
+        assert not node.estop_requested()
+        bus.publish("request", M.ControlRequest(action="rearm", stamp=time.time()))
+        bus.publish("request", M.ControlRequest(action="estop", stamp=time.time()))
+        deadline = time.monotonic() + 5.0
+        while not node.estop_requested() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert node.estop_requested()
+        node.close()
+    robot.disconnect()

@@ -184,6 +184,15 @@ def test_l2_and_b_stops_the_stand_up_half_way_with_the_motors_damping(dds_robot)
     assert bridge.applied == 1 and np.all(bridge.last_command.kp == 0.0)  # its one command: damping
 
 
+def test_an_estop_from_the_bus_stops_the_stand_up_half_way_with_the_motors_damping(dds_robot):
+    _, bridge, robot = dds_robot
+    asked = iter([False] * 10 + [True] * 1000)  # the console's e-stop arrives 0.2 s into the ramp
+    with pytest.raises(StandUpAborted, match=r"after 0\.20 s: operator e-stop"):
+        move_to_default(robot, 2.0, estop_requested=lambda: next(asked))
+    wait_for(lambda: bridge.last_command is not None and np.all(bridge.last_command.kp == 0.0))
+    assert bridge.applied == 11  # ten ramp steps, then damping
+
+
 @pytest.mark.parametrize("seconds", [0.0, -1.0, 0.5, float("nan"), float("inf")])
 def test_a_stand_up_too_fast_or_not_finite_is_refused_before_anything_moves(dds_robot, seconds):
     _, bridge, robot = dds_robot

@@ -351,8 +351,9 @@ def test_before_node_runs_last_and_the_node_takes_over_from_the_robot_as_it_left
 
     seen = {}
 
-    def stand_up():  # as move_to_default: the robot moves for a while under commands of its own
+    def stand_up(node):  # as move_to_default: the robot moves for a while under commands of its own
         seen["node_running"] = session.node_running
+        seen["node"] = node
         for _ in range(25):
             session.robot.send_command(LowCmd.hold(G1_JOINTS.default))
             session.robot.step(CONTROL_DT)
@@ -360,10 +361,10 @@ def test_before_node_runs_last_and_the_node_takes_over_from_the_robot_as_it_left
 
     session = SimConsole(port=free_port(), controller="baseline", scene="flat", before_node=stand_up)
     with session:
-        assert seen["node_running"] is False
+        assert seen["node_running"] is False and seen["node"] is session.node
         assert session.node.loop.command_time >= seen["time"] - 1e-9  # the watchdog counts from after it
 
-    def abort():
+    def abort(_node):
         raise RuntimeError("stand-up aborted")
 
     port = free_port()

@@ -199,6 +199,12 @@ class RobotNode:
         with self._lock:
             self._requests.append(request)
 
+    def estop_requested(self) -> bool:
+        """An e-stop waits among the requests the node has not applied yet (it is not ticking, e.g. while
+        the real robot stands up: ``robots.unitree.backend.move_to_default``)."""
+        with self._lock:
+            return any(request.action == "estop" for request in self._requests)
+
     def _apply_requests(self) -> None:
         with self._lock:
             requests, self._requests = self._requests, []

@@ -46,6 +46,7 @@ from ulc_teleop.ui.xr import WILDCARD_HOSTS, XrOptions, XrServer, XrTeleop, addr
 log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
+    from ulc_teleop.app.robot_node import RobotNode
     from ulc_teleop.controller.base import Controller
     from ulc_teleop.robots.head_camera import HeadCamera
 
@@ -436,9 +437,10 @@ class SimConsole:
 
     def __init__(self, *, port: int = 8080, host: str = "127.0.0.1", controller: str | Controller = "ulc", scene: str = "flat",
                  connect: list[str] | None = None, listen: list[str] | None = None, robot: RobotBackend | None = None,
-                 before_node: Callable[[], None] | None = None):
-        """``before_node``: run by :meth:`start` after everything is built, just before the robot node
-        takes over the motors (the real robot's stand-up: no gap without a controller after it)."""
+                 before_node: Callable[[RobotNode], None] | None = None):
+        """``before_node(node)``: run by :meth:`start` after everything is built, just before the robot
+        node takes over the motors (the real robot's stand-up: no gap without a controller after it;
+        the console's e-stop already reaches ``node.estop_requested``)."""
         from ulc_teleop.app.robot_node import NodeConfig, RobotNode
         from ulc_teleop.robots.mujoco_backend import MujocoG1
         from ulc_teleop.sim_runner import make_controller
@@ -478,7 +480,7 @@ class SimConsole:
         self.console.start()  # commands flow before the robot's watchdog starts counting
         try:
             if self._before_node is not None:
-                self._before_node()
+                self._before_node(self.node)
         except BaseException:
             self.console.close()
             self.bus.close()
@@ -503,7 +505,7 @@ class SimConsole:
 def run(port: int = 8080, host: str = "127.0.0.1", controller: str | Controller = "ulc", scene: str = "flat",
         connect: list[str] | None = None, listen: list[str] | None = None,
         record_repo_id: str | None = None, dataset_root: str | None = None, robot: RobotBackend | None = None,
-        cameras: HeadCamera | None = None, xr: XrOptions | None = None, before_node: Callable[[], None] | None = None) -> int:
+        cameras: HeadCamera | None = None, xr: XrOptions | None = None, before_node: Callable[[RobotNode], None] | None = None) -> int:
     """``ulc-teleop sim`` (or, given ``robot``, its built controller, maybe its opened head camera and
     its stand-up as ``before_node``, ``ulc-teleop real``): serve the console, and with ``xr`` the VR
     headset's page beside it, until Ctrl-C (exit 2 when the controller cannot be built)."""

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -140,14 +141,15 @@ class StandUpAborted(RuntimeError):
     """The move to the default pose stopped half way (e-stop, tilt, a bad reading); the motors damp."""
 
 
-def move_to_default(robot: RobotBackend, seconds: float) -> None:
+def move_to_default(robot: RobotBackend, seconds: float, estop_requested: Callable[[], bool] = lambda: False) -> None:
     """Bring every joint from where it is to the default pose along a quintic ramp, with the
     default gains and the safety layer's joint and torque clamps: how a robot hanging in its
     gantry gets into the pose a controller starts from.
 
-    The safety layer watches every step as it watches the control loop (the console's e-stop is
-    not up yet): L2 + B on the robot's remote, a tilt past its limit or a non-finite reading damps
-    the motors and raises :class:`StandUpAborted`.
+    The safety layer watches every step as it watches the control loop: L2 + B on the robot's
+    remote, an e-stop the operator asked for on the bus (``estop_requested``: the robot node's
+    pending requests, since the node is not ticking yet), a tilt past its limit or a non-finite
+    reading damps the motors and raises :class:`StandUpAborted`.
     """
     if not (math.isfinite(seconds) and seconds >= MIN_STAND_SECONDS):
         raise ValueError(f"the stand-up takes at least {MIN_STAND_SECONDS:.1f} s, not {seconds}")
@@ -159,6 +161,8 @@ def move_to_default(robot: RobotBackend, seconds: float) -> None:
     for step in range(1, steps + 1):
         if robot.estop_pressed():
             safety.trip("robot_estop", Mode.DAMP, state, "e-stop held on the robot")
+        elif estop_requested():
+            safety.estop(state)
         if safety.update(state, command_age=0.0) is Mode.DAMP:
             robot.send_command(LowCmd.damping())
             raise StandUpAborted(f"stand-up stopped after {(step - 1) * CONTROL_DT:.2f} s: {trips[-1].detail}; the motors damp")
