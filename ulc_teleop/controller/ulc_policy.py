@@ -50,6 +50,7 @@ from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 POLICY_DIR = Path(__file__).parent / "policies"
 HISTORY = 6
 ACTION_SCALE = 0.25
+ACTION_CLIP = 100.0  # |a| bound, in training (rsl-rl's clip_actions) and here: targets and next tick's last action
 NUM_ACTIONS = G1_JOINTS.count
 
 
@@ -356,7 +357,8 @@ class UlcController(Controller):
     def compute(self, state: LowState, command: np.ndarray) -> np.ndarray:
         command = self.shape_command(command)
         obs = self.observation(state, command).astype(np.float32)
-        action = self.session.run([self._onnx_output], {self._onnx_input: obs})[0][0].astype(np.float64)
+        action = np.clip(self.session.run([self._onnx_output], {self._onnx_input: obs})[0][0].astype(np.float64),
+                         -ACTION_CLIP, ACTION_CLIP)
         self._last_action = action
         targets = joint_targets(action, command, self.residual_joints, self.action_scale,
                                 state.pelvis_imu.quaternion if self.compensate_pelvis_tilt else None)

@@ -736,3 +736,14 @@ def test_the_cpu_profile_shrinks_the_waist_actions_and_compensates_the_pelvis_ti
     assert np.all(paper.action_scale == ACTION_SCALE)  # the paper task's
     assert not paper.cfg.actions.compensate_pelvis_tilt
     paper.close()
+
+
+def test_export_carries_the_squat_lean_only_for_a_task_whose_goals_leaned(trainer, tmp_path):
+    """The runtime leans every squat command by the metadata's table: a policy not trained so must not get one."""
+    from ulc_teleop.controller.training.trainer import Trainer
+
+    cpu = json.loads(trainer.export(tmp_path / "cpu", "cpu").with_suffix(".json").read_text())
+    assert cpu["squat_torso_reach"] == trainer.env.squat_torso_reach is not None
+    paper = Trainer(tmp_path / "paper_run", profile="paper", num_envs=2, nthread=1)
+    meta = json.loads(paper.export(tmp_path / "paper", "paper").with_suffix(".json").read_text())
+    assert meta["squat_torso_reach"] is None

@@ -31,6 +31,7 @@ from ulc_teleop.controller.training.posture import (
 )
 from ulc_teleop.controller.training.posture import pelvis_pitch as squat_pelvis_pitch
 from ulc_teleop.controller.ulc_policy import (
+    ACTION_CLIP,
     FRAME_DIM,
     HISTORY,
     NUM_ACTIONS,
@@ -369,7 +370,7 @@ class UlcEnv:
     # ---- step ----------------------------------------------------------------------------------
     def step(self, actions: torch.Tensor):
         self.previous_action[:] = self.action
-        self.action[:] = np.clip(actions.detach().cpu().numpy().astype(np.float64), -100.0, 100.0)
+        self.action[:] = np.clip(actions.detach().cpu().numpy().astype(np.float64), -ACTION_CLIP, ACTION_CLIP)
         self._steps_to_resample -= 1
         self._resample(np.flatnonzero(self._steps_to_resample <= 0))
         intended, effective = self.commands.step()

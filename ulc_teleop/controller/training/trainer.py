@@ -41,7 +41,6 @@ from ulc_teleop.controller.training.config import (
 )
 from ulc_teleop.controller.training.env import UlcEnv
 from ulc_teleop.controller.training.kickstart import HolosomaTargets
-from ulc_teleop.controller.training.posture import squat_torso_reach_table
 from ulc_teleop.controller.ulc_policy import NUM_ACTIONS, POLICY_DIR, metadata_for_export
 from ulc_teleop.robots.g1.joints import ARM_JOINTS
 
@@ -270,7 +269,7 @@ class Trainer:
             command_ranges_reached=ranges_reached(alpha2, alpha3),
             arm_integral_gain=self.env.cfg.actions.arm_integral_gain, torso_integral_gain=self.env.cfg.actions.torso_integral_gain,
             torso_integral_limit=self.env.cfg.actions.torso_integral_limit, compensate_pelvis_tilt=self.trained_tilt_compensation,
-            squat_torso_reach=squat_torso_reach_table(self.env.cfg.terminations.max_tilt),
+            squat_torso_reach=self.env.squat_torso_reach,  # None unless its goals leaned for the squat (cpu profile)
             actor_weights=weights, **({"average_horizon_steps": self.actor_average.horizon_steps} if weights == "average" else {}),
         )
         (directory / f"{name}.json").write_text(json.dumps(meta, indent=1))
