@@ -37,9 +37,36 @@ def test_non_finite_or_misshaped_commands_are_rejected_before_the_motors(robot):
         robot.send_command(LowCmd(q=np.zeros(5)))
     negative = LowCmd.hold(G1_JOINTS.default)
     negative.kp[0] = -1.0
-    with pytest.raises(InvalidLowCmd, match="non-negative"):
+    with pytest.raises(InvalidLowCmd, match=r"kp outside \[0, 2 x default\] at motors \[0\]"):
         robot.send_command(negative)
     np.testing.assert_array_equal(robot.data.ctrl, before)
+
+
+@pytest.mark.parametrize("field, motor, value, reason", [
+    ("q", 3, 1e39, "q more than 0.1 rad past the joint limits"),
+    ("q", 3, float(G1_JOINTS.upper[3]) + 0.2, "q more than 0.1 rad past the joint limits"),
+    ("kp", 5, 1e6, "kp outside"),
+    ("kd", 7, 2.5 * float(G1_JOINTS.kd[7]), "kd outside"),
+    ("tau", 12, 1.01 * float(G1_JOINTS.effort[12]), "tau beyond the motor's effort"),
+    ("dq", 20, 1.01 * float(G1_JOINTS.velocity[20]), "dq beyond the motor's speed"),
+])
+def test_finite_commands_past_the_motors_bounds_are_rejected_too(robot, field, motor, value, reason):
+    """The backends' last gate, for a command that bypassed the safety layer's clamps."""
+    before = robot.data.ctrl.copy()
+    command = LowCmd.hold(G1_JOINTS.default)
+    getattr(command, field)[motor] = value
+    with pytest.raises(InvalidLowCmd, match=rf"{reason}.* at motors \[{motor}\]"):
+        robot.send_command(command)
+    np.testing.assert_array_equal(robot.data.ctrl, before)
+
+
+def test_a_limp_joint_may_have_any_finite_target():
+    """Damping sends q = 0 with kp = 0: no joint-range check applies where there is no stiffness."""
+    from ulc_teleop.robots.base import validate_low_cmd
+
+    limp = LowCmd.damping()
+    limp.q[:] = 10.0
+    validate_low_cmd(limp)
 
 
 def test_per_command_gains_reach_the_actuators(robot):

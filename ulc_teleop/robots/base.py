@@ -56,26 +56,48 @@ class LowCmd:
         return cls(q=np.array(q, dtype=np.float64))
 
     @classmethod
-    def damping(cls, kd_scale: float = 1.0) -> LowCmd:
+    def damping(cls) -> LowCmd:
         """Zero stiffness, joint damping only: the safe state to fall back to."""
-        return cls(q=np.zeros(NUM_MOTORS), kp=np.zeros(NUM_MOTORS), kd=G1_JOINTS.kd * kd_scale)
+        return cls(q=np.zeros(NUM_MOTORS), kp=np.zeros(NUM_MOTORS), kd=G1_JOINTS.kd.copy())
 
 
 class InvalidLowCmd(ValueError):
-    """A motor command with wrong shapes or non-finite numbers; never applied."""
+    """A motor command with wrong shapes, non-finite numbers or values past the motors' bounds; never applied."""
+
+
+# The backends' last gate, wider than the safety layer's clamps (joint limits less 0.02 rad, torque
+# within each motor's effort, the default gains at most), so that only a command that bypassed the
+# safety layer can meet it.
+LOW_CMD_JOINT_MARGIN = 0.1  # rad past a joint's limits, where its stiffness is on
+LOW_CMD_GAIN_CEILING = 2.0  # times the default kp and kd
 
 
 def validate_low_cmd(command: LowCmd) -> None:
-    """Raise :class:`InvalidLowCmd` unless every field of ``command`` is a finite (29,) vector
-    and the gains are non-negative: what every backend checks before a command reaches a motor."""
+    """Raise :class:`InvalidLowCmd` unless every field of ``command`` is a finite (29,) vector, the
+    gains lie in [0, ``LOW_CMD_GAIN_CEILING`` × default], each stiff joint's target within its limits
+    ± ``LOW_CMD_JOINT_MARGIN``, each feed-forward torque within its motor's effort and each velocity
+    target within its motor's speed: what every backend checks before a command reaches a motor."""
+    fields = {}
     for name in ("q", "dq", "kp", "kd", "tau"):
         value = np.asarray(getattr(command, name))
         if value.shape != (NUM_MOTORS,):
             raise InvalidLowCmd(f"LowCmd.{name} must have shape ({NUM_MOTORS},), got {value.shape}")
         if not np.all(np.isfinite(value)):
             raise InvalidLowCmd(f"LowCmd.{name} has non-finite values at motors {np.flatnonzero(~np.isfinite(value)).tolist()}")
-    if np.any(np.asarray(command.kp) < 0) or np.any(np.asarray(command.kd) < 0):
-        raise InvalidLowCmd("LowCmd gains kp and kd must be non-negative")
+        fields[name] = value.astype(np.float64)
+
+    def refuse(bad: np.ndarray, what: str) -> None:
+        if np.any(bad):
+            raise InvalidLowCmd(f"LowCmd {what} at motors {np.flatnonzero(bad).tolist()}")
+
+    for gain, default in (("kp", G1_JOINTS.kp), ("kd", G1_JOINTS.kd)):
+        refuse((fields[gain] < 0) | (fields[gain] > LOW_CMD_GAIN_CEILING * default),
+               f"{gain} outside [0, {LOW_CMD_GAIN_CEILING:g} x default]")
+    stiff = fields["kp"] > 0
+    refuse(stiff & ((fields["q"] < G1_JOINTS.lower - LOW_CMD_JOINT_MARGIN) | (fields["q"] > G1_JOINTS.upper + LOW_CMD_JOINT_MARGIN)),
+           f"q more than {LOW_CMD_JOINT_MARGIN} rad past the joint limits")
+    refuse(np.abs(fields["tau"]) > G1_JOINTS.effort, "tau beyond the motor's effort")
+    refuse(np.abs(fields["dq"]) > G1_JOINTS.velocity, "dq beyond the motor's speed")
 
 
 class RobotBackend(ABC):
