@@ -291,3 +291,12 @@ def test_l2_and_b_on_the_robots_remote_is_an_e_stop(dds_robot):
     assert loop.tick().mode is Mode.DAMP and events[-1].kind == "robot_estop"
     wait_for(lambda: np.all(bridge.last_command.kp == 0.0))
     assert np.all(bridge.last_command.kp == 0.0)
+
+
+def test_the_dds_stand_in_publishes_on_whole_physics_steps_only():
+    sim = MujocoG1(realtime=True)
+    sim.connect()
+    with pytest.raises(ValueError, match="whole number of physics steps"):
+        SimBridge(sim, dds_config(), state_period=0.002)  # the 500 Hz of the robot's board: not a 5 ms step
+    assert SimBridge(sim, dds_config()).state_period == sim.dt
+    sim.disconnect()

@@ -59,7 +59,10 @@ class ControlLoop:
         """Start from the robot as it is now, at the standing command, the watchdog counting from now.
 
         Also what a simulator reset needs: the keyframe takes the robot's clock back, and a command
-        stamped on the old clock would look fresh until the clock caught up with it.
+        stamped on the old clock would look fresh until the clock caught up with it.  A restart
+        re-arms (``SafetyLayer.rearm``): it leaves HOLD or DAMP, so only an explicit start-over calls
+        it (building the loop, the sim's ``reset`` request, the node taking over after the real
+        robot's stand-up), never a trip's own recovery.
         """
         self.state = self.robot.read_state()
         self.command = default_command()

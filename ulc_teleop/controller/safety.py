@@ -51,11 +51,16 @@ class SafetyEvent:
     time: float
 
 
+# rad between the pelvis z axis and vertical past which the robot counts as falling: the safety layer
+# damps, a training episode ends and the evaluation counts a fall, all at this one tilt.
+MAX_TILT = 1.0
+
+
 @dataclass
 class SafetyConfig:
     watchdog_seconds: float = 0.25
     hold_seconds: float = 5.0
-    max_tilt: float = 1.0  # rad between the pelvis z axis and vertical
+    max_tilt: float = MAX_TILT
     limit_margin: float = 0.02  # rad kept clear of the hard joint limits
     rearm_ramp_seconds: float = 0.0  # after a re-arm, kp rises from 0 to full along a quintic over this long
     quaternion_norm_tolerance: float = 0.1  # |‖q‖ − 1| beyond this: not a rotation (an IMU not yet up reports zeros)

@@ -37,6 +37,7 @@ import numpy as np
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.base import ALL_CAPABILITIES
 from ulc_teleop.controller.frames import projected_gravity, torso_yaw_roll_pitch, world_to_heading, wrap_angle
+from ulc_teleop.controller.safety import MAX_TILT
 
 METRICS: tuple[str, ...] = ("E_v", "E_w", "E_h", "E_y", "E_p", "E_r", "E_a")
 
@@ -65,7 +66,7 @@ assert set(CAPABILITY_FIELDS) == set(ALL_CAPABILITIES)
 # m, pelvis height: below the deepest squat the command space asks for, by a margin, so that a
 # controller missing a 0.30 m squat by millimetres is scored on its height error, not as fallen.
 FALL_HEIGHT = round(float(C.LOWER[C.index("height")]) - 0.05, 3)
-FALL_TILT = 1.0  # rad between the pelvis z axis and vertical
+FALL_TILT = MAX_TILT  # rad between the pelvis z axis and vertical: where the safety layer damps
 
 _YAW, _ROLL, _PITCH = C.index("torso_yaw"), C.index("torso_roll"), C.index("torso_pitch")
 

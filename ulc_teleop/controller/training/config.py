@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from ulc_teleop.controller.integral_action import DEFAULT_GAIN, TORSO_INTEGRAL_LIMIT
+from ulc_teleop.controller.safety import MAX_TILT
 from ulc_teleop.controller.ulc_policy import ACTION_SCALE
 
 
@@ -135,7 +136,7 @@ class RewardsCfg:
 @dataclass
 class TerminationsCfg:
     min_pelvis_height: float = 0.2
-    max_tilt: float = 1.0  # rad
+    max_tilt: float = MAX_TILT  # the safety layer's: an episode ends where the robot would damp
     episode_seconds: float = 20.0
 
 

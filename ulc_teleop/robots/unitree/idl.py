@@ -1,7 +1,7 @@
 """Unitree's ``unitree_hg`` low-level message types (G1, H1-2), declared for cyclonedds.
 
-The G1's motor board reads ``rt/lowcmd`` and writes ``rt/lowstate`` at 500 Hz; the torso IMU
-(above the waist) comes on ``rt/secondary_imu``.  A message carries 35 motor slots, of which the
+The G1's motor board reads ``rt/lowcmd`` and writes ``rt/lowstate`` at 500 Hz (the torso's
+orientation is computed from the pelvis IMU and the waist joints: ``backend.torso_imu_from_waist``).  A message carries 35 motor slots, of which the
 29-DoF G1 uses the first 29 in DDS motor order (``robots.g1.joints``); the type names, field
 order and widths below are what the robot's firmware declares, so they must not change.
 """
@@ -14,7 +14,7 @@ from cyclonedds.idl.annotations import autoid, final
 from cyclonedds.idl.types import array, float32, int16, uint8, uint32
 
 MOTOR_SLOTS = 35
-LOW_CMD_TOPIC, LOW_STATE_TOPIC, TORSO_IMU_TOPIC = "rt/lowcmd", "rt/lowstate", "rt/secondary_imu"
+LOW_CMD_TOPIC, LOW_STATE_TOPIC = "rt/lowcmd", "rt/lowstate"
 MODE_PR = 0  # ankles and waist commanded as pitch/roll joints (not the parallel A/B motors)
 MOTOR_ENABLED = 1
 # LowState_.wireless_remote: the robot's remote, 2 header bytes, then a little-endian uint16 of

@@ -1,8 +1,8 @@
 """The MuJoCo G1 on Unitree DDS, as a G1 in debug mode: the real-robot path, run without a robot.
 
 ``ulc-teleop real`` (the :class:`~ulc_teleop.robots.unitree.backend.UnitreeG1` backend) cannot
-tell it from the robot: it publishes ``rt/lowstate`` every ``state_period`` of wall time, paced
-in real time, and applies the newest ``rt/lowcmd`` whose CRC checks out, as the motor board does
+tell it from the robot: it publishes ``rt/lowstate`` every ``state_period`` of wall time (one
+physics step, 5 ms, by default: 200 Hz where the robot's board publishes at 500 Hz), paced in real time, and applies the newest ``rt/lowcmd`` whose CRC checks out, as the motor board does
 (a command with a wrong CRC is dropped and counted in :attr:`SimBridge.rejected`; a motor slot
 not enabled gets no torque).  Until the first valid command it holds its start pose, as a robot
 hanging in its gantry waits for the operator.
@@ -51,7 +51,12 @@ def low_state_message(state: LowState, tick: int, remote_buttons: int = 0) -> id
 class SimBridge:
     """Runs ``robot`` (a connected, real-time :class:`MujocoG1`) behind Unitree's DDS topics."""
 
-    def __init__(self, robot: MujocoG1, config: DdsConfig | None = None, state_period: float = 0.002):
+    def __init__(self, robot: MujocoG1, config: DdsConfig | None = None, state_period: float | None = None):
+        """``state_period``: seconds of robot time per ``rt/lowstate`` sample, a whole number of physics steps."""
+        state_period = robot.dt if state_period is None else float(state_period)
+        steps = state_period / robot.dt
+        if not (steps >= 1 and abs(steps - round(steps)) < 1e-9):
+            raise ValueError(f"state_period must be a whole number of physics steps ({robot.dt} s), not {state_period}")
         self.robot, self.config, self.state_period = robot, config or DdsConfig(), state_period
         self.rejected = 0
         self.applied = 0
