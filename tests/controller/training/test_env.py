@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import mujoco
 import numpy as np
 import pytest
 import torch
@@ -18,7 +19,7 @@ from ulc_teleop.controller.training.config import (
     task_cfg,
 )
 from ulc_teleop.controller.training.env import Curriculum, UlcEnv, sample_goals
-from ulc_teleop.controller.training.posture import pelvis_pitch, pelvis_pitch_allowance
+from ulc_teleop.controller.training.posture import BOW_WAIST_PITCH, pelvis_pitch, pelvis_pitch_allowance
 from ulc_teleop.controller.ulc_policy import OBS_DIM
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 
@@ -311,6 +312,24 @@ def test_the_base_mass_goes_on_the_torso_and_no_body_ever_weighs_nothing():
         UlcEnv(cfg, seed=0, nthread=1)
 
 
+def test_the_centre_of_mass_follows_the_randomised_masses_wherever_the_robot_stands():
+    """The CoM term's input: Σ m·x / Σ m with the masses this episode drew, not the compiled total."""
+    env = UlcEnv(TaskCfg(num_envs=2), seed=3, nthread=1)
+    env._reset_envs(np.array([0, 1]))
+    qpos = env.physics.qpos.copy()
+    qpos[:, 0:2] = [[3.0, -2.0], [-1.5, 4.0]]  # walked away from the origin
+    env.physics.set_state(np.array([0, 1]), qpos, np.zeros((2, env.physics.model.nv)))
+    measured = env._measure()["com"]
+    for i in range(2):
+        model, data = env.physics.models[i], mujoco.MjData(env.physics.models[i])
+        data.qpos[:] = qpos[i]
+        mujoco.mj_kinematics(model, data)
+        assert model.body_mass.sum() != pytest.approx(env.physics.model.body_mass.sum())  # the draw changed it
+        true = (model.body_mass[:, None] * data.xipos).sum(0) / model.body_mass.sum()
+        np.testing.assert_allclose(measured[i], true, atol=1e-9)
+    env.close()
+
+
 def test_a_share_of_resets_starts_in_a_held_bow_past_the_waists_reach():
     cfg = TaskCfg(num_envs=64)
     cfg.events.bow_start_fraction = 0.5
@@ -337,6 +356,12 @@ def test_a_share_of_resets_starts_in_a_held_bow_past_the_waists_reach():
     assert np.all(np.abs(env.action[~bowed]) == 0.0)
     hips = [G1_JOINTS.index["left_hip_pitch_joint"], G1_JOINTS.index["right_hip_pitch_joint"]]
     assert np.all(m["q"][bowed][:, hips] < G1_JOINTS.default[hips] - 0.05)  # the hips flexed for the bow
+    obs, _, done, _ = env.step(torch.as_tensor(env.action, dtype=torch.float32))
+    assert not done.any()
+    env.curriculum.alpha3 = 1.0  # bows to 1.57 rad: the start's pelvis would pass the fall tilt
+    env._reset_envs(np.arange(64))
+    bows = env.commands.effective[:, pitch]
+    assert bows.max() <= BOW_WAIST_PITCH + env.cfg.terminations.max_tilt - 0.1 + 1e-9 < C.UPPER[pitch]
     obs, _, done, _ = env.step(torch.as_tensor(env.action, dtype=torch.float32))
     assert not done.any()
     env.close()

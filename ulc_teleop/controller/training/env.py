@@ -313,6 +313,7 @@ class UlcEnv:
         heavy = self.rng.random() < ev.heavy_load_fraction
         self.payload[env] = ev.wrist_mass[1] if heavy else self.rng.uniform(*ev.wrist_mass, size=2)
         model.body_mass[self._wrists] = self._wrist_mass + self.payload[env]
+        self.physics.masses_changed(env)
 
     def _reset_envs(self, env_ids: np.ndarray) -> dict | None:
         """Reset the given envs; returns the fresh measurement of all envs (None when nothing was reset)."""
@@ -359,8 +360,11 @@ class UlcEnv:
 
     def _bow_starts(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Which of ``k`` resets start bowed (``EventsCfg.bow_start_fraction``), and their goals (k, C.DIM):
-        the default command with the torso pitched past the waist's reach, within α3's range."""
+        the default command with the torso pitched past the waist's reach, within α3's range and with
+        the start's pelvis (the bow less the waist's share) 0.1 rad inside the fall tilt: a start past
+        it would end on its first step."""
         deepest = C.DEFAULT[_TORSO_PITCH] + self.curriculum.alpha3 * (C.UPPER[_TORSO_PITCH] - C.DEFAULT[_TORSO_PITCH])
+        deepest = min(deepest, BOW_WAIST_PITCH + self.cfg.terminations.max_tilt - 0.1)
         goals = np.tile(C.DEFAULT, (k, 1))
         if self.cfg.events.bow_start_fraction <= 0.0 or deepest <= WAIST_REACH:
             return np.zeros(k, dtype=bool), goals

@@ -86,6 +86,12 @@ class BatchedPhysics:
     def sensor(self, name: str) -> np.ndarray:
         return self.sensordata[:, self.sensor_slices[name]]
 
+    def masses_changed(self, env: int) -> None:
+        """Recompute what MuJoCo derives from an env's body masses (``mj_setConst``): without it the
+        subtree masses stay the compiled ones, and the centre of mass sensor reads Σ m·x over the old
+        total (0.45 m off at 3.6 m from the origin with the torso 5 kg heavier)."""
+        mujoco.mj_setConst(self.models[env], self._scratch)  # scratch data: setConst overwrites its state
+
     def set_state(self, env_ids: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:
         """Place envs at (qpos, qvel) and recompute their sensors (reset path, not hot)."""
         data = self._scratch
