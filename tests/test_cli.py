@@ -73,3 +73,33 @@ def test_a_stand_up_faster_than_a_second_is_refused_before_connecting(capsys):
         with pytest.raises(SystemExit) as exit_:
             main(["real", "--interface", "lo", "--headless", "--stand-seconds", seconds])
         assert exit_.value.code == 2 and "at least 1.0 s" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [
+    ["record", "--connect", "notanendpoint"],
+    ["episode", "start", "--connect", "notanendpoint", "--settle", "0"],
+])
+def test_a_malformed_bus_endpoint_is_a_message_not_a_traceback(capsys, tmp_path, argv):
+    root = tmp_path / "ds"
+    rc = main([*argv, *(["--dataset-root", str(root)] if argv[0] == "record" else [])])
+    assert rc == 2
+    assert "Endpoints must be of the form <protocol>/<address>" in capsys.readouterr().err
+    assert not root.exists()  # nothing created before the bus failed
+
+
+@pytest.mark.parametrize("argv", [
+    ["eval", "--json", "x.json", "--seeds", "0"],
+    ["eval", "--json", "x.json", "--envs", "-1"],
+    ["episode", "start", "--settle", "-1"],
+])
+def test_counts_and_durations_that_mean_nothing_are_refused_by_the_parser(argv):
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    assert exit_.value.code == 2
+
+
+def test_eval_checks_where_it_will_write_before_it_runs(capsys, tmp_path):
+    rc = main(["eval", "--controller", "baseline", "--json", str(tmp_path), "--seeds", "1"])
+    assert rc == 2 and "is a directory" in capsys.readouterr().err
+    rc = main(["eval", "--controller", "baseline", "--json", str(tmp_path / "no" / "r.json")])
+    assert rc == 2 and "does not exist" in capsys.readouterr().err

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import signal
 import sys
 import time
@@ -50,6 +51,37 @@ def _stand_seconds(text: str) -> float:
     return seconds
 
 
+def _non_negative_seconds(text: str) -> float:
+    seconds = float(text)
+    if not 0.0 <= seconds < float("inf"):
+        raise argparse.ArgumentTypeError(f"seconds from 0 up, not {text}")
+    return seconds
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a whole number, not {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"at least 1, not {value}")
+    return value
+
+
+def _writable_paths(*paths: str | None) -> str | None:
+    """Why a report could not be written to one of ``paths`` (None: all can), checked before a long run."""
+    for path in filter(None, paths):
+        target = Path(path)
+        if target.is_dir():
+            return f"{path} is a directory"
+        parent = target.parent if str(target.parent) else Path(".")
+        if not parent.is_dir():
+            return f"{parent} does not exist"
+        if not os.access(parent, os.W_OK) or (target.exists() and not os.access(target, os.W_OK)):
+            return f"{path} is not writable"
+    return None
+
+
 def _console_options(args):
     """Where to serve the VR headset's page beside the console (``--xr``), or None; ValueError for
     console options that cannot hold, such as any of them with ``--headless``."""
@@ -81,6 +113,10 @@ def _cmd_eval(args) -> int:
     except (ImportError, OSError, ValueError) as exc:
         print(f"ulc-teleop eval: cannot build the {args.controller!r} controller: {exc}", file=sys.stderr)
         return NOT_BUILT_EXIT
+    unwritable = _writable_paths(args.json, args.markdown, args.plot)
+    if unwritable is not None:
+        print(f"ulc-teleop eval: {unwritable}", file=sys.stderr)
+        return 2
     factory = functools.partial(make_controller, args.controller, args.policy, args.trained_ranges)
     result = evaluate(factory, args.scenario, args.profile,
                       reach=not args.no_reach, log=stderr_log, workers=args.workers,
@@ -376,10 +412,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", required=True, metavar="PATH", help="write the result as JSON here")
     ev.add_argument("--markdown", metavar="PATH", help="also write a Markdown table")
     ev.add_argument("--plot", metavar="PATH", help="also write a PNG bar plot")
-    ev.add_argument("--envs", type=int, help="override the profile's parallel envs")
-    ev.add_argument("--steps", type=int, help="override the profile's control steps per seed")
-    ev.add_argument("--seeds", type=int, help="override the profile's number of seeds")
-    ev.add_argument("--workers", type=int, default=1, help="run (scenario, seed) jobs in this many processes")
+    ev.add_argument("--envs", type=_positive_int, help="override the profile's parallel envs")
+    ev.add_argument("--steps", type=_positive_int, help="override the profile's control steps per seed")
+    ev.add_argument("--seeds", type=_positive_int, help="override the profile's number of seeds")
+    ev.add_argument("--workers", type=_positive_int, default=1, help="run (scenario, seed) jobs in this many processes")
     ev.add_argument("--no-reach", action="store_true", help="skip the reachable-range sweep")
     ev.add_argument("--policy", metavar="ONNX", help="ULC policy file (default: the newest shipped policy)")
     ev.add_argument("--trained-ranges", action="store_true",
@@ -434,7 +470,7 @@ def build_parser() -> argparse.ArgumentParser:
     episode.add_argument("--connect", action="append", required=True,
                          help="the recorder's zenoh endpoint, e.g. tcp/127.0.0.1:7447 (start sim/record with --listen on it)")
     episode.add_argument("--robot", default="g1")
-    episode.add_argument("--settle", type=float, default=1.0, help="seconds to wait for the connection before sending")
+    episode.add_argument("--settle", type=_non_negative_seconds, default=1.0, help="seconds to wait for the connection before sending")
     episode.set_defaults(func=_cmd_episode)
 
     dataset = sub.add_parser("dataset", help="inspect recorded LeRobot datasets")
@@ -486,8 +522,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from ulc_teleop.transport.bus import BusError
+
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except BusError as error:  # every command that opens the bus: a bad --connect / --listen
+        print(f"ulc-teleop {args.command}: {error}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

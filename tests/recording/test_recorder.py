@@ -29,6 +29,7 @@ from ulc_teleop.controller import commands
 from ulc_teleop.controller.frames import torso_yaw_roll_pitch
 from ulc_teleop.recording import features as F
 from ulc_teleop.recording.recorder import (
+    DEFAULT_TASK,
     SIDECAR,
     BusRecorder,
     DiskFullError,
@@ -416,7 +417,7 @@ class _LateFeed:
         self.arrive("episode", EpisodeControl(action=action, stamp=time.time(), task=task), self.bus_recorder._events)
 
 
-def record_late(root: Path, rng, ticks: int):
+def record_late(root: Path, rng, ticks: int, task: str = "late"):
     """States 0..ticks with an episode started after state 0 and stopped before the last, all queued
     before the recorder's thread starts; returns the BusRecorder (stopped) and its feed."""
     with Bus(listen=[free_local_endpoint()]) as bus:  # its own publications reach its subscribers
@@ -424,7 +425,7 @@ def record_late(root: Path, rng, ticks: int):
         bus_recorder = BusRecorder(bus, recorder)  # subscribed, but its thread not started yet
         feed = _LateFeed(bus, bus_recorder, rng)
         feed.tick(0)
-        feed.episode("start", task="late")
+        feed.episode("start", task=task)
         for k in range(1, ticks):
             feed.tick(k)
         feed.episode("stop")
@@ -449,6 +450,15 @@ def test_bus_recorder_that_wakes_late_records_every_state_between_start_and_stop
     assert [r["timing.camera_time"] for r in raw] == [pytest.approx([t, t]) for t in (0.0, 0.04, 0.08, 0.12, 0.16)]
     for r in raw:
         np.testing.assert_array_equal(np.float32(r["observation.state"]), F.state_vector(feed.published[round(r["timing.robot_time"], 6)]))
+
+
+def test_a_blank_task_records_under_the_default_task(tmp_path):
+    """A task box left with spaces in it: the episode is recorded, the recorder goes on."""
+    root = tmp_path / "ds"
+    bus_recorder, _ = record_late(root, np.random.default_rng(5), ticks=4, task="   ")
+    assert bus_recorder.error is None and bus_recorder.saved == [0]
+    dataset = load(root)
+    assert list(dataset.meta.tasks.index) == [DEFAULT_TASK]
 
 
 def test_a_recorder_far_behind_drops_states_never_episode_control_and_says_so(tmp_path, monkeypatch):
@@ -748,6 +758,13 @@ def test_low_free_space_refuses_to_start_or_continue(tmp_path, monkeypatch):
 def test_a_dataset_fps_the_recorder_cannot_keep_is_refused(tmp_path, fps):
     with pytest.raises(ValueError, match="fps must be a whole number from 1 to the 50 Hz control rate"):
         Recorder(tmp_path / "ds", REPO_ID, fps=fps, image_size=SIZE, vcodec=VCODEC)
+    assert not (tmp_path / "ds").exists()
+
+
+@pytest.mark.parametrize("size", [(0, 0), (321, 241), (320, -240), (8192, 240), (320.5, 240)])
+def test_an_image_size_the_encoders_cannot_take_is_refused_before_the_dataset_exists(tmp_path, size):
+    with pytest.raises(ValueError, match="image size must be even whole numbers from 2 to 4096"):
+        Recorder(tmp_path / "ds", REPO_ID, image_size=size, vcodec=VCODEC)
     assert not (tmp_path / "ds").exists()
 
 

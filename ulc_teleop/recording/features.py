@@ -68,6 +68,21 @@ def checked_fps(fps) -> int:
     if not (isinstance(fps, int | np.integer) and 1 <= fps <= CONTROL_HZ):
         raise ValueError(f"fps must be a whole number from 1 to the {CONTROL_HZ:g} Hz control rate, not {fps!r}")
     return int(fps)
+
+
+MAX_IMAGE_SIDE = 4096
+
+
+def checked_image_size(size) -> tuple[int, int]:
+    """A stored camera size (width, height) the video encoders take: even (4:2:0 chroma halves each side),
+    from 2 to ``MAX_IMAGE_SIDE``.  Checked before a dataset is created, which fixes its size for good."""
+    try:
+        width, height = (int(v) for v in size)
+    except (TypeError, ValueError):
+        raise ValueError(f"image size must be (width, height), not {size!r}") from None
+    if not all(2 <= v <= MAX_IMAGE_SIDE and v % 2 == 0 for v in (width, height)) or (width, height) != tuple(size):
+        raise ValueError(f"image size must be even whole numbers from 2 to {MAX_IMAGE_SIDE}, not {width}x{height}")
+    return width, height
 DEFAULT_IMAGE_SIZE = (320, 240)  # width, height
 
 CAMERAS: tuple[str, ...] = ("head_left", "head_right")

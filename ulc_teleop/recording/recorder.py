@@ -451,7 +451,7 @@ class Recorder:
             vcodec = vcodec or recorded_codec or DEFAULT_VCODEC
         else:
             self.fps = F.DEFAULT_FPS if fps is None else F.checked_fps(fps)
-            self.image_size = tuple(image_size or F.DEFAULT_IMAGE_SIZE)
+            self.image_size = F.checked_image_size(image_size or F.DEFAULT_IMAGE_SIZE)
             vcodec = vcodec or DEFAULT_VCODEC
         self.vcodec = vcodec
         encoder_options = {"vcodec": vcodec} if crf is None else {"vcodec": vcodec, "crf": crf}
@@ -979,8 +979,9 @@ class BusRecorder:
             if recorder.recording:
                 self._event("episode start while recording: ignored", level=logging.WARNING)
                 return
-            self._start(control.task or self.default_task)
-            self._event("episode started: %s", control.task or self.default_task)
+            task = (control.task or "").strip() or self.default_task  # a blank task box means the default
+            self._start(task)
+            self._event("episode started: %s", task)
         elif control.action == "stop":
             if not recorder.recording:
                 self._event("episode stop while not recording: ignored", level=logging.WARNING)
@@ -1088,7 +1089,7 @@ def parse_size(text: str) -> tuple[int, int]:
         width, height = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise ValueError(f"image size must look like 320x240, got {text!r}") from None
-    return width, height
+    return F.checked_image_size((width, height))
 
 
 def run_record(args) -> int:
@@ -1100,11 +1101,13 @@ def run_record(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     logging.getLogger("lerobot").setLevel(logging.WARNING)  # it logs the codec choice at every (re)open
     root = Path(args.dataset_root) if args.dataset_root else default_root(args.repo_id)
+    bus = Bus(connect=args.connect, listen=args.listen, robot=args.robot)  # first: a bad endpoint creates no dataset
     try:
         recorder = Recorder(root, args.repo_id, fps=args.fps, vcodec=args.vcodec,
                             image_size=parse_size(args.image_size) if args.image_size else None,
                             min_free_bytes=int(args.min_free_mb * 1024**2))
     except (ValueError, RecordingError) as error:
+        bus.close()
         print(f"ulc-teleop record: {error}", file=sys.stderr)
         return 1
 
@@ -1112,7 +1115,6 @@ def run_record(args) -> int:
         raise KeyboardInterrupt
 
     previous = signal.signal(signal.SIGTERM, terminate)
-    bus = Bus(connect=args.connect, listen=args.listen, robot=args.robot)
     bus_recorder = BusRecorder(bus, recorder, default_task=args.task).start()
     log.info("recording into %s (%d episodes so far, %d fps, %dx%d, %s); episode control on %s; Ctrl-C to quit",
              root, recorder.num_episodes, recorder.fps, *recorder.image_size, recorder.vcodec, bus.key("episode"))

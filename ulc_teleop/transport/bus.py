@@ -92,6 +92,10 @@ def read_credentials(path: str | os.PathLike) -> tuple[str, str]:
     return user, password
 
 
+class BusError(ValueError):
+    """The bus cannot open as asked (a malformed endpoint, a listener zenoh cannot bind)."""
+
+
 def make_config(
     *, connect: list[str] | None = None, listen: list[str] | None = None, shared_memory: bool = False,
     credentials: str | os.PathLike | None = None,
@@ -111,8 +115,18 @@ def make_config(
         settings.update({"transport/auth/usrpwd/user": user, "transport/auth/usrpwd/password": password,
                          "transport/auth/usrpwd/dictionary_file": os.path.abspath(credentials)})
     for key, value in settings.items():
-        config.insert_json5(key, json.dumps(value))
+        try:
+            config.insert_json5(key, json.dumps(value))
+        except zenoh.ZError as error:
+            raise BusError(f"bus {key.split('/')[0]} {value}: {_first_line(error)}") from None
     return config
+
+
+def _first_line(error: Exception) -> str:
+    """zenoh's message without its source locations."""
+    text = str(error)
+    match = re.search(r'msg: "(.*?)(?: at /[^"]*)?"', text)
+    return match.group(1) if match else text.split(" at /")[0]
 
 
 def free_local_endpoint() -> str:
@@ -230,8 +244,11 @@ class Bus:
         if open_to_network and credentials is None:
             log.warning("the bus listens on %s without credentials: anyone who reaches it can command the robot "
                         "(set %s to a user:password file, the same on every machine)", ", ".join(open_to_network), CREDENTIALS_ENV)
-        self._session = zenoh.open(make_config(connect=connect, listen=listen, shared_memory=shared_memory,
-                                               credentials=credentials))
+        config = make_config(connect=connect, listen=listen, shared_memory=shared_memory, credentials=credentials)
+        try:
+            self._session = zenoh.open(config)
+        except zenoh.ZError as error:
+            raise BusError(f"bus (connect {connect or []}, listen {listen}): {_first_line(error)}") from None
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscriptions: set[Subscription] = set()
         self._lock = threading.Lock()

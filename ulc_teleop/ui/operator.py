@@ -364,7 +364,7 @@ class Operator:
             elif action in ("stop", "discard"):
                 rec.active = False
             rec.last_action = action
-        self.bus.publish("episode", M.EpisodeControl(action=action, stamp=time.time(), task=task or None))
+        self.bus.publish("episode", M.EpisodeControl(action=action, stamp=time.time(), task=task.strip() or None))
 
     # ---- the control loop -----------------------------------------------------------------------
 
