@@ -108,3 +108,26 @@ def test_replay_refuses_an_unreadable_trajectory_and_a_clock_that_goes_back(reco
     pq.write_table(table.set_column(column, table.schema.field(column), pa.array(times.tolist(), table.schema.field(column).type)), data)
     assert main(["replay", str(copy), "--repo-id", REPO_ID, "--episode", "0"]) == 2
     assert "robot time goes back" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("damage", ["info", "parquet", "sidecar"])
+def test_a_damaged_dataset_file_is_named_and_exits_2(recorded, tmp_path, capsys, damage):
+    copy = tmp_path / "ds"
+    shutil.copytree(recorded, copy)
+    target = {"info": copy / "meta/info.json", "sidecar": copy / "meta/ulc_teleop.json",
+              "parquet": next(copy.glob("data/*/*.parquet"))}[damage]
+    target.write_bytes(target.read_bytes()[: len(target.read_bytes()) // 2])  # truncated, as a crash leaves a file
+    assert main(["replay", str(copy), "--repo-id", REPO_ID, "--episode", "0"]) == 2
+    assert "is unreadable" in capsys.readouterr().err
+
+
+def test_the_recorded_trip_comes_from_the_control_mode_column_too(recorded):
+    import numpy as np
+
+    from ulc_teleop.recording import features as F
+    from ulc_teleop.replay import load_episode
+
+    episode = load_episode(recorded, 0)
+    assert episode.modes is not None and len(episode.modes) == episode.frames and not episode.damped
+    episode.modes = np.full(episode.frames, F.CONTROL_MODES.index("damp"))
+    assert episode.damped

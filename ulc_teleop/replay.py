@@ -72,6 +72,14 @@ class RecordedEpisode:
     meta: dict = field(default_factory=dict)  # the scripted-task sidecar entry, when there is one
     label: dict = field(default_factory=dict)  # the recorder's sidecar entry (task, success, controller)
     base_pos: np.ndarray | None = None  # (N, 3) simulator base position per frame, when recorded
+    modes: np.ndarray | None = None  # (N,) recorded ``control.mode`` indices (features.CONTROL_MODES), when recorded
+
+    @property
+    def damped(self) -> bool:
+        """The safety layer damped the motors during the episode, as its ``control.mode`` column says."""
+        from ulc_teleop.recording import features as F
+
+        return self.modes is not None and bool(np.any(self.modes == F.CONTROL_MODES.index("damp")))
 
     @property
     def frames(self) -> int:
@@ -79,7 +87,21 @@ class RecordedEpisode:
 
 
 def load_episode(root: Path | str, episode: int) -> RecordedEpisode:
-    """Read one episode's commands and states from the dataset's parquet files (no video decoding, no hub)."""
+    """Read one episode's commands and states from the dataset's parquet files (no video decoding, no hub).
+
+    Anything unreadable (a truncated ``info.json``, a damaged parquet file or sidecar) is a
+    :class:`ReplayError` naming the file, like a dataset that is not ulc_teleop's."""
+    import pyarrow as pa
+
+    try:
+        return _load_episode(Path(root), episode)
+    except (OSError, ValueError, KeyError, TypeError, pa.ArrowException) as error:
+        if isinstance(error, ReplayError):
+            raise
+        raise ReplayError(f"{root} is unreadable ({type(error).__name__}: {error})") from error
+
+
+def _load_episode(root: Path, episode: int) -> RecordedEpisode:
     import pyarrow.compute as pc
     import pyarrow.parquet as pq
 
@@ -87,7 +109,6 @@ def load_episode(root: Path | str, episode: int) -> RecordedEpisode:
     from ulc_teleop.recording.recorder import latest_commit, read_sidecar
     from ulc_teleop.tasks.runner import read_task_sidecar, trajectory_path
 
-    root = Path(root)
     info_path = root / "meta/info.json"
     if not info_path.is_file():
         raise ReplayError(f"{root} is not a LeRobot dataset (no meta/info.json)")
@@ -105,6 +126,8 @@ def load_episode(root: Path | str, episode: int) -> RecordedEpisode:
     if not 0 <= episode < total:
         raise ReplayError(f"{root} holds episodes 0..{total - 1}; there is no episode {episode}")
     columns = ["episode_index", "frame_index", F.ROBOT_TIME, F.ACTION, F.STATE]
+    if F.CONTROL_MODE in info["features"]:  # older recordings have none
+        columns.append(F.CONTROL_MODE)
     parts = []
     for path in sorted(root.glob("data/*/*.parquet")):
         if manifest is not None and path.relative_to(root).as_posix() not in manifest["files"]:
@@ -134,7 +157,8 @@ def load_episode(root: Path | str, episode: int) -> RecordedEpisode:
     label = read_sidecar(root).get("episodes", {}).get(str(episode), {})
     return RecordedEpisode(index=episode, fps=int(info["fps"]), task=str(label.get("task") or meta.get("task") or ""),
                            robot_time=robot_time, action=rows[F.ACTION][order], state=rows[F.STATE][order],
-                           meta=meta, label=label, base_pos=base_pos)
+                           meta=meta, label=label, base_pos=base_pos,
+                           modes=rows[F.CONTROL_MODE].reshape(len(order), -1)[order, 0].astype(int) if F.CONTROL_MODE in rows else None)
 
 
 # ------------------------------------------------------------------------------------------ replaying
@@ -276,7 +300,7 @@ def replay_episode(root: Path | str, episode: int, controller: str | None = None
     if recording.base_pos is not None:
         xy_err = np.linalg.norm(np.asarray(replay_xy)[index[paired]] - recording.base_pos[paired, :2], axis=1)
         base_final, base_max = float(xy_err[-1]), float(xy_err.max())
-    recorded_tripped = "safety_trip_time" in meta.get("metrics", {})
+    recorded_tripped = "safety_trip_time" in meta.get("metrics", {}) or recording.damped
     report = DriftReport(
         root=str(root), repo_id=repo_id, episode=episode, task=meta.get("task_name") or recording.task, controller=controller,
         recorded_controller=recorded_controller,
