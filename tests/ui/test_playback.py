@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import socket
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -52,9 +54,18 @@ def dataset(tmp_path_factory):
 def test_loads_states_and_side_by_side_frames(dataset):
     states, images, fps, task = load_episode(dataset, REPO_ID, 0)
     assert states.shape == (8, F.STATE_DIM) and fps == 30 and task == "wave"
-    assert images.shape == (8, 48, 128, 3)
+    assert len(images) == 8 and images[7].shape == (48, 128, 3)  # decoded as shown
     np.testing.assert_allclose(states[3, F.Q], G1_JOINTS.default + 0.06, atol=1e-6)
-    assert abs(float(images[7, :, :64].mean()) - 210) < 10 and abs(float(images[7, :, 64:].mean()) - 45) < 10
+    assert abs(float(images[7][:, :64].mean()) - 210) < 10 and abs(float(images[7][:, 64:].mean()) - 45) < 10
+    with pytest.raises(IndexError):
+        images[8]
+
+
+def test_an_episode_that_was_never_saved_is_refused_with_exit_2(dataset, capsys):
+    from ulc_teleop.ui.playback import serve
+
+    assert serve(dataset, REPO_ID, 1, port=_free_port()) == 2
+    assert "there is no episode 1" in capsys.readouterr().err
 
 
 def test_scrubber_poses_the_robot_from_the_recorded_state(dataset):
@@ -67,5 +78,12 @@ def test_scrubber_poses_the_robot_from_the_recorded_state(dataset):
         assert playback.view.data.qpos[knee] == pytest.approx(G1_JOINTS.default[3] + 0.1, abs=1e-5)
         assert playback.view.data.qpos[2] == pytest.approx(0.7, abs=1e-5)
         np.testing.assert_array_equal(playback.camera.image, images[5])
+        playback.playing.value = True
+        runner = threading.Thread(target=playback.run)
+        runner.start()
+        time.sleep(0.3)  # ~9 frames at 30 fps
+        playback.stop()
+        runner.join(2.0)
+        assert not runner.is_alive() and int(playback.frame.value) != 5
     finally:
         server.stop()

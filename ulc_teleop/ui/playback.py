@@ -8,6 +8,9 @@ head camera frames are shown side by side as they were recorded.
 
 from __future__ import annotations
 
+import functools
+import os
+import sys
 import threading
 import time
 from pathlib import Path
@@ -22,20 +25,40 @@ from ulc_teleop.ui.robot_view import RobotView
 _ZERO3, _ZERO_JOINTS = np.zeros(3), np.zeros(M.NUM_JOINTS)
 
 
+class EpisodeFrames:
+    """An episode's stereo frames (H, 2W, 3) side by side, decoded when shown (the newest 64 kept):
+    a 10-minute episode decoded whole would take 8 GB."""
+
+    def __init__(self, dataset, frames: int):
+        self._dataset, self._frames = dataset, frames
+        self._decode = functools.lru_cache(maxsize=64)(self._decode_frame)
+
+    def __len__(self) -> int:
+        return self._frames
+
+    def __getitem__(self, index: int) -> np.ndarray:
+        if not 0 <= index < self._frames:
+            raise IndexError(f"frame {index} of {self._frames}")
+        return self._decode(int(index))
+
+    def _decode_frame(self, index: int) -> np.ndarray:
+        item = self._dataset[index]
+        return np.concatenate([_to_uint8(item[F.IMAGE_KEYS[camera]]) for camera in F.CAMERAS], axis=1)
+
+
 def load_episode(root: Path, repo_id: str, episode: int):
-    """(states (T, 69), stereo images (T, H, 2W, 3), fps, task) of one episode, decoded."""
+    """(states (T, 69), stereo frames (:class:`EpisodeFrames`), fps, task) of one saved episode.
+
+    The states come from the parquet files the recorder committed (``replay.load_episode``: a save in
+    progress or a damaged file is a ReplayError), the frames from LeRobot's video decoder, offline."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    from ulc_teleop.replay import load_episode as load_recorded
+
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    recorded = load_recorded(root, episode)
     dataset = LeRobotDataset(repo_id, root=root, episodes=[episode])
-    states, images = [], []
-    for item in dataset:
-        states.append(item[F.STATE].numpy())
-        left, right = (_to_uint8(item[F.IMAGE_KEYS[camera]]) for camera in F.CAMERAS)
-        images.append(np.concatenate([left, right], axis=1))
-    if not states:
-        raise ValueError(f"episode {episode} of {root} has no frames")
-    task = dataset[0].get("task", "")
-    return np.stack(states), np.stack(images), dataset.fps, task
+    return recorded.state.astype(np.float32), EpisodeFrames(dataset, recorded.frames), recorded.fps, recorded.task
 
 
 def _to_uint8(chw) -> np.ndarray:
@@ -82,7 +105,13 @@ class Playback:
 
 
 def serve(root: Path, repo_id: str, episode: int, host: str = "127.0.0.1", port: int = 8081) -> int:
-    states, images, fps, task = load_episode(root, repo_id, episode)
+    from ulc_teleop.replay import ReplayError
+
+    try:
+        states, images, fps, task = load_episode(root, repo_id, episode)
+    except ReplayError as error:
+        print(f"ulc-teleop replay: {error}", file=sys.stderr)
+        return 2
     server = viser.ViserServer(host=host, port=port)
     print(f"playback of {repo_id} episode {episode} at http://{host}:{port}/", flush=True)
     playback = Playback(server, states, images, fps, f"{repo_id} · episode {episode} · {task}")
