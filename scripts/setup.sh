@@ -31,8 +31,11 @@ find_python312() {
     exit 1
 }
 
-if [[ ! -x .venv/bin/python ]]; then
-    "$(find_python312)" -m venv .venv
+# A .venv from an older Python, or one a failed run left without pip, is made again.
+if ! .venv/bin/python -c 'import pip, sys; assert sys.version_info[:2] == (3, 12)' 2>/dev/null; then
+    python312=$(find_python312) || exit 1
+    rm -rf .venv
+    "$python312" -m venv .venv
 fi
 extras=""
 (( want_tests )) && extras="[test]"
