@@ -84,9 +84,11 @@ SIDECAR = "meta/ulc_teleop.json"
 STATE_DIR = ".ulc_teleop"
 SIDECAR_FORMAT = "ulc_teleop.recording/1"
 # The bus recorder's queues: 60 s of 50 Hz states and controls, should its thread stall, and
-# 0.5 s of 30 fps frames per camera (decoded, 0.23 MB each at 320x240) to match each state's time.
+# per camera 64 frames to match each state's time: 2.1 s at 30 fps, 4.3 s at the robot node's
+# 15, longer than an episode's save (0.8-1.2 s, README), which the thread may spend before it
+# samples the states queued meanwhile (decoded, 0.23 MB each at 320x240: 29 MB for both).
 EVENT_BACKLOG = 3000
-IMAGE_BACKLOG = 16
+IMAGE_BACKLOG = 64
 # The mutable metadata files a commit snapshots (relative to the dataset root).
 META_FILES = ("meta/info.json", "meta/stats.json", "meta/tasks.parquet", SIDECAR)
 # Directories whose files are immutable once committed; anything else in them is uncommitted.
@@ -1021,7 +1023,10 @@ class BusRecorder:
         for images in self._images.values():  # keep only the images taken on the new clock
             times = [image.time for image in images]
             restarts = [i for i in range(1, len(times)) if times[i] < times[i - 1]]
-            kept = list(images)[restarts[-1]:] if restarts else []
+            if restarts:
+                kept = list(images)[restarts[-1]:]
+            else:  # all on one clock: the new one's if they lie nearer its time than the old one's
+                kept = list(images) if times and abs(times[-1] - after) < abs(times[-1] - before) else []
             images.clear()
             images.extend(kept)
         task = self.recorder.episode_task
