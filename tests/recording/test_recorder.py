@@ -452,6 +452,59 @@ def test_bus_recorder_that_wakes_late_records_every_state_between_start_and_stop
         np.testing.assert_array_equal(np.float32(r["observation.state"]), F.state_vector(feed.published[round(r["timing.robot_time"], 6)]))
 
 
+def test_a_clock_reset_seen_late_keeps_the_images_already_on_the_new_clock(tmp_path, monkeypatch):
+    """The thread reaches the reset's first state only after the new clock's images pushed every old one
+    out of its backlog: the images it kept are the new episode's, not thrown away with the old clock's."""
+    import threading
+
+    import ulc_teleop.recording.recorder as recorder_module
+
+    monkeypatch.setattr(recorder_module, "IMAGE_BACKLOG", 4)
+    root, rng = tmp_path / "ds", np.random.default_rng(6)
+    released = threading.Event()
+    with Bus(listen=[free_local_endpoint()]) as bus:
+        recorder = Recorder(root, REPO_ID, image_size=SIZE, vcodec=VCODEC)
+        bus_recorder = BusRecorder(bus, recorder)
+        sample = bus_recorder._sample
+
+        def stalled(state) -> None:  # the thread falls behind exactly at the reset
+            if state.time < bus_recorder._last_t:
+                released.wait(20)
+            sample(state)
+
+        bus_recorder._sample = stalled
+        bus_recorder.start()
+
+        def tick(k: int) -> None:
+            t = round(0.02 * k, 6)
+            if k % 2 == 0:
+                for c, camera in enumerate(("head_left", "head_right")):
+                    bus.publish(F.CAMERA_TOPICS[camera], CameraFrame.from_image(make_image(k, c), index=k, time=t, stamp=time.time()))
+                time.sleep(0.01)
+            bus.publish("state", make_state(k, rng, time_s=t))
+            time.sleep(0.01)
+
+        try:
+            send_control(bus, "start", lambda: recorder.recording, task="reset")
+            for k in range(1, 11):  # the old clock, to 0.2 s
+                tick(k)
+            assert wait_until(lambda: recorder.episode_frames >= 4, 20)
+            for k in range(1, 13):  # the new clock: the backlog ends with its images at 0.12 ... 0.24 s
+                tick(k)
+            assert wait_until(lambda: [im.time for im in bus_recorder._images["head_left"]] == [0.12, 0.16, 0.2, 0.24], 10)
+            released.set()
+            send_control(bus, "stop", lambda: len(bus_recorder.saved) == 2)
+        finally:
+            released.set()
+            bus_recorder.stop()
+            recorder.close()
+    assert bus_recorder.error is None
+    raw = load(root).hf_dataset.with_format(None)
+    second = [r for r in raw if r["episode_index"] == 1]
+    assert second and min(r["timing.robot_time"] for r in second) == pytest.approx(0.12)
+    assert all(r["timing.camera_time"][0] <= r["timing.robot_time"] + 1e-9 for r in second)
+
+
 def test_a_blank_task_records_under_the_default_task(tmp_path):
     """A task box left with spaces in it: the episode is recorded, the recorder goes on."""
     root = tmp_path / "ds"

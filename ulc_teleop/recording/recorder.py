@@ -847,6 +847,7 @@ class BusRecorder:
         self._t0 = 0.0
         self._k = 0
         self._last_t = 0.0
+        self._last_stamp = 0.0  # wall stamp of the state recorded last
         self._subscriptions = [
             bus.subscribe("state", self._on_state),
             bus.subscribe("episode", self._on_control),
@@ -1023,10 +1024,8 @@ class BusRecorder:
         for images in self._images.values():  # keep only the images taken on the new clock
             times = [image.time for image in images]
             restarts = [i for i in range(1, len(times)) if times[i] < times[i - 1]]
-            if restarts:
-                kept = list(images)[restarts[-1]:]
-            else:  # all on one clock: the new one's if they lie nearer its time than the old one's
-                kept = list(images) if times and abs(times[-1] - after) < abs(times[-1] - before) else []
+            # All on one clock (the thread fell behind the reset): the new clock's are those sent after the last frame.
+            kept = list(images)[restarts[-1]:] if restarts else [image for image in images if image.stamp > self._last_stamp]
             images.clear()
             images.extend(kept)
         task = self.recorder.episode_task
@@ -1075,7 +1074,7 @@ class BusRecorder:
         except ValueError as error:
             self._skip(str(error))
             return
-        self._last_t = t
+        self._last_t, self._last_stamp = t, state.stamp
         fps = self.recorder.fps
         if self._next_t is None:
             self._t0, self._k = t, 1
