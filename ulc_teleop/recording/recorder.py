@@ -940,7 +940,7 @@ class BusRecorder:
                     elif not self.recorder.recording:
                         continue
                     elif kind == "dropped":
-                        self._skip(f"the recorder fell over {EVENT_BACKLOG} states behind: states dropped", message)
+                        self._skip(f"the recorder fell over {EVENT_BACKLOG} states behind: states dropped", frames=message)
                     else:
                         self._sample(message)
                 self._apply_status()
