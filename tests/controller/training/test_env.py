@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.frames import projected_gravity
 from ulc_teleop.controller.training.config import (
     CPU_BASE_ORIENTATION,
     CPU_LEG_STD_MAX,
@@ -19,7 +20,14 @@ from ulc_teleop.controller.training.config import (
     task_cfg,
 )
 from ulc_teleop.controller.training.env import Curriculum, UlcEnv, sample_goals
-from ulc_teleop.controller.training.posture import BOW_WAIST_PITCH, pelvis_pitch, pelvis_pitch_allowance
+from ulc_teleop.controller.training.posture import (
+    BOW_BALANCE_TOLERANCE,
+    BOW_WAIST_PITCH,
+    bow_tilt_limit,
+    pelvis_pitch,
+    pelvis_quat,
+    pelvis_tilt_allowance,
+)
 from ulc_teleop.controller.ulc_policy import OBS_DIM
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 
@@ -188,7 +196,7 @@ def test_squat_pelvis_pitch_is_masked_off_base_orientation():
 def test_the_cpu_profile_charges_pelvis_pitch_beyond_what_the_command_needs():
     """A lean-back or small bend is the waist's; only a bend past the waist's reach (or a squat) may pitch the pelvis."""
     env = UlcEnv(task_cfg("cpu", 4), seed=0, nthread=1)
-    assert env.cfg.rewards.pelvis_pitch_by_need and not TaskCfg().rewards.pelvis_pitch_by_need
+    assert env.cfg.rewards.pelvis_tilt_by_need and not TaskCfg().rewards.pelvis_tilt_by_need
     assert env.cfg.rewards.base_orientation == CPU_BASE_ORIENTATION == 2 * TaskCfg().rewards.base_orientation
     m = env._measure()
     command = np.tile(C.DEFAULT, (4, 1))
@@ -202,7 +210,25 @@ def test_the_cpu_profile_charges_pelvis_pitch_beyond_what_the_command_needs():
     env.close()
     standing_allowance = float(pelvis_pitch(C.DEFAULT[C.HEIGHT]))
     np.testing.assert_allclose(charged, [(0.4 - standing_allowance) ** 2, (0.4 - standing_allowance) ** 2, 0.0, 0.0], atol=1e-12)
-    assert pelvis_pitch_allowance(0.45, 0.0) == pytest.approx(pelvis_pitch(0.45))  # a squat keeps its own allowance
+    assert pelvis_tilt_allowance(0.45, 0.0, 0.0)[1] == pytest.approx(pelvis_pitch(0.45))  # a squat keeps its own allowance
+
+
+def test_the_cpu_profile_lets_a_bow_turned_aside_roll_the_pelvis_and_charges_pitching_it():
+    env = UlcEnv(task_cfg("cpu", 3), seed=0, nthread=1)
+    m = env._measure()
+    command = np.tile(C.DEFAULT, (3, 1))
+    command[:, C.index("torso_yaw")], command[:, C.index("torso_pitch")] = 1.6, 0.9  # a deep bow turned aside
+    bend = 0.9 - G1_JOINTS.upper[G1_JOINTS.index["waist_pitch_joint"]]
+    rolled = projected_gravity(pelvis_quat(bend, twist=1.6))  # tilted about the twisted torso's pitch axis
+    pitched = projected_gravity(pelvis_quat(0.33))  # what v9 does: pitched forward, about the wrong axis
+    over_rolled = projected_gravity(pelvis_quat(bend + 0.2, twist=1.6))
+    m["gravity"] = np.stack([rolled, pitched, over_rolled])
+    env._rewards(m, command)
+    charged = env.episode_sums["base_orientation"] / 0.02 / env.cfg.rewards.base_orientation
+    env.close()
+    assert charged[0] == pytest.approx(0.0, abs=1e-12)
+    assert charged[1] == pytest.approx((0.33 - float(pelvis_pitch(C.DEFAULT[C.HEIGHT]))) ** 2, rel=1e-9)  # turned aside, no pitch is needed
+    assert 0.15**2 < charged[2] < 0.25**2  # only the roll past the need
 
 
 def test_the_cpu_profile_charges_the_com_term_only_for_commands_to_stand():
@@ -334,7 +360,7 @@ def test_a_share_of_resets_starts_in_a_held_bow_past_the_waists_reach():
     cfg = TaskCfg(num_envs=64)
     cfg.events.bow_start_fraction = 0.5
     env = UlcEnv(cfg, seed=0, nthread=1)
-    pitch = C.index("torso_pitch")
+    pitch, yaw = C.index("torso_pitch"), C.index("torso_yaw")
     assert np.allclose(env.commands.effective, C.DEFAULT)  # α3 = 0: every start stands
     env.curriculum.alpha3 = 0.8
     env._reset_envs(np.arange(64))
@@ -344,18 +370,25 @@ def test_a_share_of_resets_starts_in_a_held_bow_past_the_waists_reach():
     deepest = C.DEFAULT[pitch] + 0.8 * (C.UPPER[pitch] - C.DEFAULT[pitch])
     reach = G1_JOINTS.upper[G1_JOINTS.index["waist_pitch_joint"]]
     assert np.all(command[bowed, pitch] >= reach) and np.all(command[bowed, pitch] <= deepest)
-    others = np.arange(C.DIM) != pitch
+    twist = command[bowed, yaw]
+    assert np.abs(twist).max() <= 0.8 * C.UPPER[yaw] + 0.1 and np.abs(twist).max() > 1.0  # twisted, within α3's range
+    assert np.all(command[bowed, pitch] <= BOW_WAIST_PITCH + bow_tilt_limit(twist) + 0.05)  # no deeper than it balances
+    others = (np.arange(C.DIM) != pitch) & (np.arange(C.DIM) != yaw)
     np.testing.assert_allclose(command[:, others], np.tile(C.DEFAULT[others], (64, 1)))  # standing still, arms down
+    np.testing.assert_allclose(command[~bowed, yaw], C.DEFAULT[yaw])
     m = env._measure()
-    np.testing.assert_allclose(m["torso"][:, 2], command[:, pitch], atol=0.08)  # the torso starts at its goal (joint noise)
+    np.testing.assert_allclose(m["torso"][:, [0, 2]], command[:, [yaw, pitch]], atol=0.08)  # the torso starts at its goal (joint noise)
     feet_z = m["feet_pos"][..., 2]
-    assert np.all(np.abs(feet_z[bowed] - feet_z[~bowed].mean()) < 0.01)  # on the floor like a standing start's
+    assert np.all(np.abs(feet_z[bowed] - feet_z[~bowed].mean()) < BOW_BALANCE_TOLERANCE)  # on the floor like a standing start's
     # The start's last action is the one that holds its posture: the PD targets are the start's joints.
     targets = env.joint_targets(env.action, command)
     assert np.abs(targets - m["q"]).max() < 1.5 * cfg.events.reset_joint_noise
     assert np.all(np.abs(env.action[~bowed]) == 0.0)
     hips = [G1_JOINTS.index["left_hip_pitch_joint"], G1_JOINTS.index["right_hip_pitch_joint"]]
-    assert np.all(m["q"][bowed][:, hips] < G1_JOINTS.default[hips] - 0.05)  # the hips flexed for the bow
+    untwisted = np.abs(command[:, yaw]) < 0.5
+    assert np.all(m["q"][bowed & untwisted][:, hips] < G1_JOINTS.default[hips] - 0.05)  # the hips flexed for the bow
+    tilt = np.arccos(-m["gravity"][:, 2])  # the pelvis tilted by what the waist leaves of the bow
+    np.testing.assert_allclose(tilt[bowed], command[bowed, pitch] - BOW_WAIST_PITCH, atol=1e-6)
     obs, _, done, _ = env.step(torch.as_tensor(env.action, dtype=torch.float32))
     assert not done.any()
     env.curriculum.alpha3 = 1.0  # bows to 1.57 rad: the start's pelvis would pass the fall tilt

@@ -4,15 +4,25 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
+import pytest
 
+from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.frames import projected_gravity, torso_yaw_roll_pitch
 from ulc_teleop.controller.training.physics import FEET, build_training_model
 from ulc_teleop.controller.training.posture import (
+    BOW_BALANCE_TOLERANCE,
+    BOW_TWIST_GRID,
     BOW_WAIST_PITCH,
     HEIGHT_GRID,
+    WAIST_REACH,
     bow_posture,
+    bow_table,
+    bow_tilt_limit,
+    bow_torso_yaw,
     lowest_torso_pitch,
     pelvis_pitch,
     pelvis_quat,
+    pelvis_tilt_allowance,
     place,
     posture,
     squat_torso_reach_table,
@@ -20,20 +30,22 @@ from ulc_teleop.controller.training.posture import (
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 
 
-def _assert_balanced(q: np.ndarray, pitch: float, height: float) -> None:
-    """Joints in range; with the pelvis pitched by ``pitch``, soles flat ``height`` below it and the centre of
-    mass over their middle."""
+def _assert_balanced(q: np.ndarray, pitch: float, height: float, twist: float = 0.0, tolerance: float = 0.01) -> mujoco.MjData:
+    """Joints in range; with the pelvis tilted by ``pitch`` (about the ``twist``ed torso's pitch axis), soles
+    flat and level ``height`` below it and the centre of mass over their middle.  Returns the posed data."""
     model = build_training_model()
     data = mujoco.MjData(model)
     soles = [model.site(s).id for s in ("left_ankle_sole_ref", "right_ankle_sole_ref")]
     assert np.all(q >= G1_JOINTS.lower) and np.all(q <= G1_JOINTS.upper)
-    place(model, data, q, pitch)
-    assert abs(-data.site_xpos[soles, 2].mean() - height) < 0.01  # pelvis this high above the soles
+    place(model, data, q, pitch, twist)
+    assert abs(-data.site_xpos[soles, 2].mean() - height) < tolerance  # pelvis this high above the soles
+    assert abs(data.site_xpos[soles[0], 2] - data.site_xpos[soles[1], 2]) < tolerance  # both on the floor
     for foot in FEET:
         sole_up = data.xmat[model.body(foot).id].reshape(3, 3)[:, 2]
         assert sole_up[2] > np.cos(0.02)  # flat within ~1°
-    com_x = data.subtree_com[model.body("pelvis").id, 0]
-    assert abs(com_x - (data.xpos[[model.body(f).id for f in FEET], 0].mean() + 0.035)) < 0.01
+    com = data.subtree_com[model.body("pelvis").id, :2]
+    np.testing.assert_allclose(com, data.xpos[[model.body(f).id for f in FEET], :2].mean(axis=0) + [0.035, 0.0], atol=tolerance)
+    return data
 
 
 def test_postures_reach_the_height_balanced_with_flat_soles():
@@ -52,9 +64,45 @@ def test_bows_bend_the_waist_to_its_share_and_the_hips_the_rest_balanced_at_stan
     for pitch in (0.0, 0.25, 0.5, 0.8):
         q = bow_posture(np.array(pitch))
         _assert_balanced(q, pitch, 0.75)
-        assert q[waist] == BOW_WAIST_PITCH
+        assert q[waist] == pytest.approx(BOW_WAIST_PITCH)
         assert q[hip] < previous_hip  # a deeper bow flexes the hips further
         previous_hip = q[hip]
+
+
+def test_twisted_bows_roll_the_pelvis_to_bend_the_torso_past_the_waists_reach_balanced():
+    model = build_training_model()
+    torso = model.body("torso_link").id
+    for twist in (0.8, 1.6, -1.6, 2.3):
+        limit = float(bow_tilt_limit(twist))
+        assert 0.3 <= limit < 0.9  # turned aside the hips' roll range stops the bow first
+        for tilt in (0.2, limit):
+            q = bow_posture(np.array(tilt), np.array(twist))
+            data = _assert_balanced(q, tilt, 0.75, twist, tolerance=BOW_BALANCE_TOLERANCE)
+            # the torso at the goal the start gets: twisted, bent by the waist's share and the pelvis's tilt
+            reached = torso_yaw_roll_pitch(data.qpos[3:7], data.xquat[torso])
+            np.testing.assert_allclose(reached, [bow_torso_yaw(tilt, twist), 0.0, BOW_WAIST_PITCH + tilt], atol=1e-9)
+            assert abs(reached[0] - twist) < 0.1
+        gravity = projected_gravity(pelvis_quat(limit, twist=twist))
+        assert np.sign(np.arctan2(gravity[1], -gravity[2])) == np.sign(np.sin(twist))  # rolled towards the side it faces
+    assert float(bow_tilt_limit(0.0)) == pytest.approx(0.9)
+    worst = bow_table()[1]
+    np.testing.assert_allclose(worst, worst[::-1], atol=2e-3)  # a twist and its mirror balance alike
+    assert BOW_TWIST_GRID[0] == -BOW_TWIST_GRID[-1]
+
+
+def test_the_pelvis_tilt_a_bow_needs_follows_the_torsos_twist():
+    height, bend = C.DEFAULT[C.HEIGHT], 0.4
+    for twist in (0.0, 0.9, 1.6, 2.4, -1.2):
+        pitch_low, pitch_high, roll_low, roll_high = pelvis_tilt_allowance(height, twist, WAIST_REACH + bend)
+        gravity = projected_gravity(pelvis_quat(bend, yaw=0.3, twist=twist))  # the pelvis that makes the bend
+        pitch, roll = np.arctan2(gravity[0], -gravity[2]), np.arctan2(gravity[1], -gravity[2])
+        # the range runs from upright (or the standing squat's 0.001 rad) to exactly that tilt
+        assert pitch == pytest.approx(pitch_high if pitch > 0 else pitch_low, abs=1e-12)
+        assert max(pitch_low, -pitch_high) <= 0.0 and pitch_high <= max(pitch, float(pelvis_pitch(height)))
+        assert roll == pytest.approx(roll_high if roll > 0 else roll_low, abs=1e-12) and roll_low * roll_high == 0.0
+    assert pelvis_tilt_allowance(height, 1.6, WAIST_REACH + bend)[3] > 0.35  # turned aside: mostly roll
+    assert pelvis_tilt_allowance(height, 2.4, WAIST_REACH + bend)[0] < -0.25  # turned back: the pelvis pitches back
+    np.testing.assert_allclose(pelvis_tilt_allowance(0.45, 1.0, 0.3), (0.0, pelvis_pitch(0.45), 0.0, 0.0))  # a squat's own, no bend
 
 
 def test_the_pelvis_quaternion_turns_then_pitches():

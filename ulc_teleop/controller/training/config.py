@@ -117,11 +117,13 @@ class RewardsCfg:
     # gradient against one and it drifts until the integrator saturates (``task_cfg``).
     arm_action: float = 0.0
     base_orientation: float = -5.0
-    # How the base-orientation term treats pelvis pitch.  False (the paper's): not charged while
+    # How the base-orientation term treats pelvis tilt.  False (the paper's): pitch not charged while
     # the torso pitch command is non-zero (|cmd| ≥ 0.05), which in the whole command space is
-    # nearly always; charged beyond the squat's (``posture.pelvis_pitch``) otherwise.  True (our
-    # choice): always charged beyond what the command needs (``posture.pelvis_pitch_allowance``).
-    pelvis_pitch_by_need: bool = False
+    # nearly always, and charged beyond the squat's (``posture.pelvis_pitch``) otherwise; roll charged
+    # unless the torso roll command is non-zero.  True (our choice): pitch and roll charged beyond
+    # what the command needs (``posture.pelvis_tilt_allowance``: a bend past the waist's reach tilts
+    # the pelvis about the twisted torso's pitch axis, so a bow twisted sideways may roll it).
+    pelvis_tilt_by_need: bool = False
     joint_limits: float = -2.0
     waist_torque_limits: float = -2.0
     hip_yaw_ankle_roll_deviation: float = -0.15
@@ -158,8 +160,8 @@ class EventsCfg:
     base_mass: tuple[float, float] = (-5.0, 5.0)
     base_mass_body: str = "torso_link"
     reset_joint_noise: float = 0.05
-    # Share of resets that start in a balanced bow past the waist's reach (our choice; the
-    # paper starts every episode standing), its torso pitch goal held for the first goal's
+    # Share of resets that start in a balanced bow past the waist's reach, twisted anywhere in α3's
+    # range (our choice; the paper starts every episode standing), its torso goal held for the first goal's
     # time: reference-state initialisation (``posture.bow_posture``), so PPO sees the states
     # a deep bow holds in, which a policy that stops at the waist's reach never visits.
     bow_start_fraction: float = 0.0
@@ -439,7 +441,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     arm gate held α3 whatever the policy did.  Judging only the envs whose
     goal had finished its ramp (327.2–328.7 M steps, tried) lifted the arm
     kernel to only 0.26.  Pelvis pitch is charged by what the command needs
-    (``RewardsCfg.pelvis_pitch_by_need``, since 347.2 M steps, session 18): with
+    (``RewardsCfg.pelvis_tilt_by_need``, since 347.2 M steps, session 18): with
     the paper's mask it was free whenever the torso pitch command was not zero,
     and over the whole command space the 338.8 M policy held its pelvis 0.36 rad
     forward on average, so a backward lean left its waist at the limit (E_p
@@ -499,7 +501,12 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     stops there; PPO had never seen a deep bow held.
     The base-orientation term weighs twice the paper's (``CPU_BASE_ORIENTATION``,
     since 576.1 M steps, session 33): the policy held its pelvis 0.25–0.30 rad
-    forward while standing, past what any command needs.
+    forward while standing, past what any command needs.  Since 594 M steps
+    (session 34) the tilt a deep bow needs follows the torso's twist, rolling the
+    pelvis for a bow turned sideways (``posture.pelvis_tilt_allowance``), and the
+    bow starts are twisted anywhere in α3's range (``posture.bow_posture``):
+    twisted 1.6 rad the shipped v9 bent its torso 0.50 of a 0.9 rad bow with
+    the pelvis pitched 0.33 rad forward, about the wrong axis, and never rolled.
     Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
@@ -518,7 +525,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
             setattr(cfg.rewards, term, (factor * weight, sigma))
         cfg.rewards.track_torso_coarse = (1.0, cfg.rewards.track_torso_coarse[1])
         cfg.rewards.com_while_walking = False
-        cfg.rewards.pelvis_pitch_by_need = True
+        cfg.rewards.pelvis_tilt_by_need = True
         cfg.rewards.base_orientation = CPU_BASE_ORIENTATION
         cfg.commands.locomotion_fraction = 0.2
         cfg.commands.resample_seconds = 2.0

@@ -25,8 +25,10 @@ from ulc_teleop.controller.training.posture import (
     BOW_WAIST_PITCH,
     WAIST_REACH,
     bow_posture,
-    pelvis_pitch_allowance,
+    bow_tilt_limit,
+    bow_torso_yaw,
     pelvis_quat,
+    pelvis_tilt_allowance,
     squat_torso_reach_table,
 )
 from ulc_teleop.controller.training.posture import pelvis_pitch as squat_pelvis_pitch
@@ -47,6 +49,7 @@ _HIP_ROLL = G1_JOINTS.select(lambda n: "hip_roll" in n)
 _SOFT_LOWER = G1_JOINTS.lower + 0.05 * (G1_JOINTS.upper - G1_JOINTS.lower)
 _SOFT_UPPER = G1_JOINTS.upper - 0.05 * (G1_JOINTS.upper - G1_JOINTS.lower)
 _TORSO_PITCH = C.index("torso_pitch")
+_TORSO_YAW = C.index("torso_yaw")
 
 
 # The critic's privileged observation: (term, size), in order.
@@ -326,14 +329,14 @@ class UlcEnv:
         joints = np.tile(G1_JOINTS.default, (k, 1))
         joint_noise = self.rng.uniform(-1, 1, (k, NUM_ACTIONS)) * self.cfg.events.reset_joint_noise
         yaw = self.rng.uniform(-np.pi, np.pi, k)
-        pelvis_pitch = np.zeros(k)
-        bowed, bow_goal = self._bow_starts(k)
+        bowed, bow_goal, twist = self._bow_starts(k)
+        tilt = np.where(bowed, bow_goal[:, _TORSO_PITCH] - BOW_WAIST_PITCH, 0.0)
+        twist = np.where(bowed, twist, 0.0)
         if bowed.any():
-            pelvis_pitch[bowed] = bow_goal[bowed, _TORSO_PITCH] - BOW_WAIST_PITCH
-            joints[bowed] = bow_posture(pelvis_pitch[bowed])
+            joints[bowed] = bow_posture(tilt[bowed], twist[bowed])
             qpos[bowed, 2] = C.DEFAULT[C.HEIGHT]  # the bow's soles are on the floor at the commanded height
         qpos[:, self.physics.joint_qpos] = joints + joint_noise
-        qpos[:, 3:7] = np.stack([pelvis_quat(p, y) for p, y in zip(pelvis_pitch, yaw)])
+        qpos[:, 3:7] = pelvis_quat(tilt, yaw, twist)
         self.physics.set_state(env_ids, qpos, np.zeros((k, self.physics.model.nv)))
         self.commands.reset(C.DEFAULT, env_ids)
         self.gait.reset(env_ids)
@@ -358,18 +361,25 @@ class UlcEnv:
         self.history[env_ids] = frame[env_ids, None, :]
         return m
 
-    def _bow_starts(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+    def _bow_starts(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Which of ``k`` resets start bowed (``EventsCfg.bow_start_fraction``), and their goals (k, C.DIM):
-        the default command with the torso pitched past the waist's reach, within α3's range and with
-        the start's pelvis (the bow less the waist's share) 0.1 rad inside the fall tilt: a start past
-        it would end on its first step."""
-        deepest = C.DEFAULT[_TORSO_PITCH] + self.curriculum.alpha3 * (C.UPPER[_TORSO_PITCH] - C.DEFAULT[_TORSO_PITCH])
+        the default command with the torso twisted anywhere in α3's range and pitched past the waist's
+        reach, within α3's range and as deep as the twisted bow stands balanced (``bow_tilt_limit``;
+        twisted sideways the pelvis rolls, and the hip roll's range stops it first), with the start's
+        pelvis (the bow less the waist's share) 0.1 rad inside the fall tilt: a start past it would end
+        on its first step.  Also each start's waist twist: the goal's torso yaw is the twist less the
+        heading the tilted pelvis turns to (``bow_torso_yaw``), what the start's torso has."""
+        alpha3 = self.curriculum.alpha3
+        deepest = C.DEFAULT[_TORSO_PITCH] + alpha3 * (C.UPPER[_TORSO_PITCH] - C.DEFAULT[_TORSO_PITCH])
         deepest = min(deepest, BOW_WAIST_PITCH + self.cfg.terminations.max_tilt - 0.1)
         goals = np.tile(C.DEFAULT, (k, 1))
         if self.cfg.events.bow_start_fraction <= 0.0 or deepest <= WAIST_REACH:
-            return np.zeros(k, dtype=bool), goals
-        goals[:, _TORSO_PITCH] = self.rng.uniform(WAIST_REACH, deepest, k)
-        return self.rng.random(k) < self.cfg.events.bow_start_fraction, goals
+            return np.zeros(k, dtype=bool), goals, np.zeros(k)
+        twist = goals[:, _TORSO_YAW] + alpha3 * self.rng.uniform(C.LOWER[_TORSO_YAW], C.UPPER[_TORSO_YAW], k)
+        deepest = np.clip(BOW_WAIST_PITCH + bow_tilt_limit(twist), WAIST_REACH, deepest)
+        goals[:, _TORSO_PITCH] = self.rng.uniform(WAIST_REACH, deepest)
+        goals[:, _TORSO_YAW] = bow_torso_yaw(goals[:, _TORSO_PITCH] - BOW_WAIST_PITCH, twist)
+        return self.rng.random(k) < self.cfg.events.bow_start_fraction, goals, twist
 
     # ---- step ----------------------------------------------------------------------------------
     def step(self, actions: torch.Tensor):
@@ -437,15 +447,19 @@ class UlcEnv:
         # 0.6 m, ~0.6 rad at 0.45 m): charged from upright, a deep squat cost ≈ −1.5
         # per second and the policy would not go below ~0.6 m.  Allowed, not asked
         # for: an upright pelvis is not charged either.
-        # With ``pelvis_pitch_by_need`` the allowance also covers a torso bend past the waist's
-        # reach, and pelvis pitch is charged whatever the torso command.
+        # With ``pelvis_tilt_by_need`` the allowance also covers a torso bend past the waist's
+        # reach, tilting the pelvis about the twisted torso's pitch axis (pitch and roll), and
+        # pelvis pitch is charged whatever the torso command.
         forward_pitch = np.arctan2(m["gravity"][:, 0], -m["gravity"][:, 2])
         torso_pitch_cmd = cmd[:, _TORSO_PITCH]
-        if w.pelvis_pitch_by_need:
-            allowance, pitch_mask = pelvis_pitch_allowance(cmd[:, C.HEIGHT], torso_pitch_cmd), np.ones(self.num_envs)
+        if w.pelvis_tilt_by_need:
+            pitch_low, pitch_high, roll_low, roll_high = pelvis_tilt_allowance(cmd[:, C.HEIGHT], cmd[:, _TORSO_YAW], torso_pitch_cmd)
+            pitch_mask = np.ones(self.num_envs)
         else:
-            allowance, pitch_mask = squat_pelvis_pitch(cmd[:, C.HEIGHT]), (np.abs(torso_pitch_cmd) < 0.05).astype(float)
-        pelvis_pitch = forward_pitch - np.clip(forward_pitch, 0.0, allowance)
+            pitch_low, pitch_high, roll_low, roll_high = 0.0, squat_pelvis_pitch(cmd[:, C.HEIGHT]), 0.0, 0.0
+            pitch_mask = (np.abs(torso_pitch_cmd) < 0.05).astype(float)
+        pelvis_pitch = forward_pitch - np.clip(forward_pitch, pitch_low, pitch_high)
+        pelvis_roll = pelvis_rpy_roll - np.clip(pelvis_rpy_roll, roll_low, roll_high)
         feet_gravity = projected_gravity(m["feet_quat"])[..., :2]
         terms = {
             "track_velocity": w.track_velocity[0] * kernels["velocity"],
@@ -465,7 +479,7 @@ class UlcEnv:
             "action_rate": w.action_rate * R.action_rate(self.action, self.previous_action),
             "arm_action": w.arm_action * R.action_magnitude(self.action[:, ARM_JOINTS]),
             "base_orientation": w.base_orientation * R.base_orientation(
-                pelvis_rpy_roll, pelvis_pitch,
+                pelvis_roll, pelvis_pitch,
                 (np.abs(cmd[:, C.TORSO.start + 1]) < 0.05).astype(float), pitch_mask),
             "joint_limits": w.joint_limits * R.soft_limit_excess(m["q"], _SOFT_LOWER, _SOFT_UPPER),
             "waist_torque_limits": w.waist_torque_limits * R.torque_limit_excess(m["torque"][:, WAIST_JOINTS], G1_JOINTS.effort[WAIST_JOINTS]),

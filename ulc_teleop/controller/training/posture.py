@@ -13,9 +13,11 @@ Used as guidance while the policy learns stage T2: the kickstarting teacher
 (the distilled walker) knows only standing height, so its targets are shifted
 by ``posture(h) − posture(h_default)`` for a commanded height h.
 
-The same balance solved for a bow past the waist's reach (``bow_posture``:
-waist bent to its limit, pelvis pitched forward, hips pushed back) is where
-the training env's bow starts put the robot (``EventsCfg.bow_start_fraction``).
+A bow past the waist's reach, twisted or not, is solved in 3D (``bow_posture``:
+waist twisted and bent to its limit, the pelvis tilted about the twisted
+torso's pitch axis, the legs free to differ so a rolled pelvis keeps both soles
+flat); the training env's bow starts put the robot there
+(``EventsCfg.bow_start_fraction``).
 """
 
 from __future__ import annotations
@@ -27,8 +29,9 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.frames import yaw_of
 from ulc_teleop.controller.training.physics import FEET, build_training_model
-from ulc_teleop.robots.g1.joints import G1_JOINTS
+from ulc_teleop.robots.g1.joints import G1_JOINTS, LEG_JOINTS
 
 _PITCH_CHAINS = [tuple(G1_JOINTS.index[f"{side}_{j}_joint"] for j in ("hip_pitch", "knee", "ankle_pitch")) for side in ("left", "right")]
 HEIGHT_GRID = np.linspace(C.LOWER[C.HEIGHT], C.UPPER[C.HEIGHT], 19)
@@ -53,18 +56,21 @@ def _joints(pelvis_pitch: float, hip: float, knee: float, waist_pitch: float | N
     return q
 
 
-def pelvis_quat(pitch: float, yaw: float = 0.0) -> np.ndarray:
-    """The pelvis quaternion (w, x, y, z) turned by ``yaw`` and then pitched forward by ``pitch``."""
-    cy, sy, cp, sp = np.cos(yaw / 2), np.sin(yaw / 2), np.cos(pitch / 2), np.sin(pitch / 2)
-    return np.array([cy * cp, -sy * sp, cy * sp, sy * cp])
+def pelvis_quat(tilt: float, yaw: float = 0.0, twist: float = 0.0) -> np.ndarray:
+    """The pelvis quaternion (w, x, y, z) turned by ``yaw`` and then tilted by ``tilt`` about the axis a torso
+    twisted by ``twist`` (its yaw from the pelvis heading) pitches about: with no twist, pitched forward;
+    twisted 90°, rolled towards the side the torso faces."""
+    cy, sy, ct, st = np.cos(yaw / 2), np.sin(yaw / 2), np.cos(tilt / 2), np.sin(tilt / 2)
+    x, y = -np.sin(twist) * st, np.cos(twist) * st  # the tilt's rotation axis is Rz(twist)·ŷ
+    return np.stack([cy * ct, cy * x - sy * y, cy * y + sy * x, sy * ct], axis=-1)
 
 
-def place(model: mujoco.MjModel, data: mujoco.MjData, q: np.ndarray, pitch: float) -> None:
-    """Put ``data`` in a posture: the pelvis at the origin pitched forward by ``pitch``, the joints at ``q``
-    (DDS order); its kinematics and centres of mass computed."""
+def place(model: mujoco.MjModel, data: mujoco.MjData, q: np.ndarray, tilt: float, twist: float = 0.0) -> None:
+    """Put ``data`` in a posture: the pelvis at the origin tilted by ``tilt`` (``pelvis_quat``; no twist: pitched
+    forward), the joints at ``q`` (DDS order); its kinematics and centres of mass computed."""
     data.qpos[:] = model.key("default").qpos
     data.qpos[0:3] = 0.0
-    data.qpos[3:7] = pelvis_quat(pitch)
+    data.qpos[3:7] = pelvis_quat(tilt, twist=twist)
     data.qpos[[model.joint(n).qposadr[0] for n in G1_JOINTS.names]] = q
     mujoco.mj_kinematics(model, data)
     mujoco.mj_comPos(model, data)
@@ -140,14 +146,23 @@ def squat_torso_reach_table(pelvis_pitch_max: float) -> dict:
             "waist_pitch_low": round(float(WAIST_PITCH_LOW), 4)}
 
 
-def pelvis_pitch_allowance(height: np.ndarray, torso_pitch: np.ndarray) -> np.ndarray:
-    """Forward pelvis pitch (rad) a command needs: the squat's, or the part of a torso bend past the waist's reach.
+def pelvis_tilt_allowance(height: np.ndarray, torso_yaw: np.ndarray, torso_pitch: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The pelvis tilt a command needs, as ranges from upright: (pitch low, pitch high, roll low, roll high), rad,
+    measured as the base-orientation term does (forward pitch atan2(g_x, −g_z), roll atan2(g_y, −g_z) of the
+    projected gravity g).
 
-    The torso pitch command is measured in the pelvis heading frame, so with the
-    torso untwisted it is about pelvis pitch + waist pitch; the waist reaches
-    ``G1_JOINTS.upper`` of waist pitch, and a deeper bend is the hips' to make.
+    The squat needs its forward pitch (``pelvis_pitch``).  A torso bend past the waist's reach
+    (``G1_JOINTS.upper`` of waist pitch) is the hips' to make, about the axis the twisted torso
+    pitches about (``pelvis_quat``): untwisted that is forward pelvis pitch, twisted 90° it is
+    roll, turned back past 90° the pelvis pitches backwards.  Allowed, not asked for: an
+    upright pelvis is inside every range.
     """
-    return np.maximum(pelvis_pitch(height), np.asarray(torso_pitch, dtype=np.float64) - WAIST_REACH)
+    bend = np.maximum(np.asarray(torso_pitch, dtype=np.float64) - WAIST_REACH, 0.0)
+    twist = np.asarray(torso_yaw, dtype=np.float64)
+    pitch_need = np.arctan2(np.cos(twist) * np.sin(bend), np.cos(bend))
+    roll_need = np.arctan2(np.sin(twist) * np.sin(bend), np.cos(bend))
+    return (np.minimum(pitch_need, 0.0), np.maximum(pelvis_pitch(height), pitch_need),
+            np.minimum(roll_need, 0.0), np.maximum(roll_need, 0.0))
 
 
 def posture(height: np.ndarray) -> np.ndarray:
@@ -157,29 +172,99 @@ def posture(height: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(height, HEIGHT_GRID, table[:, j]) for j in range(G1_JOINTS.count)], axis=-1)
 
 
-BOW_PELVIS_GRID = np.linspace(0.0, 1.0, 11)
+BOW_TILT_GRID = np.linspace(0.0, 0.9, 10)  # the pelvis tilts of the bow table (rad); a start stays inside the fall tilt
+BOW_TWIST_GRID = np.linspace(C.LOWER[C.index("torso_yaw")], C.UPPER[C.index("torso_yaw")], 27)
 BOW_WAIST_PITCH = WAIST_REACH - _ANKLE_MARGIN  # the waist's share of a bow past its reach
+BOW_BALANCE_TOLERANCE = 0.02  # m (and sin of an angle): the worst residual a balanced bow may keep
+_LEGS = np.array(LEG_JOINTS)
+_LEG_LOWER, _LEG_UPPER = G1_JOINTS.lower[_LEGS] + _ANKLE_MARGIN, G1_JOINTS.upper[_LEGS] - _ANKLE_MARGIN
+_WAIST_YAW = G1_JOINTS.index["waist_yaw_joint"]
 
 
 @cache
-def bow_table(height: float = float(C.DEFAULT[C.HEIGHT])) -> np.ndarray:
-    """Joint positions (len(BOW_PELVIS_GRID), 29) of a balanced bow at pelvis ``height`` for each forward
-    pelvis pitch of the grid: the waist bent forward to ``BOW_WAIST_PITCH``, soles flat, and the hips
-    pushed back (knees, ankles) to keep the centre of mass over the feet as the torso goes forward."""
-    balance = _balance()
+def _bow_balance(height: float):
+    """A residual that is zero where a bow stands balanced: ``residual(legs, q, tilt, twist)`` (the 12 leg
+    joints in ``q``'s place, the pelvis tilted per ``pelvis_quat``) = (soles ``height`` below the pelvis and
+    level with each other, flat and facing forward, as far apart as standing, the centre of mass over
+    their middle), on the training model's kinematics."""
+    model = build_training_model()
+    data = mujoco.MjData(model)
+    feet = [model.body(f).id for f in FEET]
+    pelvis = model.body("pelvis").id
+    soles = [model.site(s).id for s in ("left_ankle_sole_ref", "right_ankle_sole_ref")]
+    place(model, data, G1_JOINTS.default, 0.0)
+    stance = data.site_xpos[soles[0], 1] - data.site_xpos[soles[1], 1]
 
-    def residual(x: np.ndarray, pitch: float) -> np.ndarray:
-        return balance(_joints(pitch, *x, BOW_WAIST_PITCH), pitch, height)
+    def residual(legs: np.ndarray, q: np.ndarray, tilt: float, twist: float) -> np.ndarray:
+        q = q.copy()
+        q[_LEGS] = legs
+        place(model, data, q, tilt, twist)
+        sole = data.site_xpos[soles]
+        axes = [data.xmat[f].reshape(3, 3) for f in feet]
+        middle = data.xpos[feet, :2].mean(axis=0) + [0.035, 0.0]  # middle of the soles, ahead of the ankles
+        return np.array([sole[:, 2].mean() + height, sole[0, 2] - sole[1, 2],
+                         *(a[i, 2] for a in axes for i in (0, 1)), *(a[1, 0] for a in axes),
+                         sole[0, 0] - sole[1, 0], sole[0, 1] - sole[1, 1] - stance,
+                         *(data.subtree_com[pelvis, :2] - middle)])
 
-    table, guess = [], _HIP_KNEE_DEFAULT
-    for pitch in BOW_PELVIS_GRID:  # from upright forward, each solution seeding the next
-        guess = least_squares(residual, guess, args=(pitch,), bounds=(_HIP_KNEE_LOWER, _HIP_KNEE_UPPER)).x
-        table.append(_joints(pitch, *guess, BOW_WAIST_PITCH))
-    return np.array(table)
+    return residual
 
 
-def bow_posture(pelvis_pitch: np.ndarray, height: float = float(C.DEFAULT[C.HEIGHT])) -> np.ndarray:
-    """Balanced bow joint positions (…, 29) for forward pelvis pitches (…) at pelvis ``height``, interpolated."""
-    table = bow_table(height)
-    pitch = np.clip(np.asarray(pelvis_pitch, dtype=np.float64), BOW_PELVIS_GRID[0], BOW_PELVIS_GRID[-1])
-    return np.stack([np.interp(pitch, BOW_PELVIS_GRID, table[:, j]) for j in range(G1_JOINTS.count)], axis=-1)
+@cache
+def bow_table(height: float = float(C.DEFAULT[C.HEIGHT])) -> tuple[np.ndarray, np.ndarray]:
+    """Balanced bows at pelvis ``height`` on the (``BOW_TWIST_GRID``, ``BOW_TILT_GRID``) grid: joint positions
+    (twists, tilts, 29) with the waist twisted by the twist and bent forward to ``BOW_WAIST_PITCH``, the
+    pelvis tilted about the twisted torso's pitch axis, the legs (hips pushed back, one knee bent more when
+    the pelvis rolls) keeping the soles flat and the centre of mass over them; and each solution's worst
+    residual (twists, tilts), over ``BOW_BALANCE_TOLERANCE`` where the legs' ranges run out."""
+    balance = _bow_balance(height)
+
+    def residual(legs: np.ndarray, q: np.ndarray, tilt: float, twist: float) -> np.ndarray:
+        return np.concatenate([balance(legs, q, tilt, twist), 0.03 * (legs - G1_JOINTS.default[_LEGS])])  # nearest the default
+
+    joints = np.zeros((len(BOW_TWIST_GRID), len(BOW_TILT_GRID), G1_JOINTS.count))
+    worst = np.zeros(joints.shape[:2])
+    for i, twist in enumerate(BOW_TWIST_GRID):
+        q = G1_JOINTS.default.copy()
+        q[_WAIST_YAW], q[_WAIST_PITCH] = twist, BOW_WAIST_PITCH
+        guess = G1_JOINTS.default[_LEGS]
+        for j, tilt in enumerate(BOW_TILT_GRID):  # from upright on, each solution seeding the next
+            guess = least_squares(residual, np.clip(guess, _LEG_LOWER, _LEG_UPPER), bounds=(_LEG_LOWER, _LEG_UPPER),
+                                  args=(q, tilt, twist)).x
+            joints[i, j] = q
+            joints[i, j, _LEGS] = guess
+            worst[i, j] = np.abs(balance(guess, q, tilt, twist)).max()
+    return joints, worst
+
+
+def bow_posture(tilt: np.ndarray, twist: np.ndarray | float = 0.0, height: float = float(C.DEFAULT[C.HEIGHT])) -> np.ndarray:
+    """Balanced bow joint positions (…, 29) for pelvis tilts and torso twists (…) at pelvis ``height``,
+    interpolated on ``bow_table``'s grid (the waist yaw is the twist itself)."""
+    table = bow_table(height)[0]
+    tilt, twist = np.broadcast_arrays(np.asarray(tilt, dtype=np.float64), np.asarray(twist, dtype=np.float64))
+    (i, a), (j, b) = _cell(BOW_TWIST_GRID, twist), _cell(BOW_TILT_GRID, tilt)
+    a, b = a[..., None], b[..., None]
+    return ((1 - a) * (1 - b) * table[i, j] + a * (1 - b) * table[i + 1, j]
+            + (1 - a) * b * table[i, j + 1] + a * b * table[i + 1, j + 1])
+
+
+def bow_torso_yaw(tilt: np.ndarray, twist: np.ndarray) -> np.ndarray:
+    """The torso yaw (pelvis heading frame) of a bow with the waist twisted by ``twist`` and the pelvis tilted
+    by ``tilt`` about that twist's pitch axis: the twist less the heading the tilt turns the pelvis to (its
+    roll is zero and its pitch the waist's plus the tilt, exactly)."""
+    return np.asarray(twist) - yaw_of(pelvis_quat(tilt, twist=twist))
+
+
+def bow_tilt_limit(twist: np.ndarray, height: float = float(C.DEFAULT[C.HEIGHT])) -> np.ndarray:
+    """The deepest pelvis tilt (rad) a bow twisted by ``twist`` (…) holds balanced: the last tilt of the
+    grid up to which every solution is within ``BOW_BALANCE_TOLERANCE``, interpolated over the twist."""
+    balanced = np.cumprod(bow_table(height)[1] <= BOW_BALANCE_TOLERANCE, axis=1)
+    deepest = BOW_TILT_GRID[np.maximum(balanced.sum(axis=1) - 1, 0)]
+    return np.interp(twist, BOW_TWIST_GRID, deepest)
+
+
+def _cell(grid: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The grid cell holding each ``x`` (clipped into the grid) and the fraction of the way across it."""
+    x = np.clip(x, grid[0], grid[-1])
+    i = np.clip(np.searchsorted(grid, x, side="right") - 1, 0, len(grid) - 2)
+    return i, (x - grid[i]) / (grid[i + 1] - grid[i])
