@@ -5,7 +5,7 @@
 Every env starts in the balanced bow of its goal (``EventsCfg.bow_start_fraction``
 = 1: the torso twisted and pitched past the waist's reach, standing still, arms down) and
 holds that goal for 2 s in the cpu task's training env, domain randomisation on.
-Printed per env, by goal (twist and pitch): the torso pitch over the second second and whether it
+Printed per env, by goal (torso yaw and pitch): the torso pitch over the second second and whether it
 fell; then the fall rate and the mean error of those that did not.  A policy that
 holds the bow keeps its goal; one that stands up drifts to what it reaches from
 standing (``hold_commands.py``).
@@ -40,7 +40,7 @@ def main() -> None:
     env._reset_envs(np.arange(args.envs))
     env._steps_to_resample[:] = np.iinfo(np.int64).max // 2  # the bow stays the goal
     goal = env.commands.effective[:, C.index("torso_pitch")].copy()
-    twist = env.commands.effective[:, C.index("torso_yaw")].copy()
+    yaw = env.commands.effective[:, C.index("torso_yaw")].copy()
     session = ort.InferenceSession(args.policy)
     name = session.get_inputs()[0].name
     fell = np.zeros(args.envs, dtype=bool)
@@ -54,7 +54,7 @@ def main() -> None:
     env.close()
     reached = np.mean(pitch, axis=0)
     for i in np.argsort(goal):
-        print(f"goal twist {twist[i]:+.2f} pitch {goal[i]:.2f} rad  torso pitch {reached[i]:.2f}  {'fell' if fell[i] else ''}")
+        print(f"goal yaw {yaw[i]:+.2f} pitch {goal[i]:.2f} rad  torso pitch {reached[i]:.2f}  {'fell' if fell[i] else ''}")
     standing = ~fell
     print(f"falls {fell.mean():.1%}  mean |error| {np.abs(reached - goal)[standing].mean():.3f} rad over {standing.sum()} envs")
 

@@ -175,7 +175,7 @@ def lean_for_squat(command: np.ndarray, squat: dict) -> np.ndarray:
     command needs is exactly ``p − β(φ)``, β = atan2(A₂₀, A₂₂) for A =
     Ry(−φ)·Rz(yaw)·Rx(roll); the floor is the lowest pitch the waist's back limit
     reaches with the pelvis anywhere from the squat's pitch to ``pelvis_pitch_max``
-    (a bow pitches it further).  Only the floor: lowering deep bows the twist puts out
+    (a bow tilts it further).  Only the floor: lowering deep bows the twist puts out
     of reach, too, made ulc_g1_v8's E_p worse (0.308 against 0.273; item 50).
     ``squat``: a policy metadata's ``squat_torso_reach``, ``{"height": [...],
     "pelvis_pitch": [...], "pelvis_pitch_max": φ_max, "waist_pitch_low": w}``.

@@ -24,6 +24,8 @@ from ulc_teleop.controller.training.posture import (
     BOW_BALANCE_TOLERANCE,
     BOW_WAIST_PITCH,
     bow_tilt_limit,
+    bow_torso_yaw,
+    bow_waist_twist,
     pelvis_pitch,
     pelvis_quat,
     pelvis_tilt_allowance,
@@ -194,7 +196,7 @@ def test_squat_pelvis_pitch_is_masked_off_base_orientation():
 
 
 def test_the_cpu_profile_charges_pelvis_pitch_beyond_what_the_command_needs():
-    """A lean-back or small bend is the waist's; only a bend past the waist's reach (or a squat) may pitch the pelvis."""
+    """A lean-back or small bend is the waist's; only a bend past the waist's reach (or a squat) may tilt the pelvis."""
     env = UlcEnv(task_cfg("cpu", 4), seed=0, nthread=1)
     assert env.cfg.rewards.pelvis_tilt_by_need and not TaskCfg().rewards.pelvis_tilt_by_need
     assert env.cfg.rewards.base_orientation == CPU_BASE_ORIENTATION == 2 * TaskCfg().rewards.base_orientation
@@ -202,8 +204,7 @@ def test_the_cpu_profile_charges_pelvis_pitch_beyond_what_the_command_needs():
     command = np.tile(C.DEFAULT, (4, 1))
     pitch_field = C.index("torso_pitch")
     command[:, pitch_field] = [-0.3, 0.3, 1.2, 1.2]  # lean back, small bend, deep bend, deep bend
-    waist_reach = G1_JOINTS.upper[G1_JOINTS.index["waist_pitch_joint"]]
-    pelvis = np.array([0.4, 0.4, 0.4, 1.2 - waist_reach])  # the last pelvis gives the deep bend exactly what it needs
+    pelvis = np.array([0.4, 0.4, 0.4, 1.2 - BOW_WAIST_PITCH])  # the last pelvis gives the deep bend exactly what it needs
     m["gravity"] = np.column_stack([np.sin(pelvis), np.zeros(4), -np.cos(pelvis)])
     env._rewards(m, command)
     charged = env.episode_sums["base_orientation"] / 0.02 / env.cfg.rewards.base_orientation
@@ -217,8 +218,8 @@ def test_the_cpu_profile_lets_a_bow_turned_aside_roll_the_pelvis_and_charges_pit
     env = UlcEnv(task_cfg("cpu", 3), seed=0, nthread=1)
     m = env._measure()
     command = np.tile(C.DEFAULT, (3, 1))
-    command[:, C.index("torso_yaw")], command[:, C.index("torso_pitch")] = 1.6, 0.9  # a deep bow turned aside
-    bend = 0.9 - G1_JOINTS.upper[G1_JOINTS.index["waist_pitch_joint"]]
+    bend = 0.9 - BOW_WAIST_PITCH
+    command[:, C.index("torso_yaw")], command[:, C.index("torso_pitch")] = bow_torso_yaw(bend, 1.6), 0.9  # a deep bow turned aside
     rolled = projected_gravity(pelvis_quat(bend, twist=1.6))  # tilted about the twisted torso's pitch axis
     pitched = projected_gravity(pelvis_quat(0.33))  # what v9 does: pitched forward, about the wrong axis
     over_rolled = projected_gravity(pelvis_quat(bend + 0.2, twist=1.6))
@@ -372,7 +373,8 @@ def test_a_share_of_resets_starts_in_a_held_bow_past_the_waists_reach():
     assert np.all(command[bowed, pitch] >= reach) and np.all(command[bowed, pitch] <= deepest)
     twist = command[bowed, yaw]
     assert np.abs(twist).max() <= 0.8 * C.UPPER[yaw] + 0.1 and np.abs(twist).max() > 1.0  # twisted, within α3's range
-    assert np.all(command[bowed, pitch] <= BOW_WAIST_PITCH + bow_tilt_limit(twist) + 0.05)  # no deeper than it balances
+    waist_twist = bow_waist_twist(command[bowed, pitch] - BOW_WAIST_PITCH, twist)
+    assert np.all(command[bowed, pitch] <= BOW_WAIST_PITCH + bow_tilt_limit(waist_twist) + 1e-9)  # no deeper than it balances
     others = (np.arange(C.DIM) != pitch) & (np.arange(C.DIM) != yaw)
     np.testing.assert_allclose(command[:, others], np.tile(C.DEFAULT[others], (64, 1)))  # standing still, arms down
     np.testing.assert_allclose(command[~bowed, yaw], C.DEFAULT[yaw])
@@ -385,8 +387,9 @@ def test_a_share_of_resets_starts_in_a_held_bow_past_the_waists_reach():
     assert np.abs(targets - m["q"]).max() < 1.5 * cfg.events.reset_joint_noise
     assert np.all(np.abs(env.action[~bowed]) == 0.0)
     hips = [G1_JOINTS.index["left_hip_pitch_joint"], G1_JOINTS.index["right_hip_pitch_joint"]]
-    untwisted = np.abs(command[:, yaw]) < 0.5
-    assert np.all(m["q"][bowed & untwisted][:, hips] < G1_JOINTS.default[hips] - 0.05)  # the hips flexed for the bow
+    untwisted = bowed & (np.abs(command[:, yaw]) < 0.5)
+    assert untwisted.any() and np.all(m["q"][untwisted][:, hips] < G1_JOINTS.default[hips] - 0.05)  # the hips flexed for the bow
+    np.testing.assert_allclose(m["q"][bowed, G1_JOINTS.index["waist_yaw_joint"]], waist_twist, atol=1.5 * cfg.events.reset_joint_noise)
     tilt = np.arccos(-m["gravity"][:, 2])  # the pelvis tilted by what the waist leaves of the bow
     np.testing.assert_allclose(tilt[bowed], command[bowed, pitch] - BOW_WAIST_PITCH, atol=1e-6)
     obs, _, done, _ = env.step(torch.as_tensor(env.action, dtype=torch.float32))

@@ -14,11 +14,11 @@ from ulc_teleop.controller.training.posture import (
     BOW_TWIST_GRID,
     BOW_WAIST_PITCH,
     HEIGHT_GRID,
-    WAIST_REACH,
     bow_posture,
     bow_table,
     bow_tilt_limit,
     bow_torso_yaw,
+    bow_waist_twist,
     lowest_torso_pitch,
     pelvis_pitch,
     pelvis_quat,
@@ -91,18 +91,29 @@ def test_twisted_bows_roll_the_pelvis_to_bend_the_torso_past_the_waists_reach_ba
 
 
 def test_the_pelvis_tilt_a_bow_needs_follows_the_torsos_twist():
-    height, bend = C.DEFAULT[C.HEIGHT], 0.4
-    for twist in (0.0, 0.9, 1.6, 2.4, -1.2):
-        pitch_low, pitch_high, roll_low, roll_high = pelvis_tilt_allowance(height, twist, WAIST_REACH + bend)
-        gravity = projected_gravity(pelvis_quat(bend, yaw=0.3, twist=twist))  # the pelvis that makes the bend
-        pitch, roll = np.arctan2(gravity[0], -gravity[2]), np.arctan2(gravity[1], -gravity[2])
-        # the range runs from upright (or the standing squat's 0.001 rad) to exactly that tilt
-        assert pitch == pytest.approx(pitch_high if pitch > 0 else pitch_low, abs=1e-12)
-        assert max(pitch_low, -pitch_high) <= 0.0 and pitch_high <= max(pitch, float(pelvis_pitch(height)))
-        assert roll == pytest.approx(roll_high if roll > 0 else roll_low, abs=1e-12) and roll_low * roll_high == 0.0
-    assert pelvis_tilt_allowance(height, 1.6, WAIST_REACH + bend)[3] > 0.35  # turned aside: mostly roll
-    assert pelvis_tilt_allowance(height, 2.4, WAIST_REACH + bend)[0] < -0.25  # turned back: the pelvis pitches back
+    """The allowance ends exactly at the tilt of the balanced bow that puts the torso at the command."""
+    height = C.DEFAULT[C.HEIGHT]
+    for twist in (0.0, 0.5, 0.9, 1.6, 2.4, -1.2, -2.6):
+        for bend in (0.2, 0.6, 1.05):
+            yaw = bow_torso_yaw(bend, twist)  # the command that bow meets
+            pitch_low, pitch_high, roll_low, roll_high = pelvis_tilt_allowance(height, yaw, BOW_WAIST_PITCH + bend)
+            gravity = projected_gravity(pelvis_quat(bend, yaw=0.3, twist=twist))  # that bow's pelvis, any heading
+            pitch, roll = np.arctan2(gravity[0], -gravity[2]), np.arctan2(gravity[1], -gravity[2])
+            # each range runs from upright (or the standing squat's 0.001 rad) to exactly that tilt
+            assert pitch == pytest.approx(pitch_high if pitch > 0 else pitch_low, abs=1e-9)
+            assert max(pitch_low, -pitch_high) <= 0.0 and pitch_high <= max(pitch, float(pelvis_pitch(height))) + 1e-9
+            assert roll == pytest.approx(roll_high if roll > 0 else roll_low, abs=1e-9) and roll_low * roll_high == 0.0
+    assert pelvis_tilt_allowance(height, 1.6, BOW_WAIST_PITCH + 0.4)[3] > 0.35  # turned aside: mostly roll
+    assert pelvis_tilt_allowance(height, 2.4, BOW_WAIST_PITCH + 0.4)[0] < -0.25  # turned back: the pelvis pitches back
     np.testing.assert_allclose(pelvis_tilt_allowance(0.45, 1.0, 0.3), (0.0, pelvis_pitch(0.45), 0.0, 0.0))  # a squat's own, no bend
+
+
+def test_the_waist_twist_of_a_bow_inverts_its_torso_yaw():
+    twist = np.linspace(-2.6, 2.6, 53)
+    for bend in (0.3, 0.9, 1.1):
+        yaw = bow_torso_yaw(bend, twist)
+        assert np.abs(yaw - twist).max() > 0.02  # the tilted pelvis's heading moves
+        np.testing.assert_allclose(bow_waist_twist(bend, yaw), twist, atol=1e-7)
 
 
 def test_the_pelvis_quaternion_turns_then_pitches():

@@ -441,7 +441,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     arm gate held α3 whatever the policy did.  Judging only the envs whose
     goal had finished its ramp (327.2–328.7 M steps, tried) lifted the arm
     kernel to only 0.26.  Pelvis pitch is charged by what the command needs
-    (``RewardsCfg.pelvis_tilt_by_need``, since 347.2 M steps, session 18): with
+    (``RewardsCfg.pelvis_tilt_by_need``, since 347.2 M steps, session 18; pitch only until 595 M): with
     the paper's mask it was free whenever the torso pitch command was not zero,
     and over the whole command space the 338.8 M policy held its pelvis 0.36 rad
     forward on average, so a backward lean left its waist at the limit (E_p

@@ -368,7 +368,8 @@ class UlcEnv:
         twisted sideways the pelvis rolls, and the hip roll's range stops it first), with the start's
         pelvis (the bow less the waist's share) 0.1 rad inside the fall tilt: a start past it would end
         on its first step.  Also each start's waist twist: the goal's torso yaw is the twist less the
-        heading the tilted pelvis turns to (``bow_torso_yaw``), what the start's torso has."""
+        heading the tilted pelvis turns to (``bow_torso_yaw``), what the start's torso has (kept inside the
+        command's range, which a deep bow at the waist's last degrees of twist would leave by < 0.1 rad)."""
         alpha3 = self.curriculum.alpha3
         deepest = C.DEFAULT[_TORSO_PITCH] + alpha3 * (C.UPPER[_TORSO_PITCH] - C.DEFAULT[_TORSO_PITCH])
         deepest = min(deepest, BOW_WAIST_PITCH + self.cfg.terminations.max_tilt - 0.1)
@@ -378,7 +379,7 @@ class UlcEnv:
         twist = goals[:, _TORSO_YAW] + alpha3 * self.rng.uniform(C.LOWER[_TORSO_YAW], C.UPPER[_TORSO_YAW], k)
         deepest = np.clip(BOW_WAIST_PITCH + bow_tilt_limit(twist), WAIST_REACH, deepest)
         goals[:, _TORSO_PITCH] = self.rng.uniform(WAIST_REACH, deepest)
-        goals[:, _TORSO_YAW] = bow_torso_yaw(goals[:, _TORSO_PITCH] - BOW_WAIST_PITCH, twist)
+        goals[:, _TORSO_YAW] = np.clip(bow_torso_yaw(goals[:, _TORSO_PITCH] - BOW_WAIST_PITCH, twist), C.LOWER[_TORSO_YAW], C.UPPER[_TORSO_YAW])
         return self.rng.random(k) < self.cfg.events.bow_start_fraction, goals, twist
 
     # ---- step ----------------------------------------------------------------------------------

@@ -56,10 +56,11 @@ def _joints(pelvis_pitch: float, hip: float, knee: float, waist_pitch: float | N
     return q
 
 
-def pelvis_quat(tilt: float, yaw: float = 0.0, twist: float = 0.0) -> np.ndarray:
-    """The pelvis quaternion (w, x, y, z) turned by ``yaw`` and then tilted by ``tilt`` about the axis a torso
-    twisted by ``twist`` (its yaw from the pelvis heading) pitches about: with no twist, pitched forward;
-    twisted 90°, rolled towards the side the torso faces."""
+def pelvis_quat(tilt: np.ndarray | float, yaw: np.ndarray | float = 0.0, twist: np.ndarray | float = 0.0) -> np.ndarray:
+    """The pelvis quaternion (…, 4: w, x, y, z) turned by ``yaw`` and then tilted by ``tilt`` about the axis a
+    torso twisted by ``twist`` (its waist yaw) pitches about: with no twist, pitched forward; twisted 90°,
+    rolled towards the side the torso faces."""
+    tilt, yaw, twist = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (tilt, yaw, twist)))
     cy, sy, ct, st = np.cos(yaw / 2), np.sin(yaw / 2), np.cos(tilt / 2), np.sin(tilt / 2)
     x, y = -np.sin(twist) * st, np.cos(twist) * st  # the tilt's rotation axis is Rz(twist)·ŷ
     return np.stack([cy * ct, cy * x - sy * y, cy * y + sy * x, sy * ct], axis=-1)
@@ -146,25 +147,6 @@ def squat_torso_reach_table(pelvis_pitch_max: float) -> dict:
             "waist_pitch_low": round(float(WAIST_PITCH_LOW), 4)}
 
 
-def pelvis_tilt_allowance(height: np.ndarray, torso_yaw: np.ndarray, torso_pitch: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The pelvis tilt a command needs, as ranges from upright: (pitch low, pitch high, roll low, roll high), rad,
-    measured as the base-orientation term does (forward pitch atan2(g_x, −g_z), roll atan2(g_y, −g_z) of the
-    projected gravity g).
-
-    The squat needs its forward pitch (``pelvis_pitch``).  A torso bend past the waist's reach
-    (``G1_JOINTS.upper`` of waist pitch) is the hips' to make, about the axis the twisted torso
-    pitches about (``pelvis_quat``): untwisted that is forward pelvis pitch, twisted 90° it is
-    roll, turned back past 90° the pelvis pitches backwards.  Allowed, not asked for: an
-    upright pelvis is inside every range.
-    """
-    bend = np.maximum(np.asarray(torso_pitch, dtype=np.float64) - WAIST_REACH, 0.0)
-    twist = np.asarray(torso_yaw, dtype=np.float64)
-    pitch_need = np.arctan2(np.cos(twist) * np.sin(bend), np.cos(bend))
-    roll_need = np.arctan2(np.sin(twist) * np.sin(bend), np.cos(bend))
-    return (np.minimum(pitch_need, 0.0), np.maximum(pelvis_pitch(height), pitch_need),
-            np.minimum(roll_need, 0.0), np.maximum(roll_need, 0.0))
-
-
 def posture(height: np.ndarray) -> np.ndarray:
     """Balanced squat joint positions (…, 29) for pelvis heights (…), interpolated on the grid."""
     table = posture_table()
@@ -173,12 +155,14 @@ def posture(height: np.ndarray) -> np.ndarray:
 
 
 BOW_TILT_GRID = np.linspace(0.0, 0.9, 10)  # the pelvis tilts of the bow table (rad); a start stays inside the fall tilt
-BOW_TWIST_GRID = np.linspace(C.LOWER[C.index("torso_yaw")], C.UPPER[C.index("torso_yaw")], 27)
+_WAIST_YAW = G1_JOINTS.index["waist_yaw_joint"]
+# The waist twists of the bow table: the torso yaw command's range, inside the waist yaw joint's.
+BOW_TWIST_GRID = np.linspace(max(C.LOWER[C.index("torso_yaw")], G1_JOINTS.lower[_WAIST_YAW]),
+                             min(C.UPPER[C.index("torso_yaw")], G1_JOINTS.upper[_WAIST_YAW]), 27)
 BOW_WAIST_PITCH = WAIST_REACH - _ANKLE_MARGIN  # the waist's share of a bow past its reach
 BOW_BALANCE_TOLERANCE = 0.02  # m (and sin of an angle): the worst residual a balanced bow may keep
 _LEGS = np.array(LEG_JOINTS)
 _LEG_LOWER, _LEG_UPPER = G1_JOINTS.lower[_LEGS] + _ANKLE_MARGIN, G1_JOINTS.upper[_LEGS] - _ANKLE_MARGIN
-_WAIST_YAW = G1_JOINTS.index["waist_yaw_joint"]
 
 
 @cache
@@ -253,6 +237,38 @@ def bow_torso_yaw(tilt: np.ndarray, twist: np.ndarray) -> np.ndarray:
     by ``tilt`` about that twist's pitch axis: the twist less the heading the tilt turns the pelvis to (its
     roll is zero and its pitch the waist's plus the tilt, exactly)."""
     return np.asarray(twist) - yaw_of(pelvis_quat(tilt, twist=twist))
+
+
+def bow_waist_twist(tilt: np.ndarray, torso_yaw: np.ndarray, steps: int = 4) -> np.ndarray:
+    """The waist twist whose bow, the pelvis tilted by ``tilt``, has the torso at ``torso_yaw``:
+    ``bow_torso_yaw``'s inverse, by Newton steps (the tilted pelvis's heading moves less than
+    the twist does, so each step converges quadratically; 1e-9 rad after four at a 1.1 rad tilt)."""
+    torso_yaw = np.asarray(torso_yaw, dtype=np.float64)
+    twist = torso_yaw.copy()
+    for _ in range(steps):
+        slope = (bow_torso_yaw(tilt, twist + 1e-6) - bow_torso_yaw(tilt, twist - 1e-6)) / 2e-6
+        twist = twist - (bow_torso_yaw(tilt, twist) - torso_yaw) / slope
+    return twist
+
+
+def pelvis_tilt_allowance(height: np.ndarray, torso_yaw: np.ndarray, torso_pitch: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The pelvis tilt a command needs, as ranges from upright: (pitch low, pitch high, roll low, roll high), rad,
+    measured as the base-orientation term does (forward pitch atan2(g_x, −g_z), roll atan2(g_y, −g_z) of the
+    projected gravity g).
+
+    The squat needs its forward pitch (``pelvis_pitch``).  A torso bend past the waist's share
+    (``BOW_WAIST_PITCH``, its limit less the margin the bow postures keep) is the hips' to make, about
+    the axis the twisted torso pitches about: the tilt of the bow that puts the torso exactly at the
+    command (``bow_waist_twist``, ``pelvis_quat``).  Untwisted that is forward pelvis pitch, twisted
+    90° it is roll, turned back past 90° the pelvis pitches backwards.  Allowed, not asked for: an
+    upright pelvis is inside every range.
+    """
+    bend = np.maximum(np.asarray(torso_pitch, dtype=np.float64) - BOW_WAIST_PITCH, 0.0)
+    twist = bow_waist_twist(bend, torso_yaw)
+    pitch_need = np.arctan2(np.cos(twist) * np.sin(bend), np.cos(bend))
+    roll_need = np.arctan2(np.sin(twist) * np.sin(bend), np.cos(bend))
+    return (np.minimum(pitch_need, 0.0), np.maximum(pelvis_pitch(height), pitch_need),
+            np.minimum(roll_need, 0.0), np.maximum(roll_need, 0.0))
 
 
 def bow_tilt_limit(twist: np.ndarray, height: float = float(C.DEFAULT[C.HEIGHT])) -> np.ndarray:
