@@ -23,15 +23,17 @@ from ulc_teleop.controller.training.env import Curriculum, UlcEnv, sample_goals
 from ulc_teleop.controller.training.posture import (
     BOW_BALANCE_TOLERANCE,
     BOW_WAIST_PITCH,
+    bow_posture,
     bow_tilt_limit,
     bow_torso_yaw,
     bow_waist_twist,
+    commanded_bow,
     pelvis_pitch,
     pelvis_quat,
     pelvis_tilt_allowance,
 )
 from ulc_teleop.controller.ulc_policy import OBS_DIM
-from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
+from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, LEG_JOINTS, WAIST_JOINTS
 
 
 def test_goals_stay_in_alpha_scaled_ranges():
@@ -211,7 +213,7 @@ def test_the_cpu_profile_charges_pelvis_pitch_beyond_what_the_command_needs():
     env.close()
     standing_allowance = float(pelvis_pitch(C.DEFAULT[C.HEIGHT]))
     np.testing.assert_allclose(charged, [(0.4 - standing_allowance) ** 2, (0.4 - standing_allowance) ** 2, 0.0, 0.0], atol=1e-12)
-    assert pelvis_tilt_allowance(0.45, 0.0, 0.0)[1] == pytest.approx(pelvis_pitch(0.45))  # a squat keeps its own allowance
+    assert pelvis_tilt_allowance(0.45, commanded_bow(0.0, 0.0))[1] == pytest.approx(pelvis_pitch(0.45))  # a squat keeps its own allowance
 
 
 def test_the_cpu_profile_lets_a_bow_turned_aside_roll_the_pelvis_and_charges_pitching_it():
@@ -230,6 +232,31 @@ def test_the_cpu_profile_lets_a_bow_turned_aside_roll_the_pelvis_and_charges_pit
     assert charged[0] == pytest.approx(0.0, abs=1e-12)
     assert charged[1] == pytest.approx((0.33 - float(pelvis_pitch(C.DEFAULT[C.HEIGHT]))) ** 2, rel=1e-9)  # turned aside, no pitch is needed
     assert 0.15**2 < charged[2] < 0.25**2  # only the roll past the need
+
+
+def test_the_cpu_profile_charges_the_legs_of_a_bow_turned_aside_only_past_what_that_bow_needs():
+    """Same legs, three commands: the bow they balance, standing, and a bow the waist makes alone."""
+    bend, twist = 0.4, 1.6
+    bowed_legs = bow_posture(bend, twist)[list(LEG_JOINTS)]
+    command = np.tile(C.DEFAULT, (3, 1))
+    command[0, C.index("torso_yaw")], command[0, C.index("torso_pitch")] = bow_torso_yaw(bend, twist), BOW_WAIST_PITCH + bend
+    command[2, C.index("torso_yaw")], command[2, C.index("torso_pitch")] = 1.6, 0.3
+    charged = {}
+    for profile, cfg in (("cpu", task_cfg("cpu", 3)), ("paper", TaskCfg(num_envs=3))):
+        env = UlcEnv(cfg, seed=0, nthread=1)
+        m = env._measure()
+        m["q"] = m["q"].copy()
+        m["q"][:, list(LEG_JOINTS)] = bowed_legs
+        env._rewards(m, command)
+        charged[profile] = env.episode_sums["hip_roll_deviation"] / 0.02 / cfg.rewards.hip_roll_deviation
+        env.close()
+    hip_roll = G1_JOINTS.select(lambda n: "hip_roll" in n)
+    hip_roll_offset = bow_posture(bend, twist)[hip_roll] - G1_JOINTS.default[hip_roll]
+    assert hip_roll_offset.min() > 0.4  # both hips rolled about 0.45 rad
+    paper = np.abs(hip_roll_offset).sum()
+    np.testing.assert_allclose(charged["paper"], paper, rtol=1e-9)  # the paper's: charged from the default whatever the command
+    np.testing.assert_allclose(charged["cpu"], [0.0, paper, paper], rtol=1e-9, atol=1e-12)
+    assert TaskCfg().rewards.leg_deviation_by_need is False
 
 
 def test_the_cpu_profile_charges_the_com_term_only_for_commands_to_stand():

@@ -14,11 +14,13 @@ from ulc_teleop.controller.training.posture import (
     BOW_TWIST_GRID,
     BOW_WAIST_PITCH,
     HEIGHT_GRID,
+    bow_leg_allowance,
     bow_posture,
     bow_table,
     bow_tilt_limit,
     bow_torso_yaw,
     bow_waist_twist,
+    commanded_bow,
     lowest_torso_pitch,
     pelvis_pitch,
     pelvis_quat,
@@ -27,7 +29,7 @@ from ulc_teleop.controller.training.posture import (
     posture,
     squat_torso_reach_table,
 )
-from ulc_teleop.robots.g1.joints import G1_JOINTS
+from ulc_teleop.robots.g1.joints import G1_JOINTS, LEG_JOINTS
 
 
 def _assert_balanced(q: np.ndarray, pitch: float, height: float, twist: float = 0.0, tolerance: float = 0.01) -> mujoco.MjData:
@@ -96,16 +98,16 @@ def test_the_pelvis_tilt_a_bow_needs_follows_the_torsos_twist():
     for twist in (0.0, 0.5, 0.9, 1.6, 2.4, -1.2, -2.6):
         for bend in (0.2, 0.6, 1.05):
             yaw = bow_torso_yaw(bend, twist)  # the command that bow meets
-            pitch_low, pitch_high, roll_low, roll_high = pelvis_tilt_allowance(height, yaw, BOW_WAIST_PITCH + bend)
+            pitch_low, pitch_high, roll_low, roll_high = pelvis_tilt_allowance(height, commanded_bow(yaw, BOW_WAIST_PITCH + bend))
             gravity = projected_gravity(pelvis_quat(bend, yaw=0.3, twist=twist))  # that bow's pelvis, any heading
             pitch, roll = np.arctan2(gravity[0], -gravity[2]), np.arctan2(gravity[1], -gravity[2])
             # each range runs from upright (or the standing squat's 0.001 rad) to exactly that tilt
             assert pitch == pytest.approx(pitch_high if pitch > 0 else pitch_low, abs=1e-9)
             assert max(pitch_low, -pitch_high) <= 0.0 and pitch_high <= max(pitch, float(pelvis_pitch(height))) + 1e-9
             assert roll == pytest.approx(roll_high if roll > 0 else roll_low, abs=1e-9) and roll_low * roll_high == 0.0
-    assert pelvis_tilt_allowance(height, 1.6, BOW_WAIST_PITCH + 0.4)[3] > 0.35  # turned aside: mostly roll
-    assert pelvis_tilt_allowance(height, 2.4, BOW_WAIST_PITCH + 0.4)[0] < -0.25  # turned back: the pelvis pitches back
-    np.testing.assert_allclose(pelvis_tilt_allowance(0.45, 1.0, 0.3), (0.0, pelvis_pitch(0.45), 0.0, 0.0))  # a squat's own, no bend
+    assert pelvis_tilt_allowance(height, commanded_bow(1.6, BOW_WAIST_PITCH + 0.4))[3] > 0.35  # turned aside: mostly roll
+    assert pelvis_tilt_allowance(height, commanded_bow(2.4, BOW_WAIST_PITCH + 0.4))[0] < -0.25  # turned back: the pelvis pitches back
+    np.testing.assert_allclose(pelvis_tilt_allowance(0.45, commanded_bow(1.0, 0.3)), (0.0, pelvis_pitch(0.45), 0.0, 0.0))  # a squat's own, no bend
 
 
 def test_the_waist_twist_of_a_bow_inverts_its_torso_yaw():
@@ -136,3 +138,12 @@ def test_the_lowest_torso_pitch_leans_forward_only_in_a_deep_squat():
     table = squat_torso_reach_table(1.0)  # untwisted, its floor is the lowest torso pitch
     untwisted_floor = np.interp(0.4, table["height"], table["pelvis_pitch"]) + table["waist_pitch_low"]
     np.testing.assert_allclose(untwisted_floor, lowest_torso_pitch(0.4), atol=1e-3)
+
+
+def test_a_bow_allows_its_own_legs_and_a_bend_the_waist_makes_alone_allows_none():
+    legs = list(LEG_JOINTS)
+    yaw = bow_torso_yaw(np.array([0.4, 0.2]), np.array([1.6, -0.8]))
+    allowed = bow_leg_allowance(commanded_bow(np.append(yaw, 1.6), np.array([BOW_WAIST_PITCH + 0.4, BOW_WAIST_PITCH + 0.2, 0.3])))
+    np.testing.assert_allclose(allowed[0], bow_posture(0.4, 1.6)[legs], atol=1e-6)
+    np.testing.assert_allclose(allowed[1], bow_posture(0.2, -0.8)[legs], atol=1e-6)
+    np.testing.assert_array_equal(allowed[2], G1_JOINTS.default[legs])  # the waist bends 0.3 rad alone

@@ -33,6 +33,8 @@ def test_penalties():
     assert R.soft_limit_excess(np.array([[-1.5, 1.2]]), np.array([-1.0, -1.0]), np.array([1.0, 1.0]))[0] == pytest.approx(0.7)
     assert R.torque_limit_excess(np.array([[50.0, -10.0]]), np.array([40.0, 40.0]))[0] == pytest.approx(50 - 0.999 * 40)
     assert R.joint_deviation(np.array([[0.1, -0.2]]), np.zeros(2))[0] == pytest.approx(0.3)
+    # with an allowed posture only the part outside [default, allowed] counts: 0 + 0.2 + 0.1
+    assert R.joint_deviation(np.array([[0.1, -0.2, 0.5]]), np.zeros(3), np.array([0.3, 0.0, 0.4]))[0] == pytest.approx(0.3)
     assert R.feet_force(np.array([[600.0, 1000.0]]))[0] == pytest.approx(100 + 400)
     assert R.feet_orientation(np.array([[[0.1, 0.0], [0.0, 0.2]]]))[0] == pytest.approx(0.05)
 

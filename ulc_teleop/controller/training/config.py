@@ -128,6 +128,12 @@ class RewardsCfg:
     waist_torque_limits: float = -2.0
     hip_yaw_ankle_roll_deviation: float = -0.15
     hip_roll_deviation: float = -0.3
+    # What the two deviation terms charge from.  False (the paper's): the default pose.  True (our
+    # choice): the joints' distance outside the range between the default and the balanced bow the
+    # torso command asks for (``posture.bow_leg_allowance``): a bow turned aside rolls the pelvis on
+    # both hip rolls, about 0.45 rad each at a 0.4 rad tilt, which the default-pose terms charge
+    # 0.39 per second in all.  Commands the waist bends for alone are charged as the paper's.
+    leg_deviation_by_need: bool = False
     feet_air_time: float = 0.3
     feet_slip: float = -0.25
     feet_force: float = -3e-3
@@ -526,6 +532,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.rewards.track_torso_coarse = (1.0, cfg.rewards.track_torso_coarse[1])
         cfg.rewards.com_while_walking = False
         cfg.rewards.pelvis_tilt_by_need = True
+        cfg.rewards.leg_deviation_by_need = True
         cfg.rewards.base_orientation = CPU_BASE_ORIENTATION
         cfg.commands.locomotion_fraction = 0.2
         cfg.commands.resample_seconds = 2.0

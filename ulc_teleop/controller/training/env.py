@@ -24,9 +24,11 @@ from ulc_teleop.controller.training.physics import FEET, BatchedPhysics
 from ulc_teleop.controller.training.posture import (
     BOW_WAIST_PITCH,
     WAIST_REACH,
+    bow_leg_allowance,
     bow_posture,
     bow_tilt_limit,
     bow_torso_yaw,
+    commanded_bow,
     pelvis_quat,
     pelvis_tilt_allowance,
     squat_torso_reach_table,
@@ -42,7 +44,7 @@ from ulc_teleop.controller.ulc_policy import (
     lean_for_squat,
     observation_frame,
 )
-from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
+from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, LEG_JOINTS, WAIST_JOINTS
 
 _HIP_YAW_ANKLE_ROLL = G1_JOINTS.select(lambda n: "hip_yaw" in n or "ankle_roll" in n)
 _HIP_ROLL = G1_JOINTS.select(lambda n: "hip_roll" in n)
@@ -453,8 +455,9 @@ class UlcEnv:
         # pelvis pitch is charged whatever the torso command.
         forward_pitch = np.arctan2(m["gravity"][:, 0], -m["gravity"][:, 2])
         torso_pitch_cmd = cmd[:, _TORSO_PITCH]
+        bow = commanded_bow(cmd[:, _TORSO_YAW], torso_pitch_cmd)
         if w.pelvis_tilt_by_need:
-            pitch_low, pitch_high, roll_low, roll_high = pelvis_tilt_allowance(cmd[:, C.HEIGHT], cmd[:, _TORSO_YAW], torso_pitch_cmd)
+            pitch_low, pitch_high, roll_low, roll_high = pelvis_tilt_allowance(cmd[:, C.HEIGHT], bow)
             pitch_mask = np.ones(self.num_envs)
         else:
             pitch_low, pitch_high, roll_low, roll_high = 0.0, squat_pelvis_pitch(cmd[:, C.HEIGHT]), 0.0, 0.0
@@ -462,6 +465,10 @@ class UlcEnv:
         pelvis_pitch = forward_pitch - np.clip(forward_pitch, pitch_low, pitch_high)
         pelvis_roll = pelvis_rpy_roll - np.clip(pelvis_rpy_roll, roll_low, roll_high)
         feet_gravity = projected_gravity(m["feet_quat"])[..., :2]
+        allowed = G1_JOINTS.default  # the leg joints the deviation terms charge from
+        if w.leg_deviation_by_need:
+            allowed = np.tile(G1_JOINTS.default, (self.num_envs, 1))
+            allowed[:, LEG_JOINTS] = bow_leg_allowance(bow)
         terms = {
             "track_velocity": w.track_velocity[0] * kernels["velocity"],
             "track_velocity_fine": w.track_velocity_fine[0] * kernels["velocity_fine"],
@@ -484,8 +491,10 @@ class UlcEnv:
                 (np.abs(cmd[:, C.TORSO.start + 1]) < 0.05).astype(float), pitch_mask),
             "joint_limits": w.joint_limits * R.soft_limit_excess(m["q"], _SOFT_LOWER, _SOFT_UPPER),
             "waist_torque_limits": w.waist_torque_limits * R.torque_limit_excess(m["torque"][:, WAIST_JOINTS], G1_JOINTS.effort[WAIST_JOINTS]),
-            "hip_yaw_ankle_roll_deviation": w.hip_yaw_ankle_roll_deviation * R.joint_deviation(m["q"][:, _HIP_YAW_ANKLE_ROLL], G1_JOINTS.default[_HIP_YAW_ANKLE_ROLL]),
-            "hip_roll_deviation": w.hip_roll_deviation * R.joint_deviation(m["q"][:, _HIP_ROLL], G1_JOINTS.default[_HIP_ROLL]),
+            "hip_yaw_ankle_roll_deviation": w.hip_yaw_ankle_roll_deviation * R.joint_deviation(
+                m["q"][:, _HIP_YAW_ANKLE_ROLL], G1_JOINTS.default[_HIP_YAW_ANKLE_ROLL], allowed[..., _HIP_YAW_ANKLE_ROLL]),
+            "hip_roll_deviation": w.hip_roll_deviation * R.joint_deviation(
+                m["q"][:, _HIP_ROLL], G1_JOINTS.default[_HIP_ROLL], allowed[..., _HIP_ROLL]),
             "feet_air_time": w.feet_air_time * air_reward,
             "feet_slip": w.feet_slip * R.feet_slip(m["feet_vel"][..., :2], m["in_contact"]),
             "feet_force": w.feet_force * R.feet_force(m["feet_force_z"]),

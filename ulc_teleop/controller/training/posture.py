@@ -251,20 +251,38 @@ def bow_waist_twist(tilt: np.ndarray, torso_yaw: np.ndarray, steps: int = 4) -> 
     return twist
 
 
-def pelvis_tilt_allowance(height: np.ndarray, torso_yaw: np.ndarray, torso_pitch: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The pelvis tilt a command needs, as ranges from upright: (pitch low, pitch high, roll low, roll high), rad,
+def commanded_bow(torso_yaw: np.ndarray, torso_pitch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The bow a torso command asks of the hips: (pelvis tilt, waist twist), rad.  The tilt is the bend
+    past the waist's share (``BOW_WAIST_PITCH``, its limit less the margin the bow postures keep), zero
+    for a bend the waist makes alone; the twist is the one whose bow puts the torso at the commanded
+    yaw (``bow_waist_twist``)."""
+    bend = np.maximum(np.asarray(torso_pitch, dtype=np.float64) - BOW_WAIST_PITCH, 0.0)
+    return bend, bow_waist_twist(bend, torso_yaw)
+
+
+def bow_leg_allowance(bow: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """The leg joints (…, 12, ``LEG_JOINTS`` order) of the balanced bow a torso command asks for
+    (``commanded_bow``'s (tilt, twist); ``bow_posture``), the default pose's where the waist bends alone.  A bow turned
+    aside rolls the pelvis on both hip rolls (0.43–0.47 rad at a 0.4 rad tilt twisted 1.6 rad), turns
+    the hip yaws and rolls the ankles: the joints the paper's deviation terms hold at their default."""
+    tilt, twist = bow
+    bowed = bow_posture(tilt, twist)[..., _LEGS]
+    return np.where((tilt > 0.0)[..., None], bowed, G1_JOINTS.default[_LEGS])
+
+
+def pelvis_tilt_allowance(height: np.ndarray, bow: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, ...]:
+    """The pelvis tilt a command (its ``height`` and ``commanded_bow``'s (tilt, twist)) needs, as ranges from upright: (pitch low, pitch high, roll low, roll high), rad,
     measured as the base-orientation term does (forward pitch atan2(g_x, −g_z), roll atan2(g_y, −g_z) of the
     projected gravity g).
 
     The squat needs its forward pitch (``pelvis_pitch``).  A torso bend past the waist's share
     (``BOW_WAIST_PITCH``, its limit less the margin the bow postures keep) is the hips' to make, about
     the axis the twisted torso pitches about: the tilt of the bow that puts the torso exactly at the
-    command (``bow_waist_twist``, ``pelvis_quat``).  Untwisted that is forward pelvis pitch, twisted
+    command (``commanded_bow``, ``pelvis_quat``).  Untwisted that is forward pelvis pitch, twisted
     90° it is roll, turned back past 90° the pelvis pitches backwards.  Allowed, not asked for: an
     upright pelvis is inside every range.
     """
-    bend = np.maximum(np.asarray(torso_pitch, dtype=np.float64) - BOW_WAIST_PITCH, 0.0)
-    twist = bow_waist_twist(bend, torso_yaw)
+    bend, twist = bow
     pitch_need = np.arctan2(np.cos(twist) * np.sin(bend), np.cos(bend))
     roll_need = np.arctan2(np.sin(twist) * np.sin(bend), np.cos(bend))
     return (np.minimum(pitch_need, 0.0), np.maximum(pelvis_pitch(height), pitch_need),

@@ -64,8 +64,13 @@ def torque_limit_excess(torque: np.ndarray, limit: np.ndarray, fraction: float =
     return np.sum(np.clip(np.abs(torque) - fraction * limit, 0.0, None), axis=-1)
 
 
-def joint_deviation(q: np.ndarray, q_default: np.ndarray) -> np.ndarray:
-    return np.sum(np.abs(q - q_default), axis=-1)
+def joint_deviation(q: np.ndarray, q_default: np.ndarray, q_allowed: np.ndarray | None = None) -> np.ndarray:
+    """Σ|q − q_default|, or with ``q_allowed`` Σ of how far each joint is outside the range between its
+    default and its allowed position: a posture a command needs is allowed, not asked for."""
+    if q_allowed is None:
+        return np.sum(np.abs(q - q_default), axis=-1)
+    low, high = np.minimum(q_default, q_allowed), np.maximum(q_default, q_allowed)
+    return np.sum(np.abs(q - np.clip(q, low, high)), axis=-1)
 
 
 def feet_air_time(first_contact: np.ndarray, air_time: np.ndarray, moving: np.ndarray, cap: float = 0.4) -> np.ndarray:
