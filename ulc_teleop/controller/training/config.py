@@ -513,6 +513,11 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     bow starts are twisted anywhere in α3's range (``posture.bow_posture``):
     twisted 1.6 rad the shipped v9 bent its torso 0.50 of a 0.9 rad bow with
     the pelvis pitched 0.33 rad forward, about the wrong axis, and never rolled.
+    Since 616.2 M steps (session 35) the hip-roll and hip-yaw/ankle-roll deviation
+    terms charge the legs only past that bow's balanced posture
+    (``RewardsCfg.leg_deviation_by_need``): 21 M steps after the roll became free of the
+    base-orientation term the policy still rolled 0.02 rad of the 0.4 a bow turned 1.6 rad
+    needs, and the deviation terms charged that bow's legs 0.39 per second.
     Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
