@@ -77,16 +77,20 @@ def place(model: mujoco.MjModel, data: mujoco.MjData, q: np.ndarray, tilt: float
     mujoco.mj_comPos(model, data)
 
 
+def _kinematics() -> tuple[mujoco.MjModel, mujoco.MjData, list[int], int, list[int]]:
+    """The training model, a scratch MjData for it, and the ids the balance residuals read: both feet,
+    the pelvis (its subtree's centre of mass is the robot's) and both sole sites."""
+    model = build_training_model()
+    return (model, mujoco.MjData(model), [model.body(f).id for f in FEET], model.body("pelvis").id,
+            [model.site(s).id for s in ("left_ankle_sole_ref", "right_ankle_sole_ref")])
+
+
 @cache
 def _balance():
     """A residual that is zero where a posture stands balanced: ``residual(q, pelvis_pitch, height)`` =
     (sole height error, centre of mass ahead of the soles' middle, ankle pitch beyond its limits less the
     margin), on the training model's kinematics."""
-    model = build_training_model()
-    data = mujoco.MjData(model)
-    feet = [model.body(f).id for f in FEET]
-    pelvis = model.body("pelvis").id
-    soles = [model.site(s).id for s in ("left_ankle_sole_ref", "right_ankle_sole_ref")]
+    model, data, feet, pelvis, soles = _kinematics()
     ankle = _PITCH_CHAINS[0][2]
     ankle_low, ankle_high = G1_JOINTS.lower[ankle] + _ANKLE_MARGIN, G1_JOINTS.upper[ankle] - _ANKLE_MARGIN
 
@@ -171,11 +175,7 @@ def _bow_balance(height: float):
     joints in ``q``'s place, the pelvis tilted per ``pelvis_quat``) = (soles ``height`` below the pelvis and
     level with each other, flat and facing forward, as far apart as standing, the centre of mass over
     their middle), on the training model's kinematics."""
-    model = build_training_model()
-    data = mujoco.MjData(model)
-    feet = [model.body(f).id for f in FEET]
-    pelvis = model.body("pelvis").id
-    soles = [model.site(s).id for s in ("left_ankle_sole_ref", "right_ankle_sole_ref")]
+    model, data, feet, pelvis, soles = _kinematics()
     place(model, data, G1_JOINTS.default, 0.0)
     stance = data.site_xpos[soles[0], 1] - data.site_xpos[soles[1], 1]
 
