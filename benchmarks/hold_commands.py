@@ -6,14 +6,16 @@
 Every probe starts from the standing pose and holds one command for 5 s in
 the evaluation's MuJoCo G1 (full collision model), one env per probe.
 Printed: the mean pelvis velocity and yaw rate over the last 3 s (walking
-probes; on the others, the drift), the pelvis height after 1, 2, 3 and 5 s, and the torso yaw, roll
-and pitch at 5 s; for a ULC policy also, at 5 s, what its waist residual and
-its torso integrator add to the waist's yaw, roll and pitch targets (a residual
+probes; on the others, the drift), the pelvis height after 1, 2, 3 and 5 s, and
+the torso yaw, roll and pitch and the pelvis roll and pitch (as the
+base-orientation reward measures them) at 5 s; for a ULC policy also, at 5 s,
+what its waist residual and its torso integrator add to the waist's yaw, roll and pitch targets (a residual
 of the other sign than a torso command works against it).  ``--probes
 velocity`` holds a sweep of walking and turning speeds instead, small to the
 command space's largest on each axis, and prints each reached speed beside its
 command: the steady response an operator feels, deadband included; ``--probes
-twist`` holds torso twists, standing and walking, to show the pelvis turning under them.  Beside
+twist`` holds torso twists, standing and walking, to show the pelvis turning under them; ``--probes
+bow`` deep bows twisted up to 2.2 rad, to show the pelvis rolling (or not) under them.  Beside
 them the evaluation's errors over the same 3 s (E_v = mean ‖v_xy − v*_xy‖,
 E_ω = mean |ω − ω*|, instantaneous, so the gait's sway counts), and what
 standing still would score (the command's size): at small speeds a swaying
@@ -28,6 +30,7 @@ import argparse
 import numpy as np
 
 from ulc_teleop.controller import commands as C
+from ulc_teleop.controller.frames import projected_gravity
 from ulc_teleop.evaluation.harness import CONTROL_DT, VectorEnv
 from ulc_teleop.robots.g1.joints import WAIST_JOINTS
 from ulc_teleop.sim_runner import make_controller
@@ -61,7 +64,14 @@ TWIST_SWEEP: dict[str, dict[str, float]] = {
     f"yaw {yaw:+.1f}{' vx+.3' if vx else ''}": {"torso_yaw": yaw, "vx": vx}
     for vx in (0.0, 0.3) for yaw in (-1.5, -1.0, -0.5, 0.5, 1.0, 1.5)
 }
-PROBE_SETS = {"default": PROBES, "velocity": {"stand": {}, **VELOCITY_SWEEP}, "twist": {"stand": {}, **TWIST_SWEEP}}
+# Deep bows past the waist's reach, twisted: turned aside a bow needs the pelvis rolled, not pitched
+# (``posture.pelvis_tilt_allowance``), which the pelvis roll/pitch columns show.
+BOW_SWEEP: dict[str, dict[str, float]] = {
+    f"bow {pitch:.1f} yaw {yaw:+.1f}": {"torso_yaw": yaw, "torso_pitch": pitch}
+    for pitch in (0.9, 1.2) for yaw in (0.0, 0.8, 1.6, -1.6, 2.2)
+}
+PROBE_SETS = {"default": PROBES, "velocity": {"stand": {}, **VELOCITY_SWEEP}, "twist": {"stand": {}, **TWIST_SWEEP},
+              "bow": {"stand": {}, **BOW_SWEEP}}
 SECONDS = 5.0
 HEIGHT_SAMPLES = (1.0, 2.0, 3.0, 5.0)
 
@@ -86,6 +96,8 @@ def run(controller: str, policy: str | None, probes: dict[str, dict[str, float]]
                 if step == int(round(t / CONTROL_DT)):
                     heights[t] = measurement.height.copy()
         torso = measurement.torso
+        gravity = projected_gravity(np.array([robot.data.qpos[3:7] for robot in env.robots]))
+        pelvis_tilt = np.column_stack([np.arctan2(gravity[:, 1], -gravity[:, 2]), np.arctan2(gravity[:, 0], -gravity[:, 2])])
         waist = [(c.last_residual[list(WAIST_JOINTS)], c.torso_integrator.offset[0]) if hasattr(c, "last_residual") else None
                  for c in env.controllers]
     finally:
@@ -96,11 +108,12 @@ def run(controller: str, policy: str | None, probes: dict[str, dict[str, float]]
         print_velocity_response(names, commands, np.stack(velocity, axis=1))
         return
     print(f"{'probe':18s} {'vx':>6s} {'vy':>6s} {'wz':>6s}   height at " + "/".join(f"{t:g}" for t in HEIGHT_SAMPLES)
-          + " s      torso yaw/roll/pitch at 5 s" + ("   waist residual / integrator y/r/p" if waist[0] is not None else ""))
+          + " s      torso yaw/roll/pitch, pelvis roll/pitch at 5 s"
+          + ("   waist residual / integrator y/r/p" if waist[0] is not None else ""))
     for row, name in enumerate(names):
         vx, vy, wz = mean_velocity[row]
         print(f"{name:18s} {vx:+6.2f} {vy:+6.2f} {wz:+6.2f}   " + " ".join(f"{heights[t][row]:.3f}" for t in HEIGHT_SAMPLES)
-              + "   " + " ".join(f"{a:+.2f}" for a in torso[row])
+              + "   " + " ".join(f"{a:+.2f}" for a in torso[row]) + ",  " + " ".join(f"{a:+.2f}" for a in pelvis_tilt[row])
               + ("" if waist[row] is None else "   " + " / ".join(" ".join(f"{a:+.2f}" for a in part) for part in waist[row])))
 
 
@@ -132,7 +145,8 @@ def main() -> None:
     parser.add_argument("--controller", default="ulc", choices=("ulc", "baseline"))
     parser.add_argument("--policy", default=None, help="ULC: an exported ONNX (default: the newest shipped policy)")
     parser.add_argument("--probes", default="default", choices=tuple(PROBE_SETS),
-                        help="default: walking, squatting, torso and arm probes; velocity: the speed sweep")
+                        help="default: walking, squatting, torso and arm probes; velocity: the speed sweep; "
+                        "twist: held torso twists; bow: twisted deep bows")
     args = parser.parse_args()
     run(args.controller, args.policy, PROBE_SETS[args.probes])
 
