@@ -248,14 +248,15 @@ def test_the_cpu_profile_charges_the_legs_of_a_bow_turned_aside_only_past_what_t
         m["q"] = m["q"].copy()
         m["q"][:, list(LEG_JOINTS)] = bowed_legs
         env._rewards(m, command)
-        charged[profile] = env.episode_sums["hip_roll_deviation"] / 0.02 / cfg.rewards.hip_roll_deviation
+        charged[profile] = {term: env.episode_sums[term] / 0.02 / getattr(cfg.rewards, term)
+                            for term in ("hip_roll_deviation", "hip_yaw_ankle_roll_deviation")}
         env.close()
-    hip_roll = G1_JOINTS.select(lambda n: "hip_roll" in n)
-    hip_roll_offset = bow_posture(bend, twist)[hip_roll] - G1_JOINTS.default[hip_roll]
-    assert hip_roll_offset.min() > 0.4  # both hips rolled about 0.45 rad
-    paper = np.abs(hip_roll_offset).sum()
-    np.testing.assert_allclose(charged["paper"], paper, rtol=1e-9)  # the paper's: charged from the default whatever the command
-    np.testing.assert_allclose(charged["cpu"], [0.0, paper, paper], rtol=1e-9, atol=1e-12)
+    for term, joints in (("hip_roll_deviation", ("hip_roll",)), ("hip_yaw_ankle_roll_deviation", ("hip_yaw", "ankle_roll"))):
+        chosen = G1_JOINTS.select(lambda n, joints=joints: any(j in n for j in joints))
+        paper = np.abs(bow_posture(bend, twist)[chosen] - G1_JOINTS.default[chosen]).sum()
+        assert paper > 0.4  # both hips rolled about 0.45 rad; the hip yaws and ankle rolls 0.1–0.35
+        np.testing.assert_allclose(charged["paper"][term], paper, rtol=1e-9)  # the paper's: from the default whatever the command
+        np.testing.assert_allclose(charged["cpu"][term], [0.0, paper, paper], rtol=1e-9, atol=1e-12)
     assert TaskCfg().rewards.leg_deviation_by_need is False
 
 

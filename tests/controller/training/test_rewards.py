@@ -35,6 +35,8 @@ def test_penalties():
     assert R.joint_deviation(np.array([[0.1, -0.2]]), np.zeros(2))[0] == pytest.approx(0.3)
     # with an allowed posture only the part outside [default, allowed] counts: 0 + 0.2 + 0.1
     assert R.joint_deviation(np.array([[0.1, -0.2, 0.5]]), np.zeros(3), np.array([0.3, 0.0, 0.4]))[0] == pytest.approx(0.3)
+    # an allowed position below the default: −0.2 is inside [−0.3, 0], −0.5 is 0.2 past it
+    assert R.joint_deviation(np.array([[-0.2, -0.5]]), np.zeros(2), np.array([-0.3, -0.3]))[0] == pytest.approx(0.2)
     assert R.feet_force(np.array([[600.0, 1000.0]]))[0] == pytest.approx(100 + 400)
     assert R.feet_orientation(np.array([[[0.1, 0.0], [0.0, 0.2]]]))[0] == pytest.approx(0.05)
 

@@ -437,6 +437,8 @@ class UlcEnv:
             "com": R.com_over_feet(m["com"][:, :2], m["feet_pos"][:, 0, :2], m["feet_pos"][:, 1, :2], w.com_over_feet[1]),
         }
         kernels["torso"] = (kernels["torso_yaw"] + kernels["torso_roll"] + kernels["torso_pitch"]) / 3.0
+        # The curriculum's R_hip stays the paper's, from the default: a bow turned aside scores about
+        # 0.4 there, over C2's 0.2, and the gates keep meaning what they meant.
         kernels["hip"] = np.exp(-R.joint_deviation(m["q"][:, _HIP_ROLL], G1_JOINTS.default[_HIP_ROLL]))
         moving = np.linalg.norm(cmd[:, 0:3], axis=-1) > 0.1
         first_contact = m["in_contact"] & ~self.previous_contact
@@ -455,7 +457,7 @@ class UlcEnv:
         # pelvis pitch is charged whatever the torso command.
         forward_pitch = np.arctan2(m["gravity"][:, 0], -m["gravity"][:, 2])
         torso_pitch_cmd = cmd[:, _TORSO_PITCH]
-        bow = commanded_bow(cmd[:, _TORSO_YAW], torso_pitch_cmd)
+        bow = commanded_bow(cmd[:, _TORSO_YAW], torso_pitch_cmd) if w.pelvis_tilt_by_need or w.leg_deviation_by_need else None
         if w.pelvis_tilt_by_need:
             pitch_low, pitch_high, roll_low, roll_high = pelvis_tilt_allowance(cmd[:, C.HEIGHT], bow)
             pitch_mask = np.ones(self.num_envs)

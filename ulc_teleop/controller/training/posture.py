@@ -264,7 +264,9 @@ def bow_leg_allowance(bow: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     """The leg joints (…, 12, ``LEG_JOINTS`` order) of the balanced bow a torso command asks for
     (``commanded_bow``'s (tilt, twist); ``bow_posture``), the default pose's where the waist bends alone.  A bow turned
     aside rolls the pelvis on both hip rolls (0.43–0.47 rad at a 0.4 rad tilt twisted 1.6 rad), turns
-    the hip yaws and rolls the ankles: the joints the paper's deviation terms hold at their default."""
+    the hip yaws and rolls the ankles: the joints the paper's deviation terms hold at their default.
+    The bows are those at the standing height, whatever height is commanded: a squat moves the
+    sagittal joints, which those terms do not charge, and barely these."""
     tilt, twist = bow
     bowed = bow_posture(tilt, twist)[..., _LEGS]
     return np.where((tilt > 0.0)[..., None], bowed, G1_JOINTS.default[_LEGS])
