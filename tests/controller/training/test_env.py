@@ -235,14 +235,17 @@ def test_the_cpu_profile_lets_a_bow_turned_aside_roll_the_pelvis_and_charges_pit
 
 
 def test_the_cpu_profile_charges_the_legs_of_a_bow_turned_aside_only_past_what_that_bow_needs():
-    """Same legs, three commands: the bow they balance, standing, and a bow the waist makes alone."""
+    """Same legs, four commands: the bow they balance, standing, a bow the waist makes alone, and the
+    balanced bow while walking (charged as the paper's: the terms keep a gait's hip yaw and roll clean)."""
     bend, twist = 0.4, 1.6
     bowed_legs = bow_posture(bend, twist)[list(LEG_JOINTS)]
-    command = np.tile(C.DEFAULT, (3, 1))
-    command[0, C.index("torso_yaw")], command[0, C.index("torso_pitch")] = bow_torso_yaw(bend, twist), BOW_WAIST_PITCH + bend
+    command = np.tile(C.DEFAULT, (4, 1))
+    for bowing in (0, 3):
+        command[bowing, C.index("torso_yaw")], command[bowing, C.index("torso_pitch")] = bow_torso_yaw(bend, twist), BOW_WAIST_PITCH + bend
+    command[3, 0] = 0.3
     command[2, C.index("torso_yaw")], command[2, C.index("torso_pitch")] = 1.6, 0.3
     charged = {}
-    for profile, cfg in (("cpu", task_cfg("cpu", 3)), ("paper", TaskCfg(num_envs=3))):
+    for profile, cfg in (("cpu", task_cfg("cpu", 4)), ("paper", TaskCfg(num_envs=4))):
         env = UlcEnv(cfg, seed=0, nthread=1)
         m = env._measure()
         m["q"] = m["q"].copy()
@@ -256,8 +259,9 @@ def test_the_cpu_profile_charges_the_legs_of_a_bow_turned_aside_only_past_what_t
         paper = np.abs(bow_posture(bend, twist)[chosen] - G1_JOINTS.default[chosen]).sum()
         assert paper > 0.4  # both hips rolled about 0.45 rad; the hip yaws and ankle rolls 0.1–0.35
         np.testing.assert_allclose(charged["paper"][term], paper, rtol=1e-9)  # the paper's: from the default whatever the command
-        np.testing.assert_allclose(charged["cpu"][term], [0.0, paper, paper], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(charged["cpu"][term], [0.0, paper, paper, paper], rtol=1e-9, atol=1e-12)
     assert TaskCfg().rewards.leg_deviation_by_need is False
+    assert TaskCfg().rewards.leg_allowance_standing_only is False
 
 
 def test_the_cpu_profile_charges_the_com_term_only_for_commands_to_stand():

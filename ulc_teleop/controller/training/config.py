@@ -134,6 +134,10 @@ class RewardsCfg:
     # both hip rolls, about 0.45 rad each at a 0.4 rad tilt, which the default-pose terms charge
     # 0.39 per second in all.  Commands the waist bends for alone are charged as the paper's.
     leg_deviation_by_need: bool = False
+    # With ``leg_deviation_by_need``, whether commands to walk or turn (|(vx, vy, ωz)| > 0.1, the
+    # air-time term's) keep the paper's charge from the default: those two terms are what keeps a
+    # gait's hip yaw and roll clean, and the run walked shorter after the allowance (results item 57).
+    leg_allowance_standing_only: bool = False
     feet_air_time: float = 0.3
     feet_slip: float = -0.25
     feet_force: float = -3e-3
@@ -518,6 +522,9 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
     (``RewardsCfg.leg_deviation_by_need``): 21 M steps after the roll became free of the
     base-orientation term the policy still rolled 0.02 rad of the 0.4 a bow turned 1.6 rad
     needs, and the deviation terms charged that bow's legs 0.39 per second.
+    Since 634 M steps (session 36) that allowance holds only for goals that stand
+    still (``RewardsCfg.leg_allowance_standing_only``): with it on for every goal
+    the policy walked shorter (held vx 0.40 reached 0.27, v9 0.34; results item 57).
     Every other threshold and weight is the paper's.
     """
     cfg = TaskCfg(num_envs=num_envs or PROFILES[profile])
@@ -538,6 +545,7 @@ def task_cfg(profile: str, num_envs: int | None = None) -> TaskCfg:
         cfg.rewards.com_while_walking = False
         cfg.rewards.pelvis_tilt_by_need = True
         cfg.rewards.leg_deviation_by_need = True
+        cfg.rewards.leg_allowance_standing_only = True
         cfg.rewards.base_orientation = CPU_BASE_ORIENTATION
         cfg.commands.locomotion_fraction = 0.2
         cfg.commands.resample_seconds = 2.0

@@ -470,7 +470,10 @@ class UlcEnv:
         allowed = G1_JOINTS.default  # the leg joints the deviation terms charge from
         if w.leg_deviation_by_need:
             allowed = np.tile(G1_JOINTS.default, (self.num_envs, 1))
-            allowed[:, LEG_JOINTS] = bow_leg_allowance(bow)
+            bowed = bow_leg_allowance(bow)
+            if w.leg_allowance_standing_only:
+                bowed = np.where(moving[:, None], G1_JOINTS.default[LEG_JOINTS], bowed)
+            allowed[:, LEG_JOINTS] = bowed
         terms = {
             "track_velocity": w.track_velocity[0] * kernels["velocity"],
             "track_velocity_fine": w.track_velocity_fine[0] * kernels["velocity_fine"],
