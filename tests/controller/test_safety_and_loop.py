@@ -36,8 +36,27 @@ def test_clamp_targets_respects_joint_and_torque_limits():
     safety = SafetyLayer()
     q = G1_JOINTS.default.copy()
     clamped = safety.clamp_targets(np.full(29, 100.0), q)
-    assert np.all(clamped <= G1_JOINTS.upper)
     assert np.all(np.abs(G1_JOINTS.kp * (clamped - q)) <= G1_JOINTS.effort + 1e-9)
+    # no joint is pulled towards its upper stop harder than a target as far past it as q stands inside
+    upper = G1_JOINTS.upper - safety.config.limit_margin
+    assert np.all(clamped - upper <= upper - q + 1e-12)
+
+
+def test_clamp_targets_pulls_far_joints_fully_and_pushes_none_into_a_stop():
+    """A joint far from its limit gets its full pull towards it; one at the limit, none into it."""
+    safety = SafetyLayer()
+    waist_pitch = G1_JOINTS.index["waist_pitch_joint"]
+    lower = G1_JOINTS.lower[waist_pitch] + safety.config.limit_margin
+    q = G1_JOINTS.default.copy()
+    q[waist_pitch] = 0.43  # bent forward under raised arms
+    targets = G1_JOINTS.default.copy()
+    targets[waist_pitch] = -1.25  # the policy pulling it back, past the joint's −0.52 rad limit
+    pull = G1_JOINTS.kp[waist_pitch] * (safety.clamp_targets(targets, q)[waist_pitch] - q[waist_pitch])
+    assert pull == pytest.approx(G1_JOINTS.kp[waist_pitch] * (-1.25 - 0.43))  # 48 N·m, not 27 as at the limit
+    q[waist_pitch] = lower
+    assert safety.clamp_targets(targets, q)[waist_pitch] == pytest.approx(lower)
+    q[waist_pitch] = lower - 0.01  # pressed past it: pushed back out
+    assert safety.clamp_targets(targets, q)[waist_pitch] == pytest.approx(lower)
 
 
 def test_baseline_stands_for_10_seconds(loop):

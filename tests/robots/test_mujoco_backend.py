@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from ulc_teleop.robots.base import InvalidLowCmd, LowCmd
+from ulc_teleop.robots.base import LOW_CMD_TARGET_OVERSHOOT, InvalidLowCmd, LowCmd
 from ulc_teleop.robots.g1.description import FOOT_BODIES
 from ulc_teleop.robots.g1.joints import G1_JOINTS
 from ulc_teleop.robots.mujoco_backend import MujocoG1
@@ -44,7 +44,7 @@ def test_non_finite_or_misshaped_commands_are_rejected_before_the_motors(robot):
 
 @pytest.mark.parametrize("field, motor, value, reason", [
     ("q", 3, 1e39, "q more than 0.1 rad past the joint limits"),
-    ("q", 3, float(G1_JOINTS.upper[3]) + 0.2, "q more than 0.1 rad past the joint limits"),
+    ("q", 3, float(G1_JOINTS.upper[3] + LOW_CMD_TARGET_OVERSHOOT[3]) + 0.2, "q more than 0.1 rad past the joint limits"),
     ("kp", 5, 1e6, "kp outside"),
     ("kd", 7, 2.5 * float(G1_JOINTS.kd[7]), "kd outside"),
     ("tau", 12, 1.01 * float(G1_JOINTS.effort[12]), "tau beyond the motor's effort"),

@@ -1,8 +1,8 @@
 """The safety layer between any controller and the motors.
 
-Every tick it (1) clamps targets into the joint limits, (2) keeps each
-target within what the motor can push with its stiffness (|kp·(q* − q)| ≤ τ_max),
-and (3) decides the mode:
+Every tick it (1) clamps targets so that no joint is pushed into its hard stop
+(:class:`TargetClamp`), (2) keeps each target within what the motor can push with
+its stiffness (|kp·(q* − q)| ≤ τ_max), and (3) decides the mode:
 
   RUN   → controller targets pass through;
   HOLD  → stand in place: the controller keeps balancing on the last command
@@ -90,6 +90,36 @@ def non_finite_fields(state: LowState) -> list[str]:
     return [name for name, value in readings.items() if not np.all(np.isfinite(value))]
 
 
+class TargetClamp:
+    """Joint-limit and torque-limit aware clamp of position targets, shared by the safety layer and the training env.
+
+    A target may lie past a joint's limit (less ``margin``) by no more than the joint stands
+    inside it: the PD then pulls a joint far from its stop with up to its full torque, and a joint
+    at the stop with none into it (at q = limit the bound is the limit itself).  Clipping targets
+    into the limits instead, as the safety layer did up to session 37, cut the pull to
+    kp·(limit − q): with both arms raised forward ulc_g1_v9's waist pitch (kp 28.5 N·m/rad) sagged
+    to +0.43 rad under a −0.52 target, 26 N·m of its 50, and the torso bent 0.66 rad for an
+    upright command (docs/results.md item 59).  Training never clipped, so the policy had learnt
+    a stronger waist and ankles than the robot gave it; the env now clamps with this class too.
+
+    Only the stiffness's pull counts, not the damping's −kd·dq: folding that in would move
+    a fast joint's target along its motion to make room for the damping, so the clamp would
+    weaken the braking.  The motor's driver saturates the sum at its own limit anyway.
+    """
+
+    def __init__(self, margin: float):
+        self.lower = G1_JOINTS.lower + margin
+        self.upper = G1_JOINTS.upper - margin
+        self.reach = G1_JOINTS.effort / G1_JOINTS.kp
+
+    def __call__(self, targets: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Targets (…, 29) clamped for measured joint angles q (…, 29)."""
+        within_torque = np.clip(targets, q - self.reach, q + self.reach)
+        low = self.lower - np.maximum(q - self.lower, 0.0)
+        high = self.upper + np.maximum(self.upper - q, 0.0)
+        return np.clip(within_torque, low, high)
+
+
 @dataclass
 class SafetyLayer:
     config: SafetyConfig = field(default_factory=SafetyConfig)
@@ -100,19 +130,7 @@ class SafetyLayer:
     _rearmed_at: float | None = None
 
     def __post_init__(self):
-        self._lower = G1_JOINTS.lower + self.config.limit_margin
-        self._upper = G1_JOINTS.upper - self.config.limit_margin
-        self._reach = G1_JOINTS.effort / G1_JOINTS.kp
-
-    def clamp_targets(self, targets: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """Joint-limit and torque-limit aware clamp of position targets.
-
-        Only the stiffness's pull counts, not the damping's −kd·dq: folding that in would move
-        a fast joint's target along its motion to make room for the damping, so the clamp would
-        weaken the braking.  The motor's driver saturates the sum at its own limit anyway.
-        """
-        within_torque = np.clip(targets, q - self._reach, q + self._reach)
-        return np.clip(within_torque, self._lower, self._upper)
+        self.clamp_targets = TargetClamp(self.config.limit_margin)
 
     def trip(self, kind: str, mode: Mode, state: LowState, detail: str = "") -> None:
         if mode is Mode.HOLD and self.mode is not Mode.RUN:

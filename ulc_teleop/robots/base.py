@@ -65,17 +65,18 @@ class InvalidLowCmd(ValueError):
     """A motor command with wrong shapes, non-finite numbers or values past the motors' bounds; never applied."""
 
 
-# The backends' last gate, wider than the safety layer's clamps (joint limits less 0.02 rad, torque
-# within each motor's effort, the default gains at most), so that only a command that bypassed the
-# safety layer can meet it.
-LOW_CMD_JOINT_MARGIN = 0.1  # rad past a joint's limits, where its stiffness is on
+# The backends' last gate, wider than the safety layer's clamps (``safety.TargetClamp``: a target
+# past a joint's limit by no more than its torque reach effort/kp nor than the joint stands inside
+# it; the default gains at most), so that only a command that bypassed the safety layer can meet it.
+LOW_CMD_JOINT_MARGIN = 0.1  # rad past that, where a joint's stiffness is on
+LOW_CMD_TARGET_OVERSHOOT = np.minimum(G1_JOINTS.effort / G1_JOINTS.kp, G1_JOINTS.upper - G1_JOINTS.lower)
 LOW_CMD_GAIN_CEILING = 2.0  # times the default kp and kd
 
 
 def validate_low_cmd(command: LowCmd) -> None:
     """Raise :class:`InvalidLowCmd` unless every field of ``command`` is a finite (29,) vector, the
     gains lie in [0, ``LOW_CMD_GAIN_CEILING`` × default], each stiff joint's target within its limits
-    ± ``LOW_CMD_JOINT_MARGIN``, each feed-forward torque within its motor's effort and each velocity
+    ± ``LOW_CMD_TARGET_OVERSHOOT`` + ``LOW_CMD_JOINT_MARGIN``, each feed-forward torque within its motor's effort and each velocity
     target within its motor's speed: what every backend checks before a command reaches a motor."""
     fields = {}
     for name in ("q", "dq", "kp", "kd", "tau"):
@@ -94,8 +95,9 @@ def validate_low_cmd(command: LowCmd) -> None:
         refuse((fields[gain] < 0) | (fields[gain] > LOW_CMD_GAIN_CEILING * default),
                f"{gain} outside [0, {LOW_CMD_GAIN_CEILING:g} x default]")
     stiff = fields["kp"] > 0
-    refuse(stiff & ((fields["q"] < G1_JOINTS.lower - LOW_CMD_JOINT_MARGIN) | (fields["q"] > G1_JOINTS.upper + LOW_CMD_JOINT_MARGIN)),
-           f"q more than {LOW_CMD_JOINT_MARGIN} rad past the joint limits")
+    overshoot = LOW_CMD_TARGET_OVERSHOOT + LOW_CMD_JOINT_MARGIN
+    refuse(stiff & ((fields["q"] < G1_JOINTS.lower - overshoot) | (fields["q"] > G1_JOINTS.upper + overshoot)),
+           f"q more than {LOW_CMD_JOINT_MARGIN} rad past the joint limits and the torque reach")
     refuse(np.abs(fields["tau"]) > G1_JOINTS.effort, "tau beyond the motor's effort")
     refuse(np.abs(fields["dq"]) > G1_JOINTS.velocity, "dq beyond the motor's speed")
 

@@ -473,6 +473,24 @@ def test_the_env_scales_the_waist_actions_by_its_config():
     env.close()
 
 
+def test_the_env_clamps_targets_as_the_safety_layer_does_at_run_time():
+    """The targets the physics holds are what the runtime's safety layer would send for the same ones."""
+    from ulc_teleop.controller.safety import SafetyLayer
+    from ulc_teleop.controller.ulc_policy import ACTION_CLIP
+
+    env = UlcEnv(TaskCfg(num_envs=2), seed=0, nthread=1)
+    actions = torch.full((2, 29), ACTION_CLIP)
+    actions[1] = -ACTION_CLIP
+    q = env._joint_pos().copy()
+    wanted = env.joint_targets(np.clip(actions.numpy().astype(np.float64), -ACTION_CLIP, ACTION_CLIP), env.commands.effective)
+    env.step(actions)
+    sent = env.physics._ctrl[:, 0, env.physics.actuator_of_joint] / G1_JOINTS.kp
+    clamped = SafetyLayer().clamp_targets(wanted, q)
+    assert np.abs(clamped - wanted).max() > 0.1  # the clamp bound
+    np.testing.assert_allclose(sent[:, LEG_JOINTS], clamped[:, LEG_JOINTS], atol=1e-9)
+    env.close()
+
+
 def _rollout(seed: int, steps: int = 20) -> np.ndarray:
     env = UlcEnv(TaskCfg(num_envs=4), seed=seed, nthread=1)
     actions = torch.as_tensor(np.random.default_rng(1).normal(size=(steps, 4, 29)) * 0.3, dtype=torch.float32)

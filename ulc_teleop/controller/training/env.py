@@ -18,6 +18,7 @@ from ulc_teleop.controller.frames import projected_gravity, torso_yaw_roll_pitch
 from ulc_teleop.controller.gait import GaitClock
 from ulc_teleop.controller.integral_action import ArmIntegrator, TorsoIntegrator
 from ulc_teleop.controller.processing import CommandProcessor
+from ulc_teleop.controller.safety import SafetyConfig, TargetClamp
 from ulc_teleop.controller.training import rewards as R
 from ulc_teleop.controller.training.config import TaskCfg
 from ulc_teleop.controller.training.physics import FEET, BatchedPhysics
@@ -198,6 +199,8 @@ class UlcEnv:
         self.arm_integrator = ArmIntegrator(self.num_envs, self.cfg.actions.arm_integral_gain)
         self.torso_integrator = TorsoIntegrator(self.num_envs, self.cfg.actions.torso_integral_gain, self.cfg.actions.torso_integral_limit)
         self.action_scale = action_scales(self.cfg.actions.waist_action_scale)
+        # The safety layer's clamp, as every target is clamped at run time (since 655.1 M steps of the cpu run)
+        self.clamp_targets = TargetClamp(SafetyConfig().limit_margin)
         self.squat_torso_reach = squat_torso_reach_table(self.cfg.terminations.max_tilt) if self.cfg.commands.lean_for_squat else None
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
         self._steps_to_resample = np.zeros(self.num_envs, dtype=np.int64)
@@ -395,7 +398,7 @@ class UlcEnv:
         targets = self.joint_targets(self.action, effective)
         targets[:, ARM_JOINTS] += self.arm_integrator(self._joint_pos()[:, ARM_JOINTS], C.commanded_joint_angles(effective, ARM_JOINTS))
         targets[:, WAIST_JOINTS] += self.torso_integrator(self._torso_angles(), effective[:, C.TORSO])
-        self.physics.step(targets)
+        self.physics.step(self.clamp_targets(targets, self._joint_pos()))
         self.episode_length_buf += 1
         m = self._measure()
         reward, kernels = self._rewards(m, intended)
