@@ -199,7 +199,7 @@ class UlcEnv:
         self.arm_integrator = ArmIntegrator(self.num_envs, self.cfg.actions.arm_integral_gain)
         self.torso_integrator = TorsoIntegrator(self.num_envs, self.cfg.actions.torso_integral_gain, self.cfg.actions.torso_integral_limit)
         self.action_scale = action_scales(self.cfg.actions.waist_action_scale)
-        # The safety layer's clamp, as every target is clamped at run time (since 655.1 M steps of the cpu run)
+        # The safety layer's clamp, as every target is clamped at run time (since 655.8 M steps of the cpu run)
         self.clamp_targets = TargetClamp(SafetyConfig().limit_margin)
         self.squat_torso_reach = squat_torso_reach_table(self.cfg.terminations.max_tilt) if self.cfg.commands.lean_for_squat else None
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
@@ -396,9 +396,10 @@ class UlcEnv:
         intended, effective = self.commands.step()
         self.gait.step(effective[:, C.VELOCITY])
         targets = self.joint_targets(self.action, effective)
-        targets[:, ARM_JOINTS] += self.arm_integrator(self._joint_pos()[:, ARM_JOINTS], C.commanded_joint_angles(effective, ARM_JOINTS))
+        q = self._joint_pos()
+        targets[:, ARM_JOINTS] += self.arm_integrator(q[:, ARM_JOINTS], C.commanded_joint_angles(effective, ARM_JOINTS))
         targets[:, WAIST_JOINTS] += self.torso_integrator(self._torso_angles(), effective[:, C.TORSO])
-        self.physics.step(self.clamp_targets(targets, self._joint_pos()))
+        self.physics.step(self.clamp_targets(targets, q))
         self.episode_length_buf += 1
         m = self._measure()
         reward, kernels = self._rewards(m, intended)
