@@ -110,7 +110,7 @@ class TargetClamp:
     def __init__(self, margin: float):
         self.lower = G1_JOINTS.lower + margin
         self.upper = G1_JOINTS.upper - margin
-        self.reach = G1_JOINTS.effort / G1_JOINTS.kp
+        self.reach = G1_JOINTS.torque_reach
 
     def __call__(self, targets: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Targets (…, 29) clamped for measured joint angles q (…, 29)."""

@@ -69,7 +69,7 @@ class InvalidLowCmd(ValueError):
 # past a joint's limit by no more than its torque reach effort/kp nor than the joint stands inside
 # it; the default gains at most), so that only a command that bypassed the safety layer can meet it.
 LOW_CMD_JOINT_MARGIN = 0.1  # rad past that, where a joint's stiffness is on
-LOW_CMD_TARGET_OVERSHOOT = np.minimum(G1_JOINTS.effort / G1_JOINTS.kp, G1_JOINTS.upper - G1_JOINTS.lower)
+LOW_CMD_TARGET_OVERSHOOT = np.minimum(G1_JOINTS.torque_reach, G1_JOINTS.upper - G1_JOINTS.lower)
 LOW_CMD_GAIN_CEILING = 2.0  # times the default kp and kd
 
 

@@ -38,6 +38,11 @@ class JointTable:
     def count(self) -> int:
         return len(self.names)
 
+    @property
+    def torque_reach(self) -> np.ndarray:
+        """rad: how far a target may sit from its joint before the default stiffness asks for more than the motor's effort."""
+        return self.effort / self.kp
+
     def indices(self, names) -> np.ndarray:
         """DDS indices of the named joints, in the order given."""
         return np.array([self.index[n] for n in names], dtype=np.int64)
