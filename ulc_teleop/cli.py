@@ -139,7 +139,8 @@ def _cmd_model_policy(args) -> int:
     profile = torch.load(run_dir / "checkpoint.pt", weights_only=False, map_location="cpu")["profile"]
     trainer = Trainer(run_dir, profile=profile, num_envs=2, nthread=1)
     trainer.load()
-    out = trainer.export(Path(args.out) if args.out else POLICY_DIR, args.name, weights=args.weights)
+    out = trainer.export(Path(args.out) if args.out else POLICY_DIR, args.name, weights=args.weights,
+                         mirror_average=not args.no_mirror_average)
     print(out)
     return 0
 
@@ -403,6 +404,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"the running average of the actor's weights (default; a time constant of "
                              f"{ACTOR_AVERAGE_HORIZON_STEPS / 1e6:g} M env steps) or the weights PPO last updated "
                              "(early in a run, while the policy still improves fast)")
+    policy.add_argument("--no-mirror-average", action="store_true",
+                        help="export the actor as trained, not averaged with its mirror image (the default: "
+                             "exactly left-right symmetric)")
     policy.set_defaults(func=_cmd_model_policy)
 
     ev = sub.add_parser("eval", help="evaluate a controller's tracking accuracy (the ULC paper's table)")

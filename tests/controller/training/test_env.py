@@ -545,7 +545,7 @@ def test_checkpoint_resume_gives_the_same_next_update(trainer):
 def test_export_runtime_round_trip(trainer, tmp_path):
     from ulc_teleop.controller.ulc_policy import UlcController
 
-    path = trainer.export(tmp_path, "test_policy", weights="last")
+    path = trainer.export(tmp_path, "test_policy", weights="last", mirror_average=False)
     controller = UlcController(path)
     obs = trainer.env.get_observations()
     with torch.no_grad():
@@ -553,6 +553,26 @@ def test_export_runtime_round_trip(trainer, tmp_path):
     actual = controller.session.run(None, {"obs": obs["policy"].numpy()})[0]
     np.testing.assert_allclose(actual, expected, atol=1e-5)
     assert controller.metadata["steps_trained"] == trainer.state.env_steps
+    assert controller.metadata["mirror_averaged"] is False
+
+
+def test_the_default_export_is_the_actor_averaged_with_its_mirror_image(trainer, tmp_path):
+    """½(π(o) + M·π(M·o)) in the runtime, to 1e-5: a mirrored state gets exactly the mirrored action."""
+    from ulc_teleop.controller.training import symmetry as S
+    from ulc_teleop.controller.ulc_policy import UlcController
+
+    controller = UlcController(trainer.export(tmp_path, "mirrored", weights="last"))
+    assert controller.metadata["mirror_averaged"] is True
+    obs = trainer.env.get_observations()
+    mirrored_obs, _ = S.augment(obs=obs)
+    with torch.no_grad():
+        answers = trainer.actor(mirrored_obs)
+    n = obs.batch_size[0]
+    expected = 0.5 * (answers[:n] + S.mirror(answers[n:], S.ACTION_SOURCE, S.ACTION_SIGN))
+    run = lambda o: controller.session.run(None, {"obs": o.numpy()})[0]  # noqa: E731
+    np.testing.assert_allclose(run(obs["policy"]), expected.numpy(), atol=1e-5)
+    np.testing.assert_allclose(run(mirrored_obs[n:]["policy"]), S.mirror(expected, S.ACTION_SOURCE, S.ACTION_SIGN).numpy(), atol=1e-5)
+    assert not np.allclose(expected.numpy(), answers[:n].numpy(), atol=1e-3)  # the trained actor alone is not symmetric
 
 
 def test_export_labels_a_checkpoint_with_the_scale_it_was_trained_under(trainer, tmp_path):

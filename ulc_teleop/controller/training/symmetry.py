@@ -147,3 +147,31 @@ class SampledMirrorLoss(Symmetry):
         mirrored, _ = augment(obs=sample)
         loss = torch.nn.functional.mse_loss(actor(mirrored[count:]), target)
         return loss if self.use_mirror_loss else loss.detach()
+
+
+class MirrorAveragedActor(torch.nn.Module):
+    """An actor averaged with its own mirror image, ½(π(o) + M·π(M·o)): exactly left-right symmetric.
+
+    The mirror loss only pulls the trained actor towards symmetry (RMS gap 0.44
+    action units against RMS actions of 1.7 at 671 M steps, ``benchmarks/mirror_gap.py``),
+    and what is left shows: held, the 671 M actor stepped left at 0.10 m/s and
+    right at 0.38 under the same 0.45 m/s command.  Averaged with its mirror,
+    the exported actor answers a mirrored state with the mirrored action by
+    construction (results item 60).  ``inner`` maps raw observations to
+    actions, normaliser included, as ``as_onnx`` gives it.
+    """
+
+    def __init__(self, inner: torch.nn.Module):
+        super().__init__()
+        self.inner = inner
+        self.register_buffer("observation_source", POLICY_SOURCE.clone())
+        self.register_buffer("observation_sign", POLICY_SIGN.clone())
+        self.register_buffer("action_source", ACTION_SOURCE.clone())
+        self.register_buffer("action_sign", ACTION_SIGN.clone())
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        mirrored = self.inner(mirror(obs, self.observation_source, self.observation_sign))
+        return 0.5 * (self.inner(obs) + mirror(mirrored, self.action_source, self.action_sign))
+
+    def get_dummy_inputs(self):
+        return self.inner.get_dummy_inputs()

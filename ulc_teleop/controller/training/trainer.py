@@ -41,6 +41,7 @@ from ulc_teleop.controller.training.config import (
 )
 from ulc_teleop.controller.training.env import UlcEnv
 from ulc_teleop.controller.training.kickstart import HolosomaTargets
+from ulc_teleop.controller.training.symmetry import MirrorAveragedActor
 from ulc_teleop.controller.ulc_policy import NUM_ACTIONS, POLICY_DIR, metadata_for_export
 from ulc_teleop.robots.g1.joints import ARM_JOINTS
 
@@ -246,13 +247,16 @@ class Trainer:
                  **{f"kernel_{k}": round(v, 3) for k, v in self.env.curriculum.judged.items()}, **sums)
 
     # ---- export ------------------------------------------------------------------------------
-    def export(self, directory: Path = POLICY_DIR, name: str | None = None, weights: str = "average") -> Path:
+    def export(self, directory: Path = POLICY_DIR, name: str | None = None, weights: str = "average",
+               mirror_average: bool = True) -> Path:
         """The actor as ONNX plus its metadata; the action scale is the one the weights were
         trained under, so an older checkpoint exports right after the config moves on.
 
         ``weights``: ``"average"``, the running average of the actor (``ActorAverage``, a time
         constant of ``ACTOR_AVERAGE_HORIZON_STEPS``), or ``"last"``, the weights PPO updates.
         The average lags a policy that is still improving fast: early in a run, export the last.
+        ``mirror_average``: export the actor averaged with its mirror image
+        (``symmetry.MirrorAveragedActor``), exactly left-right symmetric; False, the actor as trained.
         """
         if weights not in ACTOR_WEIGHTS:
             raise ValueError(f"weights must be one of {ACTOR_WEIGHTS}, not {weights!r}")
@@ -260,7 +264,7 @@ class Trainer:
         name = name or f"ulc_g1_{time.strftime('%Y%m%d_%H%M%S')}"
         averaging = self.actor_average.swapped_into(self.actor) if weights == "average" else contextlib.nullcontext()
         with averaging:
-            export_actor_onnx(self.actor, directory / f"{name}.onnx")
+            export_actor_onnx(self.actor, directory / f"{name}.onnx", mirror_average)
         alpha2, alpha3 = self.env.curriculum.alpha2, self.env.curriculum.alpha3
         meta = metadata_for_export(
             action_scale=self.trained_action_scale, alpha2=alpha2, alpha3=alpha3, steps_trained=self.state.env_steps, wall_time_seconds=self.state.wall_seconds,
@@ -270,7 +274,7 @@ class Trainer:
             arm_integral_gain=self.env.cfg.actions.arm_integral_gain, torso_integral_gain=self.env.cfg.actions.torso_integral_gain,
             torso_integral_limit=self.env.cfg.actions.torso_integral_limit, compensate_pelvis_tilt=self.trained_tilt_compensation,
             squat_torso_reach=self.env.squat_torso_reach,  # None unless its goals leaned for the squat (cpu profile)
-            actor_weights=weights, **({"average_horizon_steps": self.actor_average.horizon_steps} if weights == "average" else {}),
+            actor_weights=weights, mirror_averaged=mirror_average, **({"average_horizon_steps": self.actor_average.horizon_steps} if weights == "average" else {}),
         )
         (directory / f"{name}.json").write_text(json.dumps(meta, indent=1))
         return directory / f"{name}.onnx"
@@ -292,9 +296,12 @@ def shared_summary_writer(log_dir: str):
     return _WRITERS[log_dir]
 
 
-def export_actor_onnx(actor, path: Path) -> None:
-    """The deterministic actor (normaliser + MLP + mean) as ONNX with a dynamic batch axis."""
+def export_actor_onnx(actor, path: Path, mirror_average: bool = False) -> None:
+    """The deterministic actor (normaliser + MLP + mean) as ONNX with a dynamic batch axis;
+    with ``mirror_average``, averaged with its mirror image in the same graph."""
     module = actor.as_onnx(verbose=False).to("cpu").eval()
+    if mirror_average:
+        module = MirrorAveragedActor(module).eval()
     torch.onnx.export(
         module, module.get_dummy_inputs(), str(path), input_names=["obs"], output_names=["actions"],
         dynamic_axes={"obs": {0: "batch"}, "actions": {0: "batch"}}, opset_version=18, dynamo=False,
