@@ -435,8 +435,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--distill-iterations", type=int, default=200)
     train.add_argument("--torch-threads", type=int, default=2)
     train.add_argument("--symmetry", default=None, choices=SYMMETRY_MODES,
-                       help="left-right mirror symmetry in PPO: mirrored mini-batch copies (augment) or a mirror loss on "
-                            "the actor; default: off, or on resume what the checkpoint was trained with")
+                       help="left-right mirror symmetry in PPO: mirrored mini-batch copies (augment), a mirror loss on "
+                            "the actor, or the actor averaged with its mirror image (mirror-average, what ships); "
+                            "default: off, or on resume what the checkpoint was trained with")
     train.add_argument("--mirror-loss-coeff", type=float, default=SymmetryCfg.mirror_loss_coeff,
                        help="weight of the mirror loss (--symmetry mirror-loss)")
     train.add_argument("--export", action="store_true", help="export the policy into the package when done")

@@ -118,3 +118,32 @@ def test_mirror_loss_makes_the_actor_more_symmetric_and_a_resume_keeps_it(tmp_pa
     assert saved_symmetry(tmp_path / "missing.pt") == SymmetryCfg()
     with pytest.raises(ValueError, match="symmetry mode"):
         SymmetryCfg("both")
+
+
+def test_a_mirror_averaged_actor_trains_symmetric_resumes_from_a_plain_run_and_exports_only_averaged(tmp_path):
+    """Switched on at resume, the same weights act as their mirror average; PPO keeps it exact."""
+    from ulc_teleop.controller.training.trainer import Trainer, saved_symmetry, train
+
+    plain = Trainer(tmp_path, num_envs=8, nthread=1)
+    plain.start_ppo()
+    with torch.no_grad():  # a lopsided network, as in the mirror-loss test
+        plain.actor.mlp[-1].bias.copy_(torch.linspace(-0.5, 0.5, 29))
+    obs = plain.env.get_observations().clone()
+    assert _mirror_gap(plain.actor, obs) > 0.05
+    plain.save()
+    symmetry = SymmetryCfg("mirror-average")
+    resumed = train(tmp_path, minutes=0.0, resume=True, num_envs=8, symmetry=symmetry)
+    assert isinstance(resumed.actor, S.MirrorAveragedMLPModel) and resumed.runner.alg.symmetry is None
+    with torch.no_grad():
+        mirrored_obs, _ = S.augment(obs=obs)
+        answers = plain.actor(mirrored_obs)
+        expected = 0.5 * (answers[:8] + S.mirror(answers[8:], S.ACTION_SOURCE, S.ACTION_SIGN))
+        torch.testing.assert_close(resumed.actor(obs), expected)
+    resumed.runner.alg.schedule = "fixed"
+    resumed.ppo(2, critic_warmup=0)
+    assert _mirror_gap(resumed.actor, obs) < 1e-10
+    resumed.save()
+    assert saved_symmetry(resumed.checkpoint_path) == symmetry
+    with pytest.raises(ValueError, match="exports only so"):
+        resumed.export(tmp_path, "alone", weights="last", mirror_average=False)
+    assert resumed.export(tmp_path, "averaged", weights="last").exists()

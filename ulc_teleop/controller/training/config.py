@@ -217,7 +217,7 @@ class TaskCfg:
     curriculum: CurriculumCfg = field(default_factory=CurriculumCfg)
 
 
-SYMMETRY_MODES = ("off", "augment", "mirror-loss")
+SYMMETRY_MODES = ("off", "augment", "mirror-loss", "mirror-average")
 
 
 @dataclass(frozen=True)
@@ -231,6 +231,9 @@ class SymmetryCfg:
     instead adds ``mirror_loss_coeff`` times the mean squared difference
     between the actor's actions in the mirrored states and the mirror of its
     actions (Mittal et al., ICRA 2024), on a sampled share of each mini-batch.
+    ``mirror-average`` trains the actor averaged with its mirror image
+    (``symmetry.MirrorAveragedMLPModel``), the actor that ships: exactly
+    symmetric, so no loss is needed.
     """
 
     mode: str = "off"  # one of SYMMETRY_MODES
@@ -286,7 +289,8 @@ def ppo_cfg(profile: str, symmetry: SymmetryCfg = NO_SYMMETRY) -> dict:
     if not paper:
         algorithm["residual_std_max"] = CPU_RESIDUAL_STD_MAX
         algorithm["leg_std_max"] = CPU_LEG_STD_MAX
-    if symmetry.mode != "off":
+    actor_class = "ulc_teleop.controller.training.symmetry:MirrorAveragedMLPModel" if symmetry.mode == "mirror-average" else "MLPModel"
+    if symmetry.mode in ("augment", "mirror-loss"):
         algorithm["symmetry_cfg"] = {"data_augmentation_func": "ulc_teleop.controller.training.symmetry:augment",
                                      "use_data_augmentation": symmetry.mode == "augment",
                                      "use_mirror_loss": symmetry.mode == "mirror-loss",
@@ -298,7 +302,7 @@ def ppo_cfg(profile: str, symmetry: SymmetryCfg = NO_SYMMETRY) -> dict:
         "save_interval": 1000000,  # checkpoints are written by our trainer on a wall-clock schedule
         "obs_groups": {"actor": ["policy"], "critic": ["policy", "privileged"]},
         "algorithm": algorithm,
-        "actor": {**policy, "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "log"}},
+        "actor": {**policy, "class_name": actor_class, "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "log"}},
         "critic": dict(policy),
     }
 

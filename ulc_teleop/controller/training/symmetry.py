@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 from rsl_rl.extensions import Symmetry
+from rsl_rl.models import MLPModel
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training.env import PRIVILEGED
@@ -175,3 +176,30 @@ class MirrorAveragedActor(torch.nn.Module):
 
     def get_dummy_inputs(self):
         return self.inner.get_dummy_inputs()
+
+
+class MirrorAveragedMLPModel(MLPModel):
+    """rsl-rl's MLP actor with its mean averaged with its mirror image (``train --symmetry mirror-average``).
+
+    What ships is ``MirrorAveragedActor``; trained so, PPO improves that symmetric
+    actor itself, and the rollouts are the gait it deploys rather than the
+    asymmetric one the mirror loss only pulls towards it.  The same weights and
+    state dict as ``MLPModel``, so a run switches either way on resume.
+    """
+
+    def __init__(self, obs, obs_groups, obs_set, output_dim, **kwargs):
+        super().__init__(obs, obs_groups, obs_set, output_dim, **kwargs)
+        if self.obs_dim != len(POLICY_SOURCE) or output_dim != len(ACTION_SOURCE) or (
+                self.distribution is not None and self.distribution.input_dim != output_dim):
+            raise ValueError("the mirror-averaged actor needs the policy observation in and one mean per joint out")
+
+    def forward(self, obs, masks=None, hidden_state=None, stochastic_output: bool = False) -> torch.Tensor:
+        raw = torch.cat([obs[group] for group in self.obs_groups], dim=-1)
+        mirrored = self.mlp(self.obs_normalizer(mirror(raw, POLICY_SOURCE, POLICY_SIGN)))
+        mean = 0.5 * (self.mlp(self.obs_normalizer(raw)) + mirror(mirrored, ACTION_SOURCE, ACTION_SIGN))
+        if self.distribution is None:
+            return mean
+        if stochastic_output:
+            self.distribution.update(mean)
+            return self.distribution.sample()
+        return self.distribution.deterministic_output(mean)
