@@ -132,12 +132,12 @@ def _cmd_eval(args) -> int:
 def _cmd_model_policy(args) -> int:
     import torch
 
-    from ulc_teleop.controller.training.trainer import Trainer
+    from ulc_teleop.controller.training.trainer import Trainer, saved_symmetry
     from ulc_teleop.controller.ulc_policy import POLICY_DIR
 
     run_dir = Path(args.run_dir)
     profile = torch.load(run_dir / "checkpoint.pt", weights_only=False, map_location="cpu")["profile"]
-    trainer = Trainer(run_dir, profile=profile, num_envs=2, nthread=1)
+    trainer = Trainer(run_dir, profile=profile, num_envs=2, nthread=1, symmetry=saved_symmetry(run_dir / "checkpoint.pt"))
     trainer.load()
     out = trainer.export(Path(args.out) if args.out else POLICY_DIR, args.name, weights=args.weights,
                          mirror_average=not args.no_mirror_average)

@@ -294,7 +294,12 @@ def test_the_runtime_scales_the_waist_actions_as_the_policy_was_trained(exported
     for name, scale in (("paper", ACTION_SCALE), ("scaled", action_scales((0.0, 0.1, 0.25)).tolist())):
         paths[name].write_bytes(exported.read_bytes())
         paths[name].with_suffix(".json").write_text(json.dumps(meta | {"action_scale": scale}))
+    # A mirror-averaged policy (the default export) gives a left-right symmetric state zero waist yaw
+    # and roll actions: one hip rolled out makes them count.
     state = robot.read_state()
+    lopsided = state.q.copy()
+    lopsided[G1_JOINTS.index["left_hip_roll_joint"]] += 0.2
+    state = dataclasses.replace(state, q=lopsided)
     targets, residuals = {}, {}
     for name, path in paths.items():
         controller = UlcController(path)

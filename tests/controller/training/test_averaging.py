@@ -85,7 +85,7 @@ def test_the_export_is_the_average_by_default_and_the_last_weights_on_request(tr
             average = trained.actor(obs).numpy()
     assert np.abs(average - last).max() > 1e-4
     for weights, expected in (("average", average), ("last", last)):
-        path = trained.export(tmp_path, weights, **({} if weights == "average" else {"weights": weights}))
+        path = trained.export(tmp_path, weights, mirror_average=False, **({} if weights == "average" else {"weights": weights}))
         controller = UlcController(path)
         np.testing.assert_allclose(controller.session.run(None, {"obs": obs["policy"].numpy()})[0], expected, atol=1e-5)
         meta = json.loads(path.with_suffix(".json").read_text())
@@ -119,7 +119,8 @@ def test_model_policy_exports_the_weights_asked_for(trained, tmp_path):
     import sys
 
     trained.save()
-    for extra, weights in (([], "average"), (["--weights", "last"], "last")):
+    for extra, weights, mirrored in (([], "average", True), (["--weights", "last", "--no-mirror-average"], "last", False)):
         subprocess.run([sys.executable, "-m", "ulc_teleop.cli", "model", "policy", "--run-dir", str(trained.run_dir),
                         "--out", str(tmp_path), "--name", weights, *extra], check=True, capture_output=True)
-        assert json.loads((tmp_path / f"{weights}.json").read_text())["actor_weights"] == weights
+        meta = json.loads((tmp_path / f"{weights}.json").read_text())
+        assert meta["actor_weights"] == weights and meta["mirror_averaged"] is mirrored
