@@ -95,7 +95,7 @@ ACTION_SOURCE, ACTION_SIGN = torch.as_tensor(JOINT_SOURCE), torch.as_tensor(JOIN
 
 
 def mirror(x: torch.Tensor, source: torch.Tensor, sign: torch.Tensor) -> torch.Tensor:
-    return x[..., source] * sign.to(x.dtype)
+    return x[..., source.to(x.device)] * sign.to(device=x.device, dtype=x.dtype)
 
 
 def augment(env=None, obs=None, actions=None):
@@ -150,6 +150,12 @@ class SampledMirrorLoss(Symmetry):
         return loss if self.use_mirror_loss else loss.detach()
 
 
+def mirror_averaged(actor, obs: torch.Tensor) -> torch.Tensor:
+    """½(actor(obs) + M·actor(M·obs)) for raw policy observations: the answer mirrored states share."""
+    mirrored = actor(mirror(obs, POLICY_SOURCE, POLICY_SIGN))
+    return 0.5 * (actor(obs) + mirror(mirrored, ACTION_SOURCE, ACTION_SIGN))
+
+
 class MirrorAveragedActor(torch.nn.Module):
     """An actor averaged with its own mirror image, ½(π(o) + M·π(M·o)): exactly left-right symmetric.
 
@@ -165,14 +171,9 @@ class MirrorAveragedActor(torch.nn.Module):
     def __init__(self, inner: torch.nn.Module):
         super().__init__()
         self.inner = inner
-        self.register_buffer("observation_source", POLICY_SOURCE.clone())
-        self.register_buffer("observation_sign", POLICY_SIGN.clone())
-        self.register_buffer("action_source", ACTION_SOURCE.clone())
-        self.register_buffer("action_sign", ACTION_SIGN.clone())
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        mirrored = self.inner(mirror(obs, self.observation_source, self.observation_sign))
-        return 0.5 * (self.inner(obs) + mirror(mirrored, self.action_source, self.action_sign))
+        return mirror_averaged(self.inner, obs)
 
     def get_dummy_inputs(self):
         return self.inner.get_dummy_inputs()
@@ -195,8 +196,7 @@ class MirrorAveragedMLPModel(MLPModel):
 
     def forward(self, obs, masks=None, hidden_state=None, stochastic_output: bool = False) -> torch.Tensor:
         raw = torch.cat([obs[group] for group in self.obs_groups], dim=-1)
-        mirrored = self.mlp(self.obs_normalizer(mirror(raw, POLICY_SOURCE, POLICY_SIGN)))
-        mean = 0.5 * (self.mlp(self.obs_normalizer(raw)) + mirror(mirrored, ACTION_SOURCE, ACTION_SIGN))
+        mean = mirror_averaged(lambda x: self.mlp(self.obs_normalizer(x)), raw)
         if self.distribution is None:
             return mean
         if stochastic_output:
