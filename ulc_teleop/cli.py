@@ -436,7 +436,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--torch-threads", type=int, default=2)
     train.add_argument("--symmetry", default=None, choices=SYMMETRY_MODES,
                        help="left-right mirror symmetry in PPO: mirrored mini-batch copies (augment), a mirror loss on "
-                            "the actor, or the actor averaged with its mirror image (mirror-average, what ships); "
+                            "the actor, the actor averaged with its mirror image (mirror-average, what ships), or the actor and the "
+                            "critic averaged so (mirror-average-all); "
                             "default: off, or on resume what the checkpoint was trained with")
     train.add_argument("--mirror-loss-coeff", type=float, default=SymmetryCfg.mirror_loss_coeff,
                        help="weight of the mirror loss (--symmetry mirror-loss)")

@@ -147,3 +147,44 @@ def test_a_mirror_averaged_actor_trains_symmetric_resumes_from_a_plain_run_and_e
     with pytest.raises(ValueError, match="exports only so"):
         resumed.export(tmp_path, "alone", weights="last", mirror_average=False)
     assert resumed.export(tmp_path, "averaged", weights="last").exists()
+
+
+def test_a_mirror_averaged_critic_values_mirrored_states_alike_and_switches_on_at_resume(tmp_path):
+    """``mirror-average-all``: the same critic weights give ½(V(o) + V(M·o)), equal in mirrored states."""
+    from ulc_teleop.controller.training.trainer import Trainer, saved_symmetry, train
+
+    plain = Trainer(tmp_path, num_envs=8, nthread=1, symmetry=SymmetryCfg("mirror-average"))
+    plain.start_ppo()
+    assert type(plain.runner.alg.critic).__name__ == "MLPModel"
+    with torch.no_grad():  # a critic that values the left side differently from the right
+        plain.runner.alg.critic.mlp[0].weight[:, S.GROUP_MIRRORS["policy"][0][:3]] += 0.5
+    obs = plain.env.get_observations().clone()
+    mirrored_obs, _ = S.augment(obs=obs)
+    with torch.no_grad():
+        values = plain.runner.alg.critic(mirrored_obs)
+    assert torch.max(torch.abs(values[:8] - values[8:])) > 0.01
+    plain.save()
+    symmetry = SymmetryCfg("mirror-average-all")
+    resumed = train(tmp_path, minutes=0.0, resume=True, num_envs=8, symmetry=symmetry)
+    critic = resumed.runner.alg.critic
+    assert isinstance(critic, S.MirrorAveragedValueModel) and isinstance(resumed.actor, S.MirrorAveragedMLPModel)
+    with torch.no_grad():
+        torch.testing.assert_close(critic(obs), 0.5 * (values[:8] + values[8:]))
+    resumed.runner.alg.schedule = "fixed"
+    resumed.ppo(2, critic_warmup=0)
+    with torch.no_grad():
+        averaged = critic(mirrored_obs)
+    torch.testing.assert_close(averaged[:8], averaged[8:])
+    resumed.save()
+    assert saved_symmetry(resumed.checkpoint_path) == symmetry
+    with pytest.raises(ValueError, match="exports only so"):
+        resumed.export(tmp_path, "alone", weights="last", mirror_average=False)
+
+
+def test_group_mirror_follows_the_concatenation_order():
+    source, sign = S.group_mirror(["policy", "privileged"])
+    x = torch.randn(3, len(source))
+    mirrored = S.mirror(x, source, sign)
+    torch.testing.assert_close(mirrored[:, :OBS_DIM], S.mirror(x[:, :OBS_DIM], S.POLICY_SOURCE, S.POLICY_SIGN))
+    torch.testing.assert_close(mirrored[:, OBS_DIM:], S.mirror(x[:, OBS_DIM:], S.PRIVILEGED_SOURCE, S.PRIVILEGED_SIGN))
+    torch.testing.assert_close(S.mirror(mirrored, source, sign), x)
