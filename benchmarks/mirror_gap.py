@@ -8,10 +8,7 @@ noise); in each visited state it is also asked in the mirrored state
 mirror of its action, so the printed gap, the RMS of
 ``actor(mirror(obs)) - mirror(actor(obs))`` in action units, is 0; it is set
 beside the RMS action itself.  What ``train --symmetry mirror-loss`` drives
-down.  The critic's values in the two states are set beside each other too:
-the task's value is the same in mirrored states, so their RMS difference,
-beside the spread of values across states, is critic error that
-``--symmetry mirror-average-all`` averages away.
+down.
 """
 
 from __future__ import annotations
@@ -31,21 +28,18 @@ from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 SETTLE_STEPS, MEASURED_STEPS = 50, 250
 
 
-def mirror_gap(trainer: Trainer) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """Per joint: RMS gap and RMS action over the rollout, action units; the critic's RMS gap, and its values' spread."""
+def mirror_gap(trainer: Trainer) -> tuple[np.ndarray, np.ndarray]:
+    """Per joint: RMS gap and RMS action over the rollout, action units."""
     env, obs = trainer.env, trainer.env.get_observations()
-    gaps, actions, values = [], [], []
+    gaps, actions = [], []
     with torch.no_grad():
         for step in range(SETTLE_STEPS + MEASURED_STEPS):
             action = trainer.actor(obs)
             if step >= SETTLE_STEPS:
                 gaps.append(S.mirror_gap(trainer.actor, obs).numpy())
                 actions.append((action**2).mean(0).numpy())
-                values.append(trainer.runner.alg.critic(S.augment(obs=obs)[0]).reshape(2, -1).numpy())
             obs, *_ = env.step(action)
-    values = np.stack(values, axis=1)  # (original | mirrored, step, env)
-    critic_gap = float(np.sqrt(np.mean((values[0] - values[1]) ** 2)))
-    return np.sqrt(np.mean(gaps, axis=0)), np.sqrt(np.mean(actions, axis=0)), critic_gap, float(values[0].std())
+    return np.sqrt(np.mean(gaps, axis=0)), np.sqrt(np.mean(actions, axis=0))
 
 
 def main() -> None:
@@ -57,13 +51,12 @@ def main() -> None:
         shutil.copy(args.checkpoint, Path(run_dir) / "checkpoint.pt")
         trainer = Trainer(Path(run_dir), "cpu", num_envs=args.envs, nthread=2)
         trainer.load()
-        gap, action, critic_gap, value_spread = mirror_gap(trainer)
+        gap, action = mirror_gap(trainer)
     legs = [i for i in range(G1_JOINTS.count) if i not in set(ARM_JOINTS) | set(WAIST_JOINTS)]
     print(f"{args.checkpoint}: {trainer.state.env_steps / 1e6:.1f} M steps; RMS over {MEASURED_STEPS} steps of {args.envs} envs, action units")
     print(f"{'joints':8s} {'gap':>6s} {'action':>7s}")
     for name, joints in (("legs", legs), ("waist", list(WAIST_JOINTS)), ("arms", list(ARM_JOINTS)), ("all", list(range(G1_JOINTS.count)))):
         print(f"{name:8s} {np.sqrt(np.mean(gap[joints] ** 2)):6.3f} {np.sqrt(np.mean(action[joints] ** 2)):7.3f}")
-    print(f"critic: RMS value gap {critic_gap:.3f}, values' spread across states (std) {value_spread:.3f}")
 
 
 if __name__ == "__main__":

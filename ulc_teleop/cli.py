@@ -436,8 +436,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--torch-threads", type=int, default=2)
     train.add_argument("--symmetry", default=None, choices=SYMMETRY_MODES,
                        help="left-right mirror symmetry in PPO: mirrored mini-batch copies (augment), a mirror loss on "
-                            "the actor, the actor averaged with its mirror image (mirror-average, what ships), or the actor and the "
-                            "critic averaged so (mirror-average-all); "
+                            "the actor, or the actor averaged with its mirror image (mirror-average, what ships); "
                             "default: off, or on resume what the checkpoint was trained with")
     train.add_argument("--mirror-loss-coeff", type=float, default=SymmetryCfg.mirror_loss_coeff,
                        help="weight of the mirror loss (--symmetry mirror-loss)")

@@ -217,7 +217,7 @@ class TaskCfg:
     curriculum: CurriculumCfg = field(default_factory=CurriculumCfg)
 
 
-SYMMETRY_MODES = ("off", "augment", "mirror-loss", "mirror-average", "mirror-average-all")
+SYMMETRY_MODES = ("off", "augment", "mirror-loss", "mirror-average")
 
 
 @dataclass(frozen=True)
@@ -233,8 +233,7 @@ class SymmetryCfg:
     actions (Mittal et al., ICRA 2024), on a sampled share of each mini-batch.
     ``mirror-average`` trains the actor averaged with its mirror image
     (``symmetry.MirrorAveragedMLPModel``), the actor that ships: exactly
-    symmetric, so no loss is needed.  ``mirror-average-all`` averages the
-    critic over mirrored states too (``symmetry.MirrorAveragedValueModel``).
+    symmetric, so no loss is needed.
     """
 
     mode: str = "off"  # one of SYMMETRY_MODES
@@ -244,14 +243,6 @@ class SymmetryCfg:
     def __post_init__(self):
         if self.mode not in SYMMETRY_MODES:
             raise ValueError(f"symmetry mode must be one of {SYMMETRY_MODES}, not {self.mode!r}")
-
-    @property
-    def averages_actor(self) -> bool:
-        return self.mode in ("mirror-average", "mirror-average-all")
-
-    @property
-    def averages_critic(self) -> bool:
-        return self.mode == "mirror-average-all"
 
 
 NO_SYMMETRY = SymmetryCfg()
@@ -298,8 +289,7 @@ def ppo_cfg(profile: str, symmetry: SymmetryCfg = NO_SYMMETRY) -> dict:
     if not paper:
         algorithm["residual_std_max"] = CPU_RESIDUAL_STD_MAX
         algorithm["leg_std_max"] = CPU_LEG_STD_MAX
-    actor_class = "ulc_teleop.controller.training.symmetry:MirrorAveragedMLPModel" if symmetry.averages_actor else "MLPModel"
-    critic_class = "ulc_teleop.controller.training.symmetry:MirrorAveragedValueModel" if symmetry.averages_critic else "MLPModel"
+    actor_class = "ulc_teleop.controller.training.symmetry:MirrorAveragedMLPModel" if symmetry.mode == "mirror-average" else "MLPModel"
     if symmetry.mode in ("augment", "mirror-loss"):
         algorithm["symmetry_cfg"] = {"data_augmentation_func": "ulc_teleop.controller.training.symmetry:augment",
                                      "use_data_augmentation": symmetry.mode == "augment",
@@ -313,7 +303,7 @@ def ppo_cfg(profile: str, symmetry: SymmetryCfg = NO_SYMMETRY) -> dict:
         "obs_groups": {"actor": ["policy"], "critic": ["policy", "privileged"]},
         "algorithm": algorithm,
         "actor": {**policy, "class_name": actor_class, "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "log"}},
-        "critic": {**policy, "class_name": critic_class},
+        "critic": dict(policy),
     }
 
 

@@ -150,30 +150,10 @@ class SampledMirrorLoss(Symmetry):
         return loss if self.use_mirror_loss else loss.detach()
 
 
-# The mirror of each observation group rsl-rl's models may concatenate (``ppo_cfg``'s ``obs_groups``).
-GROUP_MIRRORS = {"policy": (POLICY_SOURCE, POLICY_SIGN), "privileged": (PRIVILEGED_SOURCE, PRIVILEGED_SIGN)}
-
-
-def group_mirror(obs_groups: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
-    """(source, sign) mirroring the groups' observations concatenated in ``obs_groups``' order."""
-    sources, signs, offset = [], [], 0
-    for group in obs_groups:
-        source, sign = GROUP_MIRRORS[group]
-        sources.append(source + offset)
-        signs.append(sign)
-        offset += len(source)
-    return torch.cat(sources), torch.cat(signs)
-
-
-def mirror_averaged(network, obs: torch.Tensor, obs_mirror=(POLICY_SOURCE, POLICY_SIGN),
-                    output_mirror=(ACTION_SOURCE, ACTION_SIGN)) -> torch.Tensor:
-    """½(f(x) + M_out·f(M_in·x)): the answer a state and its mirror image share.
-
-    By default ``network`` maps raw policy observations to actions; ``output_mirror``
-    None is for an output a mirror image leaves unchanged, a state's value.
-    """
-    mirrored = network(mirror(obs, *obs_mirror))
-    return 0.5 * (network(obs) + (mirrored if output_mirror is None else mirror(mirrored, *output_mirror)))
+def mirror_averaged(actor, obs: torch.Tensor) -> torch.Tensor:
+    """½(actor(obs) + M·actor(M·obs)) for raw policy observations: the answer mirrored states share."""
+    mirrored = actor(mirror(obs, POLICY_SOURCE, POLICY_SIGN))
+    return 0.5 * (actor(obs) + mirror(mirrored, ACTION_SOURCE, ACTION_SIGN))
 
 
 class MirrorAveragedActor(torch.nn.Module):
@@ -208,36 +188,18 @@ class MirrorAveragedMLPModel(MLPModel):
     state dict as ``MLPModel``, so a run switches either way on resume.
     """
 
-    output_mirror: tuple[torch.Tensor, torch.Tensor] | None = (ACTION_SOURCE, ACTION_SIGN)
-
     def __init__(self, obs, obs_groups, obs_set, output_dim, **kwargs):
         super().__init__(obs, obs_groups, obs_set, output_dim, **kwargs)
-        self.obs_mirror = group_mirror(self.obs_groups)
-        network_outputs = output_dim if self.distribution is None else self.distribution.input_dim
-        mirrored_outputs = 1 if self.output_mirror is None else len(self.output_mirror[0])
-        if self.obs_dim != len(self.obs_mirror[0]) or network_outputs != output_dim or output_dim != mirrored_outputs:
-            raise ValueError(f"{type(self).__name__} needs {mirrored_outputs} network outputs, one per mirrored "
-                             f"value, not {network_outputs} for {output_dim} outputs")
+        if self.obs_dim != len(POLICY_SOURCE) or output_dim != len(ACTION_SOURCE) or (
+                self.distribution is not None and self.distribution.input_dim != output_dim):
+            raise ValueError("the mirror-averaged actor needs the policy observation in and one mean per joint out")
 
     def forward(self, obs, masks=None, hidden_state=None, stochastic_output: bool = False) -> torch.Tensor:
         raw = torch.cat([obs[group] for group in self.obs_groups], dim=-1)
-        mean = mirror_averaged(lambda x: self.mlp(self.obs_normalizer(x)), raw, self.obs_mirror, self.output_mirror)
+        mean = mirror_averaged(lambda x: self.mlp(self.obs_normalizer(x)), raw)
         if self.distribution is None:
             return mean
         if stochastic_output:
             self.distribution.update(mean)
             return self.distribution.sample()
         return self.distribution.deterministic_output(mean)
-
-
-class MirrorAveragedValueModel(MirrorAveragedMLPModel):
-    """rsl-rl's MLP critic averaged over a state and its mirror image (``train --symmetry mirror-average-all``).
-
-    Under a symmetric actor, the task's value is the same in mirrored states, so
-    whatever the critic says differently there is its error.  At 683.8 M steps
-    the run's critic differed between mirrored states by an RMS 1.8 against a
-    3.6 spread of values across states (``benchmarks/mirror_gap.py``); the
-    average drops that part of the error from every advantage.
-    """
-
-    output_mirror = None

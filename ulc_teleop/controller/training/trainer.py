@@ -257,11 +257,11 @@ class Trainer:
         The average lags a policy that is still improving fast: early in a run, export the last.
         ``mirror_average``: export the actor averaged with its mirror image
         (``symmetry.MirrorAveragedActor``), exactly left-right symmetric; False, the network alone
-        (refused for an actor trained with ``--symmetry mirror-average[-all]``, whose network alone is not the policy).
+        (refused for an actor trained with ``--symmetry mirror-average``, whose network alone is not the policy).
         """
         if weights not in ACTOR_WEIGHTS:
             raise ValueError(f"weights must be one of {ACTOR_WEIGHTS}, not {weights!r}")
-        if self.symmetry.averages_actor and not mirror_average:
+        if self.symmetry.mode == "mirror-average" and not mirror_average:
             raise ValueError("this actor was trained averaged with its mirror image and exports only so")
         directory.mkdir(parents=True, exist_ok=True)
         name = name or f"ulc_g1_{time.strftime('%Y%m%d_%H%M%S')}"
