@@ -20,8 +20,6 @@ per joint the RMS error from 1.5 s after a change.
 from __future__ import annotations
 
 import argparse
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +29,7 @@ from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.base import CONTROL_DT
 from ulc_teleop.controller.integral_action import ARM_INTEGRAL_LIMIT
 from ulc_teleop.controller.training.recentre import SETTLE_STEPS
-from ulc_teleop.controller.training.trainer import Trainer
+from ulc_teleop.controller.training.trainer import probe_trainer
 from ulc_teleop.controller.ulc_policy import ACTION_SCALE
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS
 
@@ -43,10 +41,7 @@ def main() -> None:
     parser.add_argument("checkpoint", type=Path)
     parser.add_argument("--no-load", action="store_true", help="no wrist loads")
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as run_dir:
-        shutil.copy(args.checkpoint, Path(run_dir) / "checkpoint.pt")
-        trainer = Trainer(Path(run_dir), "cpu", num_envs=ENVS, nthread=2)
-        trainer.load()
+    with probe_trainer(args.checkpoint, ENVS) as trainer:
         env = trainer.env
         if args.no_load:
             env.cfg.events.heavy_load_fraction = 0.0

@@ -17,8 +17,6 @@ each goal's age.  The last line measures that lock.
 from __future__ import annotations
 
 import argparse
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +25,7 @@ import torch
 from ulc_teleop.controller.base import CONTROL_DT
 from ulc_teleop.controller.gait import PHASE_DT
 from ulc_teleop.controller.training import symmetry as S
-from ulc_teleop.controller.training.trainer import Trainer, saved_symmetry
+from ulc_teleop.controller.training.trainer import Trainer, probe_trainer, saved_symmetry
 
 GAMMA, HORIZON = 0.99, 200  # PPO's discount; γ^200 = 0.13 of the tail is the critic's
 
@@ -72,10 +70,7 @@ def main() -> None:
     parser.add_argument("--start", type=int, default=300, help="first window's step: past the resets' bow starts")
     args = parser.parse_args()
     torch.manual_seed(0)
-    with tempfile.TemporaryDirectory() as run_dir:
-        shutil.copy(args.checkpoint, Path(run_dir) / "checkpoint.pt")
-        trainer = Trainer(Path(run_dir), "cpu", num_envs=args.envs, nthread=2, symmetry=saved_symmetry(args.checkpoint))
-        trainer.load()
+    with probe_trainer(args.checkpoint, args.envs, saved_symmetry(args.checkpoint)) as trainer:
         run = rollout(trainer, args.steps)
     plain, averaged = return_errors(run, args.start)
     gap = np.sqrt(np.mean((run["value"] - run["mirrored_value"]) ** 2))

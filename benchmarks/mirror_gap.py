@@ -14,15 +14,13 @@ down.
 from __future__ import annotations
 
 import argparse
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from ulc_teleop.controller.training import symmetry as S
-from ulc_teleop.controller.training.trainer import Trainer
+from ulc_teleop.controller.training.trainer import Trainer, probe_trainer
 from ulc_teleop.robots.g1.joints import ARM_JOINTS, G1_JOINTS, WAIST_JOINTS
 
 SETTLE_STEPS, MEASURED_STEPS = 50, 250
@@ -47,10 +45,7 @@ def main() -> None:
     parser.add_argument("checkpoint", type=Path)
     parser.add_argument("--envs", type=int, default=32)
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as run_dir:
-        shutil.copy(args.checkpoint, Path(run_dir) / "checkpoint.pt")
-        trainer = Trainer(Path(run_dir), "cpu", num_envs=args.envs, nthread=2)
-        trainer.load()
+    with probe_trainer(args.checkpoint, args.envs) as trainer:
         gap, action = mirror_gap(trainer)
     legs = [i for i in range(G1_JOINTS.count) if i not in set(ARM_JOINTS) | set(WAIST_JOINTS)]
     print(f"{args.checkpoint}: {trainer.state.env_steps / 1e6:.1f} M steps; RMS over {MEASURED_STEPS} steps of {args.envs} envs, action units")

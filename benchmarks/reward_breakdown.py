@@ -21,8 +21,6 @@ policy does.
 from __future__ import annotations
 
 import argparse
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +28,7 @@ import torch
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training.kickstart import HolosomaTargets
-from ulc_teleop.controller.training.trainer import Trainer
+from ulc_teleop.controller.training.trainer import Trainer, probe_trainer
 from ulc_teleop.robots.g1.joints import WAIST_JOINTS
 
 SECONDS, SETTLE_SECONDS, DT = 10.0, 2.0, 0.02
@@ -49,10 +47,7 @@ def main() -> None:
                         help="what the other half runs")
     parser.add_argument("--envs", type=int, default=16, help="half run the actor, half the other actions")
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as run_dir:
-        shutil.copy(args.checkpoint, Path(run_dir) / "checkpoint.pt")
-        trainer = Trainer(Path(run_dir), "cpu", num_envs=args.envs, nthread=2)
-        trainer.load()
+    with probe_trainer(args.checkpoint, args.envs) as trainer:
         breakdown(trainer, args.vx, args.vy, args.wz, args.torso, args.against)
 
 

@@ -21,6 +21,7 @@ import os
 import shutil
 import signal
 import subprocess
+import tempfile
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -334,6 +335,16 @@ def saved_symmetry(checkpoint: Path) -> SymmetryCfg:
     if not checkpoint.exists():
         return NO_SYMMETRY
     return SymmetryCfg(**(torch.load(checkpoint, weights_only=False).get("symmetry") or {}))
+
+
+@contextlib.contextmanager
+def probe_trainer(checkpoint: Path, num_envs: int, symmetry: SymmetryCfg = NO_SYMMETRY):
+    """A Trainer loaded from a copy of ``checkpoint`` in a throwaway run dir, so a probe never writes into the run it reads."""
+    with tempfile.TemporaryDirectory() as run_dir:
+        shutil.copy(checkpoint, Path(run_dir) / "checkpoint.pt")
+        trainer = Trainer(Path(run_dir), "cpu", num_envs=num_envs, nthread=2, symmetry=symmetry)
+        trainer.load()
+        yield trainer
 
 
 def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = False, num_envs: int | None = None,
