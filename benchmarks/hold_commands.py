@@ -1,10 +1,13 @@
 """Hold constant commands and print what the robot reaches: the shape behind the mean errors.
 
-    python benchmarks/hold_commands.py --controller ulc [--policy PATH] [--probes velocity]
+    python benchmarks/hold_commands.py --controller ulc [--policy PATH] [--probes velocity] [--ramp]
     python benchmarks/hold_commands.py --controller baseline
 
 Every probe starts from the standing pose and holds one command for 5 s in
-the evaluation's MuJoCo G1 (full collision model), one env per probe.
+the evaluation's MuJoCo G1 (full collision model), one env per probe; the
+command is a step, or with ``--ramp`` reached at ``commands.MAX_RATE`` as the
+robot node's rate limiter sends it (a step into a deep squat with a deep bow
+throws v11 over; ramped it holds).
 Printed: the mean pelvis velocity and yaw rate over the last 3 s (walking
 probes; on the others, the drift), the pelvis height after 1, 2, 3 and 5 s, and
 the torso yaw, roll and pitch and the pelvis roll and pitch (as the
@@ -15,7 +18,8 @@ velocity`` holds a sweep of walking and turning speeds instead, small to the
 command space's largest on each axis, and prints each reached speed beside its
 command: the steady response an operator feels, deadband included; ``--probes
 twist`` holds torso twists, standing and walking, to show the pelvis turning under them; ``--probes
-bow`` deep bows twisted up to 2.2 rad, to show the pelvis rolling (or not) under them.  Beside
+bow`` deep bows twisted up to 2.2 rad, to show the pelvis rolling (or not) under them; ``--probes
+squat-bow`` bows in a squat, the posture a box on the floor asks for.  Beside
 them the evaluation's errors over the same 3 s (E_v = mean ‖v_xy − v*_xy‖,
 E_ω = mean |ω − ω*|, instantaneous, so the gait's sway counts), and what
 standing still would score (the command's size): at small speeds a swaying
@@ -31,6 +35,7 @@ import numpy as np
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.frames import projected_gravity
+from ulc_teleop.controller.processing import RateLimiter
 from ulc_teleop.evaluation.harness import CONTROL_DT, VectorEnv
 from ulc_teleop.robots.g1.joints import WAIST_JOINTS
 from ulc_teleop.sim_runner import make_controller
@@ -70,18 +75,24 @@ BOW_SWEEP: dict[str, dict[str, float]] = {
     f"bow {pitch:.1f} yaw {yaw:+.1f}": {"torso_yaw": yaw, "torso_pitch": pitch}
     for pitch in (0.9, 1.2) for yaw in (0.0, 0.8, 1.6, -1.6, 2.2)
 }
+# Bows in a squat, untwisted: how low floor_lift's posture (the IK asks for 0.33 m and 1.41 rad) really gets.
+SQUAT_BOW_SWEEP: dict[str, dict[str, float]] = {
+    f"squat {height:.2f} bow {pitch:.1f}": {"height": height, "torso_pitch": pitch}
+    for height in (0.33, 0.40, 0.50) for pitch in (0.3, 0.6, 0.9, 1.2, 1.41)
+}
 PROBE_SETS = {"default": PROBES, "velocity": {"stand": {}, **VELOCITY_SWEEP}, "twist": {"stand": {}, **TWIST_SWEEP},
-              "bow": {"stand": {}, **BOW_SWEEP}}
+              "bow": {"stand": {}, **BOW_SWEEP}, "squat-bow": {"stand": {}, **SQUAT_BOW_SWEEP}}
 SECONDS = 5.0
 HEIGHT_SAMPLES = (1.0, 2.0, 3.0, 5.0)
 
 
-def run(controller: str, policy: str | None, probes: dict[str, dict[str, float]]) -> None:
+def run(controller: str, policy: str | None, probes: dict[str, dict[str, float]], ramp: bool = False) -> None:
     names = list(probes)
     commands = np.tile(C.DEFAULT, (len(names), 1))
     for row, name in enumerate(names):
         for field, value in probes[name].items():
             commands[row, C.index(field)] = value
+    limiter = RateLimiter(initial=np.tile(C.DEFAULT, (len(names), 1))) if ramp else None
     env = VectorEnv(lambda: make_controller(controller, policy), len(names))
     steps = int(round(SECONDS / CONTROL_DT))
     averaged_from = steps - int(round(3.0 / CONTROL_DT))
@@ -89,7 +100,7 @@ def run(controller: str, policy: str | None, probes: dict[str, dict[str, float]]
     try:
         env.reset()
         for step in range(1, steps + 1):
-            measurement = env.step(commands)
+            measurement = env.step(commands if limiter is None else limiter.step(commands))
             if step > averaged_from:
                 velocity.append(np.column_stack([measurement.velocity_xy, measurement.yaw_rate]))
             for t in HEIGHT_SAMPLES:
@@ -146,9 +157,12 @@ def main() -> None:
     parser.add_argument("--policy", default=None, help="ULC: an exported ONNX (default: the newest shipped policy)")
     parser.add_argument("--probes", default="default", choices=tuple(PROBE_SETS),
                         help="default: walking, squatting, torso and arm probes; velocity: the speed sweep; "
-                        "twist: held torso twists; bow: twisted deep bows")
+                        "twist: held torso twists; bow: twisted deep bows; squat-bow: bows in a squat")
+    parser.add_argument("--ramp", action="store_true",
+                        help="ramp each command from standing at commands.MAX_RATE, as the robot node does, "
+                        "instead of stepping to it (earlier results held steps)")
     args = parser.parse_args()
-    run(args.controller, args.policy, PROBE_SETS[args.probes])
+    run(args.controller, args.policy, PROBE_SETS[args.probes], ramp=args.ramp)
 
 
 if __name__ == "__main__":
