@@ -702,7 +702,7 @@ def test_train_command_saves_a_checkpoint_on_sigterm(tmp_path):
     resumed.runner.alg.kickstart_iterations = 700  # as if far into the anneal
     resumed.save()
     subprocess.run([sys.executable, "-m", "ulc_teleop.cli", "train", "--run-dir", str(run_dir), "--num-envs", "4", "--minutes", "0",
-                    "--resume", "--kickstart-at", "0", "--kickstart-min-speed", "0.2", "--exploration-std", "0.15", "0.05",
+                    "--resume", "--kickstart-at", "0", "--kickstart-min-speed", "0.2", "--exploration-std", "0.12", "0.05",
                     "--note", "anneal restarted"],
                    check=True, capture_output=True)
     restarted = Trainer(run_dir, num_envs=4, nthread=1)
@@ -710,8 +710,8 @@ def test_train_command_saves_a_checkpoint_on_sigterm(tmp_path):
     assert restarted.runner.alg.kickstart_iterations == 0 and restarted.runner.alg.kickstart.min_speed == 0.2
     std = torch.exp(restarted.actor.distribution.log_std_param.detach()).numpy()
     np.testing.assert_allclose(std[ARM_JOINTS], 0.05, rtol=1e-5)
-    np.testing.assert_allclose(std[WAIST_JOINTS], CPU_RESIDUAL_STD_MAX, rtol=1e-5)  # asked for 0.15: over the ceiling
-    np.testing.assert_allclose(np.delete(std, [*ARM_JOINTS, *WAIST_JOINTS]), 0.15, rtol=1e-5)
+    np.testing.assert_allclose(std[WAIST_JOINTS], CPU_RESIDUAL_STD_MAX, rtol=1e-5)  # asked for 0.12: over the ceiling
+    np.testing.assert_allclose(np.delete(std, [*ARM_JOINTS, *WAIST_JOINTS]), 0.12, rtol=1e-5)
     last = json.loads((run_dir / "train_log.jsonl").read_text().splitlines()[-1])
     assert last["intervention"] == "anneal restarted" and last["ppo_iterations"] == resumed.state.ppo_iterations
 
@@ -721,10 +721,10 @@ def test_ppo_starts_with_less_exploration_noise_on_the_residual_arms(tmp_path):
     from ulc_teleop.robots.g1.joints import ARM_JOINTS, LEG_JOINTS
 
     trainer = Trainer(tmp_path, num_envs=2, nthread=1)
-    trainer.start_ppo(initial_std=0.15, arm_std=0.05)  # both under the cpu profile's ceilings
+    trainer.start_ppo(initial_std=0.12, arm_std=0.05)  # both under the cpu profile's ceilings
     std = torch.exp(trainer.actor.distribution.log_std_param.detach()).numpy()
     np.testing.assert_allclose(std[ARM_JOINTS], 0.05, rtol=1e-6)
-    np.testing.assert_allclose(std[LEG_JOINTS], 0.15, rtol=1e-6)
+    np.testing.assert_allclose(std[LEG_JOINTS], 0.12, rtol=1e-6)
 
 
 def test_the_cpu_profile_holds_the_residual_joints_and_legs_noise_under_their_ceilings_through_updates_and_loads(tmp_path):

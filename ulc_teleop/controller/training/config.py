@@ -255,8 +255,9 @@ NO_SYMMETRY = SymmetryCfg()
 # curriculum gates read the kernels of this noisy policy.  Measured on that checkpoint in the
 # training env (128 envs, 10 s), deterministic / with its noise / with arm and waist noise ≤ 0.2:
 # arm kernel 0.69 / 0.52 / 0.63, torso 0.816 / 0.780 / 0.803, velocity 0.81 / 0.75 / 0.77; the
-# noise alone held α3 at T3's 0.8 torso gate.  Lowered to 0.1 at 561.2 M steps, with the legs' (below).
-CPU_RESIDUAL_STD_MAX = 0.1
+# noise alone held α3 at T3's 0.8 torso gate.  Lowered to 0.1 at 561.2 M steps, with the legs' (below),
+# and to 0.07 at 738 M steps.
+CPU_RESIDUAL_STD_MAX = 0.07
 
 # Ceiling on the legs' action noise (the cpu profile's, since 254.6 M steps).  By then the entropy
 # bonus had grown it to 0.42–0.57, and on the 237.3 M checkpoint (training env, 128 envs, same seeds)
@@ -266,7 +267,10 @@ CPU_RESIDUAL_STD_MAX = 0.1
 # the ceiling its whole-space E_ω was 0.229 at 273.4 M (v8; docs/results.md item 37).  From 561.2 M
 # steps 0.2 (arms and waist 0.1): every joint's noise had sat at its ceiling for 300 M steps while the
 # deterministic policy, which is what runs, swung between checkpoints (docs/results.md item 54).
-CPU_LEG_STD_MAX = 0.2
+# From 738 M steps 0.15 (arms and waist 0.07): the noise had sat at those ceilings for another 175 M
+# steps while the training kernels stayed flat from 684 M; PPO trains the noisy policy, the robot
+# runs the mean, and less noise narrows that gap late in the run (docs/results.md item 63).
+CPU_LEG_STD_MAX = 0.15
 
 
 # Time constant, in env steps, of the running average of the actor's weights that a run exports by
