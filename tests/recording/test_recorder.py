@@ -288,12 +288,17 @@ class FakeRobot(threading.Thread):
                 time.sleep(lag)
 
 
-def send_control(bus: Bus, action: str, done, task: str | None = None, timeout: float = 20.0, step=None) -> None:
-    """Publish an episode control until ``done()``: the first puts on a fresh connection can be lost."""
+def send_control(bus: Bus, action: str, done, task: str | None = None, timeout: float = 20.0, step=None,
+                 resend_after: float = 1.5) -> None:
+    """Publish an episode control until ``done()``: the first puts on a fresh connection can be lost.
+
+    Each put is re-sent after ``resend_after`` seconds without effect; a stop that saves must wait
+    longer than the save, or the resent stop lands after it ("stop while not recording: ignored").
+    """
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         bus.publish("episode", EpisodeControl(action=action, stamp=time.time(), task=task))
-        if wait_until(done, 1.5, step=step):
+        if wait_until(done, resend_after, step=step):
             return
     pytest.fail(f"episode {action!r} had no effect within {timeout} s")
 
@@ -325,7 +330,8 @@ def test_the_recorder_reports_what_it_saved_what_it_could_not_and_when_it_stoppe
             robot.cameras = True
             send_control(robot_bus, "start", operator.is_recording, task="seen")
             assert reported(lambda s: s.episode_frames >= 10)
-            send_control(robot_bus, "stop", lambda: (s := operator.recorder()) is not None and s.episodes == 1)
+            send_control(robot_bus, "stop", lambda: (s := operator.recorder()) is not None and s.episodes == 1,
+                         timeout=60.0, resend_after=30.0)  # the connection is up: the stop is not lost, the save may be slow
             assert operator.recorder().last_event.startswith("episode 0 saved (")
             # The disk fills mid-episode: the recorder stops, and says so until someone looks.
             send_control(robot_bus, "start", operator.is_recording, task="no room")
