@@ -168,7 +168,11 @@ def test_move_to_default_brings_the_joints_to_the_default_pose():
         robot.step(0.5)
         assert np.abs(robot.read_state().q - G1_JOINTS.default).max() > 0.3
         move_to_default(robot, 1.0)
-        robot.step(0.3)
+        # The shoulders trail the ramp by 0.1-0.2 rad at its end and settle within a few tenths of a
+        # second; how far they have got after a fixed wait depends on how loaded the machine is.
+        settled_by = time.monotonic() + 2.0
+        while np.abs(robot.step(0.05).q - G1_JOINTS.default).max() >= 0.03 and time.monotonic() < settled_by:
+            pass
         assert np.abs(robot.read_state().q - G1_JOINTS.default).max() < 0.03
         robot.disconnect()
     sim.disconnect()
