@@ -194,7 +194,11 @@ def test_an_estop_from_the_bus_stops_the_stand_up_half_way_with_the_motors_dampi
     with pytest.raises(StandUpAborted, match=r"after 0\.20 s: operator e-stop"):
         move_to_default(robot, 2.0, estop_requested=lambda: next(asked))
     wait_for(lambda: bridge.last_command is not None and np.all(bridge.last_command.kp == 0.0))
-    assert bridge.applied == 11  # ten ramp steps, then damping
+    applied = bridge.applied
+    time.sleep(0.1)
+    # Ten ramp steps, then damping, then nothing. The bridge applies the newest command each physics
+    # step, so a stalled bridge thread on a loaded machine may see two ramp steps as one.
+    assert np.all(bridge.last_command.kp == 0.0) and bridge.applied == applied <= 11
 
 
 @pytest.mark.parametrize("seconds", [0.0, -1.0, 0.5, float("nan"), float("inf")])
