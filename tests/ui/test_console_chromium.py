@@ -21,7 +21,7 @@ from PIL import Image
 import ulc_teleop
 from ulc_teleop.ui.console import SimConsole
 
-pytestmark = pytest.mark.timeout(150)
+pytestmark = pytest.mark.timeout(200)
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 ARTIFACTS = Path(ulc_teleop.__file__).resolve().parents[1] / "artifacts"
@@ -55,7 +55,7 @@ def screenshot(url: str, path: Path, profile: Path, budget_ms: int = 4000) -> bo
         f"--screenshot={path}", f"--window-size={WIDTH},{HEIGHT}", f"--virtual-time-budget={budget_ms}", url,
     ]
     try:
-        result = subprocess.run(command, capture_output=True, text=True, timeout=30)
+        result = subprocess.run(command, capture_output=True, text=True, timeout=45)
     except subprocess.TimeoutExpired:
         return False
     assert result.returncode == 0 and path.exists(), f"chromium failed ({result.returncode}): {result.stderr[-2000:]}"
@@ -76,15 +76,17 @@ def test_console_renders_in_chromium(tmp_path):
         assert console.operator.hands_engaged, console.operator.retargeter_error
         # On a loaded machine the app may not have painted within the first virtual-time budget, or Chromium
         # may stall: retry, longer.
-        pixels = np.zeros((HEIGHT, WIDTH, 3), dtype=np.int16)
+        pixels, hung = np.zeros((HEIGHT, WIDTH, 3), dtype=np.int16), 0
         for attempt, budget in enumerate((4000, 9000, 6000)):
             if not screenshot(console.url, png, tmp_path / f"chromium-profile-{attempt}", budget):
+                hung += 1
                 continue
             pixels = np.asarray(Image.open(png).convert("RGB")).astype(np.int16)
             if pixels.std() > 25:
                 break
 
     assert pixels.shape == (HEIGHT, WIDTH, 3)
+    assert hung < 3, "chromium hung on all three attempts (45 s each)"
     assert pixels.std() > 25, "screenshot is (nearly) blank"
 
     value, spread = pixels.max(axis=-1), pixels.max(axis=-1) - pixels.min(axis=-1)
