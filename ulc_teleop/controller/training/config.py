@@ -269,8 +269,8 @@ CPU_RESIDUAL_STD_MAX = 0.07
 # deterministic policy, which is what runs, swung between checkpoints (docs/results.md item 54).
 # From 738 M steps 0.15 (arms and waist 0.07): the noise had sat at those ceilings for another 175 M
 # steps while the training kernels stayed flat from 684 M; PPO trains the noisy policy, the robot
-# runs the mean, and less noise is meant to narrow that gap late in the run (9.8 M steps on, not
-# yet judged: docs/results.md items 63–64).
+# runs the mean, and less noise was meant to narrow that gap late in the run.  16 M steps on it
+# is a wash, E_v 0.005 better and E_h, E_p 0.004-0.005 worse, kept (docs/results.md items 63–65).
 CPU_LEG_STD_MAX = 0.15
 
 
