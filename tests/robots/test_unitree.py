@@ -170,9 +170,7 @@ def test_move_to_default_brings_the_joints_to_the_default_pose():
         move_to_default(robot, 1.0)
         # The shoulders trail the ramp by 0.1-0.2 rad at its end and settle within a few tenths of a
         # second; how far they have got after a fixed wait depends on how loaded the machine is.
-        settled_by = time.monotonic() + 2.0
-        while np.abs(robot.step(0.05).q - G1_JOINTS.default).max() >= 0.03 and time.monotonic() < settled_by:
-            pass
+        wait_for(lambda: np.abs(robot.read_state().q - G1_JOINTS.default).max() < 0.03, seconds=2.0)
         assert np.abs(robot.read_state().q - G1_JOINTS.default).max() < 0.03
         robot.disconnect()
     sim.disconnect()
