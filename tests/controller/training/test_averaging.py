@@ -124,3 +124,38 @@ def test_model_policy_exports_the_weights_asked_for(trained, tmp_path):
                         "--out", str(tmp_path), "--name", weights, *extra], check=True, capture_output=True)
         meta = json.loads((tmp_path / f"{weights}.json").read_text())
         assert meta["actor_weights"] == weights and meta["mirror_averaged"] is mirrored
+
+
+def test_a_soup_of_checkpoints_exports_their_mean_and_says_so_until_trained_on(trained, tmp_path):
+    from ulc_teleop.controller.training.averaging import soup_checkpoint
+    from ulc_teleop.controller.training.trainer import Trainer
+    from ulc_teleop.controller.ulc_policy import UlcController
+
+    torch_state = torch.get_rng_state()
+    earlier = torch.load(trained.save(), weights_only=False)
+    trained.ppo(1, critic_warmup=0)
+    later = torch.load(trained.save(), weights_only=False)
+    soup = soup_checkpoint([earlier, later], weights="average")
+    run_dir = tmp_path / "soup"
+    run_dir.mkdir()
+    torch.save(soup, run_dir / "checkpoint.pt")
+    souped = Trainer(run_dir, num_envs=8, nthread=1)
+    souped.load()
+    expected = mean_of([earlier["actor_average"]["weights"], later["actor_average"]["weights"]])
+    torch.testing.assert_close(souped.actor.state_dict(), expected)
+    obs = trained.env.get_observations()
+    with torch.no_grad(), souped.actor_average.swapped_into(souped.actor):
+        souped_actions = souped.actor(obs).numpy()
+    for weights in ("average", "last"):  # the soup is both
+        path = souped.export(tmp_path, weights, weights=weights, mirror_average=False)
+        np.testing.assert_allclose(UlcController(path).session.run(None, {"obs": obs["policy"].numpy()})[0], souped_actions, atol=1e-5)
+        meta = json.loads(path.with_suffix(".json").read_text())
+        assert meta["averaged_checkpoints_steps"] == [earlier["run"]["env_steps"], later["run"]["env_steps"]]
+        assert meta["steps_trained"] == later["run"]["env_steps"] and "running averages" in meta["averaged_from"]
+    souped.ppo(1, critic_warmup=0)
+    meta = json.loads(souped.export(tmp_path, "trained_on").with_suffix(".json").read_text())
+    assert "averaged_checkpoints_steps" not in meta and torch.load(souped.save(), weights_only=False)["soup"] is None
+    del earlier["actor_average"]  # as saved before the average was kept
+    with pytest.raises(ValueError, match="no running average"):
+        soup_checkpoint([earlier, later], weights="average")
+    torch.set_rng_state(torch_state)

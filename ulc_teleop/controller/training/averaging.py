@@ -18,6 +18,8 @@ import math
 
 import torch
 
+from ulc_teleop.controller.training.config import ACTOR_AVERAGE_HORIZON_STEPS
+
 
 def averaged(name: str, tensor: torch.Tensor) -> bool:
     """Whether a state-dict entry is averaged (floating point, not a normaliser's sample count)."""
@@ -31,6 +33,33 @@ def mean_of(states: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
         if averaged(name, tensor):
             mean[name] = torch.stack([state[name].to(torch.float64) for state in states]).mean(dim=0).to(tensor.dtype)
     return mean
+
+
+def checkpoint_actors(checkpoints: list[dict], weights: str = "last") -> list[dict[str, torch.Tensor]]:
+    """Each checkpoint's actor: ``"last"``, the weights PPO last updated, or ``"average"``, its
+    running average (what ``ulc_g1_v10`` on shipped)."""
+    if weights == "average":
+        missing = [i for i, checkpoint in enumerate(checkpoints) if "actor_average" not in checkpoint]
+        if missing:
+            raise ValueError(f"checkpoints {missing} keep no running average; average their last weights instead")
+        return [checkpoint["actor_average"]["weights"] for checkpoint in checkpoints]
+    if weights == "last":
+        return [checkpoint["ppo"]["actor_state_dict"] for checkpoint in checkpoints]
+    raise ValueError(f"weights must be 'last' or 'average', not {weights!r}")
+
+
+def soup_checkpoint(checkpoints: list[dict], weights: str = "last") -> dict:
+    """A checkpoint whose actor is the mean of ``checkpoints``' actors (``mean_of`` over
+    ``checkpoint_actors``).  The last checkpoint gives everything else (critic, optimiser,
+    curriculum, step counts); the soup is both its actor and its running average, so it exports
+    whichever is asked for, and ``"soup"`` names the steps it is the mean of, for the export's
+    metadata."""
+    mean = mean_of(checkpoint_actors(checkpoints, weights))
+    soup = dict(checkpoints[-1])
+    soup["ppo"] = {**checkpoints[-1]["ppo"], "actor_state_dict": mean}
+    soup["actor_average"] = ActorAverage(mean, ACTOR_AVERAGE_HORIZON_STEPS).state_dict()
+    soup["soup"] = {"steps": [int(checkpoint["run"]["env_steps"]) for checkpoint in checkpoints], "weights": weights}
+    return soup
 
 
 class ActorAverage:

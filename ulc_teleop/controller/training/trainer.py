@@ -80,9 +80,11 @@ class Trainer:
         self.actor_average = ActorAverage(self.actor.state_dict(), ACTOR_AVERAGE_HORIZON_STEPS)
 
     def _mark_trained(self) -> None:
-        """Record the action space the weights are now trained under, which the config may later change."""
+        """Record the action space the weights are now trained under, which the config may later change;
+        weights trained on from a policy soup are no longer the soup."""
         self.trained_action_scale = self.env.action_scale.copy()
         self.trained_tilt_compensation = self.env.cfg.actions.compensate_pelvis_tilt
+        self.soup_of: dict | None = None  # ``averaging.soup_checkpoint``'s record, while the actor is one
 
     @property
     def actor(self):
@@ -112,6 +114,7 @@ class Trainer:
             "action_scale": self.trained_action_scale.tolist(),
             "compensate_pelvis_tilt": self.trained_tilt_compensation,
             "actor_average": self.actor_average.state_dict(),
+            "soup": self.soup_of,
         }
         writer = _WRITERS.get(str(self.run_dir / "tb"))
         if writer is not None:
@@ -133,6 +136,7 @@ class Trainer:
         self.actor_average = (ActorAverage.from_state_dict(saved_average) if saved_average
                               else ActorAverage(self.actor.state_dict(), ACTOR_AVERAGE_HORIZON_STEPS))
         self.state = RunState(**payload["run"])
+        self.soup_of = payload.get("soup")
         self.env.rng.bit_generator.state = payload["env_rng"]
         torch.set_rng_state(payload["torch_rng"])
         self.runner.current_learning_iteration = self.state.ppo_iterations
@@ -279,6 +283,9 @@ class Trainer:
             torso_integral_limit=self.env.cfg.actions.torso_integral_limit, compensate_pelvis_tilt=self.trained_tilt_compensation,
             squat_torso_reach=self.env.squat_torso_reach,  # None unless its goals leaned for the squat (cpu profile)
             actor_weights=weights, mirror_averaged=mirror_average, **({"average_horizon_steps": self.actor_average.horizon_steps} if weights == "average" else {}),
+            **({"averaged_checkpoints_steps": self.soup_of["steps"], "averaged_from": (
+                f"the mean of the {'running averages' if self.soup_of['weights'] == 'average' else 'last weights'} of this run's checkpoints at these steps "
+                "(benchmarks/policy_soup.py); steps_trained and wall time are the last one's")} if self.soup_of else {}),
         )
         (directory / f"{name}.json").write_text(json.dumps(meta, indent=1))
         return directory / f"{name}.onnx"
