@@ -3,13 +3,14 @@
     python benchmarks/policy_soup.py OUT_RUN_DIR CHECKPOINT.pt [CHECKPOINT.pt ...] [--weights average|last]
     ulc-teleop model policy --run-dir OUT_RUN_DIR --out DIR --name NAME   # then export and evaluate it
 
-The mean of neighbouring checkpoints' actors (``averaging.soup_checkpoint``; why: ``averaging``'s
-docstring); the last checkpoint gives everything else (critic, optimiser, curriculum, step
-counts), so the soup exports with the last one's metadata plus the steps it is the mean of,
-and its running average is the soup too.  ``--weights`` picks what each checkpoint gives: the weights PPO last updated (default,
-how ``ulc_g1_v9`` was made) or its running average (how the policies since ``ulc_g1_v10``
-shipped), so a soup can join shipped policies trained sessions apart.  Prints how far each
-tensor's checkpoints were apart.
+The mean of neighbouring checkpoints' actors (``averaging.soup_checkpoint``; why:
+``averaging``'s docstring); the last checkpoint gives everything else (critic, optimiser,
+curriculum, step counts), so the soup exports with the last one's metadata plus the steps it
+is the mean of, and its running average is the soup too.  ``--weights`` picks what each
+checkpoint gives: the weights PPO last updated (default, how ``ulc_g1_v9`` was made) or its
+running average (what every policy from ``ulc_g1_v10`` on shipped), so a soup can join
+points of a run sessions apart (``ulc_g1_v12``).  Prints how far each tensor's checkpoints
+were apart.
 """
 
 from __future__ import annotations

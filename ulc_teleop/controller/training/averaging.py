@@ -37,7 +37,7 @@ def mean_of(states: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
 
 def checkpoint_actors(checkpoints: list[dict], weights: str = "last") -> list[dict[str, torch.Tensor]]:
     """Each checkpoint's actor: ``"last"``, the weights PPO last updated, or ``"average"``, its
-    running average (what ``ulc_g1_v10`` on shipped)."""
+    running average (what every policy from ``ulc_g1_v10`` on shipped)."""
     if weights == "average":
         missing = [i for i, checkpoint in enumerate(checkpoints) if "actor_average" not in checkpoint]
         if missing:
