@@ -157,7 +157,8 @@ def _cmd_train(args) -> int:
                     kickstart_settings={field: value for field, value in (("weight", args.kickstart_weight),
                                         ("min_speed", args.kickstart_min_speed), ("height_sigma", args.kickstart_height_sigma))
                                         if value is not None},
-                    exploration_std=args.exploration_std, recentre_arms=args.recentre_arm_actions, note=args.note)
+                    exploration_std=args.exploration_std, recentre_arms=args.recentre_arm_actions,
+                    actor_from=args.actor_from, actor_weights=args.actor_weights, note=args.note)
     if args.export:
         print(f"exported {trainer.export()}")
     return 0
@@ -459,6 +460,10 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--recentre-arm-actions", action="store_true",
                        help="on resume, move the residual arm actions' steady bias out of the actor, keeping what it computes "
                             "(training/recentre.py; the shift is logged)")
+    train.add_argument("--actor-from", type=Path, default=None, metavar="CHECKPOINT",
+                       help="on --resume, go on from this checkpoint's actor (a policy soup of the run, say); the rest stays the run's")
+    train.add_argument("--actor-weights", default=ACTOR_WEIGHTS[0], choices=ACTOR_WEIGHTS,
+                       help="which of --actor-from's weights: its running average (default) or its last PPO weights")
     train.add_argument("--note", default=None, help="why this invocation changes the run: logged as an `intervention` line")
     train.set_defaults(func=_cmd_train)
 

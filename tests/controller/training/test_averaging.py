@@ -1,5 +1,6 @@
 import json
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -158,4 +159,33 @@ def test_a_soup_of_checkpoints_exports_their_mean_and_says_so_until_trained_on(t
     del earlier["actor_average"]  # as saved before the average was kept
     with pytest.raises(ValueError, match="no running average"):
         soup_checkpoint([earlier, later], weights="average")
+    torch.set_rng_state(torch_state)
+
+
+def test_a_resumed_run_can_go_on_from_a_soups_actor_and_logs_it(trained, tmp_path):
+    from ulc_teleop.controller.training.averaging import soup_checkpoint
+    from ulc_teleop.controller.training.trainer import train
+
+    torch_state = torch.get_rng_state()
+    earlier = torch.load(trained.save(), weights_only=False)
+    trained.ppo(1, critic_warmup=0)
+    later = torch.load(trained.save(), weights_only=False)
+    soup_path = tmp_path / "soup.pt"
+    torch.save(soup_checkpoint([earlier, later], weights="average"), soup_path)
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    shutil.copy(trained.checkpoint_path, run_dir / "checkpoint.pt")
+    with pytest.raises(ValueError, match="--resume"):
+        train(run_dir, minutes=0, num_envs=8, actor_from=soup_path)
+    resumed = train(run_dir, minutes=0, resume=True, num_envs=8, actor_from=soup_path, note="from the soup")
+    expected = mean_of([earlier["actor_average"]["weights"], later["actor_average"]["weights"]])
+    saved = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    for weights in (saved["ppo"]["actor_state_dict"], saved["actor_average"]["weights"]):
+        torch.testing.assert_close(weights, expected)
+    torch.testing.assert_close(saved["ppo"]["critic_state_dict"], later["ppo"]["critic_state_dict"])  # the run's own
+    assert saved["run"] == later["run"] and saved["soup"]["steps"] == [earlier["run"]["env_steps"], later["run"]["env_steps"]]
+    record = json.loads((run_dir / "train_log.jsonl").read_text().splitlines()[0])
+    assert record["intervention"] == "from the soup" and record["actor_from"] == str(soup_path)
+    assert record["actor_from_steps"] == [earlier["run"]["env_steps"], later["run"]["env_steps"]]
+    resumed.env.close()
     torch.set_rng_state(torch_state)

@@ -31,7 +31,7 @@ import torch
 
 from ulc_teleop.controller import commands as C
 from ulc_teleop.controller.training import normalization, recentre
-from ulc_teleop.controller.training.averaging import ActorAverage
+from ulc_teleop.controller.training.averaging import ActorAverage, checkpoint_actors
 from ulc_teleop.controller.training.config import (
     ACTOR_AVERAGE_HORIZON_STEPS,
     ACTOR_WEIGHTS,
@@ -217,6 +217,18 @@ class Trainer:
         self.actor_average = ActorAverage(self.actor.state_dict(), ACTOR_AVERAGE_HORIZON_STEPS)  # PPO's, from the distilled actor
         self.state.phase = "ppo"
 
+    def adopt_actor(self, checkpoint: dict, weights: str = "average") -> list[int]:
+        """Go on from another checkpoint's actor, a policy soup of this run say: a run on a plateau
+        then trains from the best point found on it, not from wherever PPO last was.  Its
+        ``weights`` (``averaging.checkpoint_actors``) become both the weights PPO updates and the
+        running average; critic, optimiser, curriculum and counters stay this run's.  Returns the
+        steps the adopted actor was trained to (each of a soup's)."""
+        self.actor.load_state_dict(checkpoint_actors([checkpoint], weights)[0])
+        self.actor_average = ActorAverage(self.actor.state_dict(), ACTOR_AVERAGE_HORIZON_STEPS)
+        self.runner.alg.cap_exploration()  # the adopted noise rolls out under this run's ceilings
+        self.soup_of = checkpoint.get("soup")  # an export says so until PPO trains on it
+        return (checkpoint.get("soup") or {}).get("steps") or [int(checkpoint["run"]["env_steps"])]
+
     def set_exploration(self, std: float, arm_std: float) -> None:
         """Action noise per joint.  The arms get less: their actions are residuals on the
         commanded joints, and at std 0.25 the noise alone keeps the arm-tracking kernel
@@ -357,11 +369,14 @@ def probe_trainer(checkpoint: Path, num_envs: int, symmetry: SymmetryCfg = NO_SY
 def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = False, num_envs: int | None = None,
           distill_iterations: int = 200, checkpoint_minutes: float = 3.0, chunk: int = 5, symmetry: SymmetryCfg | None = None,
           kickstart_at: int | None = None, kickstart_teacher: str = "distilled", kickstart_settings: dict | None = None,
-          exploration_std: tuple[float, float] | None = None, recentre_arms: bool = False, note: str | None = None) -> Trainer:
+          exploration_std: tuple[float, float] | None = None, recentre_arms: bool = False,
+          actor_from: Path | None = None, actor_weights: str = "average", note: str | None = None) -> Trainer:
     # SIGINT/SIGTERM finish the chunk in progress, then save and stop: a checkpoint
     # always holds whole chunks (weights and counters agree).  A second signal
     # stops at once and keeps the last periodic checkpoint.  Installed explicitly:
     # a shell may start background jobs with SIGINT ignored.
+    if actor_from is not None and not resume:
+        raise ValueError("--actor-from replaces the actor of a run it resumes; pass --resume")
     stop_requested: list[int] = []
 
     def request_stop(signum, frame) -> None:
@@ -389,6 +404,10 @@ def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = Fa
     if exploration_std is not None:
         trainer.set_exploration(*exploration_std)
     intervention = {}
+    if actor_from is not None:
+        adopted = torch.load(actor_from, map_location="cpu", weights_only=False)
+        intervention["actor_from"] = str(actor_from)
+        intervention["actor_from_steps"] = trainer.adopt_actor(adopted, actor_weights)
     if recentre_arms:
         shift = recentre.mean_arm_action(trainer.env, trainer.actor)
         recentre.recentre_arm_actions(trainer.actor, trainer.runner.alg.critic, shift)
