@@ -401,13 +401,13 @@ def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = Fa
         if trainer.runner.alg.teacher is None:
             raise ValueError("kickstart settings: this run has no kickstart teacher yet (it is set when PPO starts)")
         trainer.runner.alg.kickstart = replace(trainer.runner.alg.kickstart, **kickstart_settings)  # saved with it
-    if exploration_std is not None:
-        trainer.set_exploration(*exploration_std)
     intervention = {}
-    if actor_from is not None:
+    if actor_from is not None:  # first: the settings below apply to the adopted actor
         adopted = torch.load(actor_from, map_location="cpu", weights_only=False)
         intervention["actor_from"] = str(actor_from)
         intervention["actor_from_steps"] = trainer.adopt_actor(adopted, actor_weights)
+    if exploration_std is not None:
+        trainer.set_exploration(*exploration_std)
     if recentre_arms:
         shift = recentre.mean_arm_action(trainer.env, trainer.actor)
         recentre.recentre_arm_actions(trainer.actor, trainer.runner.alg.critic, shift)
