@@ -1,6 +1,6 @@
 """Where a PPO iteration of the cpu profile spends its time, and how fast this machine multiplies matrices.
 
-    python benchmarks/bench_ppo.py [--checkpoint training_runs/ulc_cpu_v2/checkpoint.pt] [--iterations 3]
+    python benchmarks/bench_ppo.py [--checkpoint training_runs/ulc_cpu_v2/checkpoint.pt] [--iterations 3] [--busy]
 
 Prints the machine's float32 matmul rate (1 and 2 threads), the arithmetic of one
 PPO update for the checkpoint's networks (every linear layer, forward and
@@ -8,13 +8,16 @@ backward, over all epochs' minibatches; a mirror-averaged actor runs twice per
 sample), the update's measured time against that floor, and the iteration's
 collection time.  Between sessions the run's throughput has moved by 3× with the
 code unchanged (docs/results.md items 63 and 67); this tells a slower machine
-from slower code in a minute.  Run it with nothing beside it: two processes on
-two cores slow each other's torch work far more than by half.
+from slower code in a minute.  Run it with nothing beside it, or with ``--busy``: a
+single-thread busy loop beside the iterations, as an evaluation beside training, where
+torch's OpenMP barriers decide how much is lost (``GOMP_SPINCOUNT``, ulc_teleop/__init__.py).
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -52,6 +55,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", type=Path, default=Path("training_runs/ulc_cpu_v2/checkpoint.pt"))
     parser.add_argument("--iterations", type=int, default=3)
+    parser.add_argument("--busy", action="store_true", help="iterate beside a busy single-thread process")
     args = parser.parse_args()
     rates = {threads: matmul_gflops(threads) for threads in (1, 2)}
     print(f"float32 matmul 2048²: {rates[1]:.1f} GFLOP/s on 1 thread, {rates[2]:.1f} on 2")
@@ -66,14 +70,19 @@ def main() -> None:
             return losses
 
         alg.update = timed_update
-        trainer.ppo(1)  # warm-up, and past the critic's warm-up
-        update_seconds.clear()
-        start = time.perf_counter()
-        trainer.ppo(args.iterations)
-        per_iteration = (time.perf_counter() - start) / args.iterations
+        busy = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.busy else None
+        try:
+            trainer.ppo(1)  # warm-up, and past the critic's warm-up
+            update_seconds.clear()
+            start = time.perf_counter()
+            trainer.ppo(args.iterations)
+            per_iteration = (time.perf_counter() - start) / args.iterations
+        finally:
+            if busy is not None:
+                busy.kill()
     gflop, update_mean = update_gflop(trainer), sum(update_seconds) / len(update_seconds)
     steps = trainer.cfg["num_steps_per_env"] * trainer.env.num_envs
-    print(f"PPO iteration ({steps:,} env steps): {per_iteration:.2f} s, {steps / per_iteration:,.0f} env steps/s")
+    print(f"PPO iteration ({steps:,} env steps{', beside a busy process' if args.busy else ''}): {per_iteration:.2f} s, {steps / per_iteration:,.0f} env steps/s")
     print(f"  update: {update_mean:.2f} s for {gflop:.0f} GFLOP in linear layers, {gflop / update_mean:.1f} GFLOP/s "
           f"(at the 2-thread matmul rate: {gflop / rates[2]:.2f} s)")
     print(f"  collection and the rest: {per_iteration - update_mean:.2f} s")
