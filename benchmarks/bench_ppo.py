@@ -10,7 +10,8 @@ collection time.  Between sessions the run's throughput has moved by 3× with th
 code unchanged (docs/results.md items 63 and 67); this tells a slower machine
 from slower code in a minute.  Run it with nothing beside it, or with ``--busy``: a
 single-thread busy loop beside the iterations, as an evaluation beside training, where
-torch's OpenMP barriers decide how much is lost (``GOMP_SPINCOUNT``, ulc_teleop/__init__.py).
+how long torch's OpenMP threads spin at a barrier (``GOMP_SPINCOUNT``, read when torch loads)
+decides how much is lost (README, "Measured here").
 """
 
 from __future__ import annotations
