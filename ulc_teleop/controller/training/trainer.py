@@ -227,7 +227,7 @@ class Trainer:
         self.actor_average = ActorAverage(self.actor.state_dict(), ACTOR_AVERAGE_HORIZON_STEPS)
         self.runner.alg.cap_exploration()  # the adopted noise rolls out under this run's ceilings
         self.soup_of = checkpoint.get("soup")  # an export says so until PPO trains on it
-        return (checkpoint.get("soup") or {}).get("steps") or [int(checkpoint["run"]["env_steps"])]
+        return self.soup_of["steps"] if self.soup_of else [int(checkpoint["run"]["env_steps"])]
 
     def set_exploration(self, std: float, arm_std: float) -> None:
         """Action noise per joint.  The arms get less: their actions are residuals on the
@@ -371,12 +371,12 @@ def train(run_dir: Path, minutes: float, profile: str = "cpu", resume: bool = Fa
           kickstart_at: int | None = None, kickstart_teacher: str = "distilled", kickstart_settings: dict | None = None,
           exploration_std: tuple[float, float] | None = None, recentre_arms: bool = False,
           actor_from: Path | None = None, actor_weights: str = "average", note: str | None = None) -> Trainer:
+    if actor_from is not None and not resume:
+        raise ValueError("--actor-from replaces the actor of a run it resumes; pass --resume")
     # SIGINT/SIGTERM finish the chunk in progress, then save and stop: a checkpoint
     # always holds whole chunks (weights and counters agree).  A second signal
     # stops at once and keeps the last periodic checkpoint.  Installed explicitly:
     # a shell may start background jobs with SIGINT ignored.
-    if actor_from is not None and not resume:
-        raise ValueError("--actor-from replaces the actor of a run it resumes; pass --resume")
     stop_requested: list[int] = []
 
     def request_stop(signum, frame) -> None:
