@@ -9,17 +9,19 @@ import numpy as np
 import pytest
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.base import CONTROL_HZ
+from ulc_teleop.controller.base import CONTROL_DT, CONTROL_HZ
 from ulc_teleop.controller.frames import waist_angles_for_torso
 from ulc_teleop.controller.integral_action import TORSO_INTEGRAL_LIMIT
 from ulc_teleop.controller.ulc_policy import (
     ACTION_SCALE,
     ARM_EXCURSION_LIMIT,
     ARM_SIDES,
+    COMMAND_LEAD_S,
     FRAME_DIM,
     HISTORY,
     OBS_DIM,
     OBSERVATION,
+    CommandLead,
     IncompatiblePolicy,
     UlcController,
     action_scales,
@@ -154,6 +156,46 @@ def test_a_policy_carries_its_action_scales_and_older_ones_run_at_the_paper_scal
             check_metadata(metadata_for_export() | {"action_scale": wrong})
 
 
+def test_a_ramped_command_is_led_by_its_rate_times_the_lead():
+    lead = CommandLead({"vx": 0.3})
+    vx = C.index("vx")
+    ramp = [C.default_command() for _ in range(3)]
+    for k, command in enumerate(ramp):
+        command[vx], command[C.index("height")] = 0.01 * k, 0.70 - 0.001 * k  # 0.5 m/s², the height moving too
+    assert np.array_equal(lead(ramp[0]), ramp[0])  # nothing to difference on the first tick
+    led = lead(ramp[1])
+    assert led[vx] == pytest.approx(0.01 + 0.3 * 0.01 / CONTROL_DT)  # where the ramp will be 0.3 s on
+    np.testing.assert_array_equal(np.delete(led, vx), np.delete(ramp[1], vx))  # only the led field moves
+    lead.reset()
+    assert np.array_equal(lead(ramp[2]), ramp[2])  # a reset forgets the last tick
+
+
+def test_a_jump_leads_by_no_more_than_a_rate_limited_stream_asks_and_only_for_a_tick():
+    lead = CommandLead({"vx": 0.3, "vy": 0.3})
+    vx, vy = C.index("vx"), C.index("vy")
+    walking, held = C.default_command(), C.default_command()
+    walking[vx] = 0.5
+    lead(walking)
+    braked = lead(held)  # a stale stream dropped to the hold in one tick
+    assert braked[vx] == pytest.approx(-0.3 * C.MAX_RATE[vx]) and braked[vy] == 0.0
+    assert np.array_equal(lead(held), held)
+
+
+def test_a_non_finite_command_leads_nothing_on_it_or_after_it():
+    lead = CommandLead(COMMAND_LEAD_S)
+    lead(C.default_command())
+    bad = C.default_command()
+    bad[C.index("vx")] = np.nan
+    assert np.isnan(lead(bad)[C.index("vx")])  # passed on as it came, for the safety layer to refuse
+    assert np.array_equal(lead(C.default_command()), C.default_command())
+
+
+@pytest.mark.parametrize("seconds", [-0.1, np.nan, np.inf])
+def test_a_negative_or_non_finite_lead_is_refused(seconds):
+    with pytest.raises(ValueError, match="command lead"):
+        CommandLead({"vx": seconds})
+
+
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     from ulc_teleop.controller.training.trainer import Trainer
@@ -269,6 +311,31 @@ def test_commands_are_clamped_into_the_trained_ranges(exported, robot):
     assert controller.trained_low[C.index("height")] == controller.trained_high[C.index("height")] == C.DEFAULT[C.index("height")]
 
 
+def test_the_policy_sees_its_command_led_only_if_its_metadata_says_so(exported, tmp_path, robot):
+    meta = json.loads(exported.with_suffix(".json").read_text())
+    assert meta["command_lead_s"] == COMMAND_LEAD_S  # written at export
+    older = tmp_path / "older.onnx"
+    older.write_bytes(exported.read_bytes())
+    older.with_suffix(".json").write_text(json.dumps({k: v for k, v in meta.items() if k != "command_lead_s"}))
+    vx = C.index("vx")
+    ramp = [C.default_command() for _ in range(2)]
+    ramp[1][vx] = 0.004  # a 0.2 m/s² ramp
+    state = robot.read_state()
+    seen = {}
+    for name, path in (("led", exported), ("older", older)):
+        controller = UlcController(path)
+        controller.reset(state)
+        given, shape = [], controller.shape_command
+        controller.shape_command = lambda command: shape(given.append(command.copy()) or command)
+        for command in ramp:
+            controller.compute(state, command)
+        seen[name] = given[-1][vx]  # what the last tick clamped and gave the policy
+    assert seen["older"] == pytest.approx(0.004)
+    assert UlcController(older).policy_version != UlcController(exported).policy_version  # named by their metadata too
+    assert UlcController(exported).policy_version == UlcController(exported).policy_version
+    assert seen["led"] == pytest.approx(0.004 + COMMAND_LEAD_S["vx"] * 0.004 / CONTROL_DT)
+
+
 def _targets_with_and_without(exported, tmp_path, gain_key: str, state, command, ticks: int = 3):
     """Joint targets after ``ticks`` steps of the exported policy and of a copy whose metadata lacks
     ``gain_key`` (a policy trained without that integrator), and the integrator's step per tick."""
@@ -378,6 +445,13 @@ def test_lean_for_squat_raises_only_a_torso_pitch_below_what_the_squat_allows():
     leaned = lean_for_squat(commands, SQUAT)
     np.testing.assert_allclose(leaned[:, C.index("torso_pitch")], [0.77 - 0.47, 0.5, -0.3])
     np.testing.assert_array_equal(np.delete(leaned, C.index("torso_pitch"), axis=1), np.delete(commands, C.index("torso_pitch"), axis=1))
+
+
+def test_a_policy_that_squats_more_upright_has_its_floor_lowered_by_its_offset_down_to_upright():
+    commands = _squat_commands([0.3, 0.4, 0.6], 0.0, [-0.3, -0.3, -0.5])
+    leaned = lean_for_squat(commands, SQUAT | {"pelvis_pitch_offset": -0.3})
+    # 0.77 and 0.62 rad of squat pitch less 0.3; at 0.6 m (0.28 rad) the pelvis is upright, not pitched back.
+    np.testing.assert_allclose(leaned[:, C.index("torso_pitch")], [0.0, 0.32 - 0.47, -0.47], atol=1e-12)
 
 
 @pytest.mark.parametrize("yaw, roll", [(0.5, 0.0), (1.0, 0.3), (-1.2, -0.2)])

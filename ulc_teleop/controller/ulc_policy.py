@@ -33,6 +33,7 @@ always carries the layout it was trained with.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -40,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from ulc_teleop.controller import commands as C
-from ulc_teleop.controller.base import CONTROL_HZ, Controller
+from ulc_teleop.controller.base import CONTROL_DT, CONTROL_HZ, Controller
 from ulc_teleop.controller.frames import projected_gravity, rot_x, rot_y, rot_z, torso_yaw_roll_pitch, waist_angles_for_torso
 from ulc_teleop.controller.gait import GaitClock
 from ulc_teleop.controller.integral_action import TORSO_INTEGRAL_LIMIT, ArmIntegrator, TorsoIntegrator
@@ -52,6 +53,13 @@ HISTORY = 6
 ACTION_SCALE = 0.25
 ACTION_CLIP = 100.0  # |a| bound, in training (rsl-rl's clip_actions) and here: targets and next tick's last action
 NUM_ACTIONS = G1_JOINTS.count
+# Seconds each command field is led by at run time (:class:`CommandLead`), the leads at which the
+# policy tracked ramped goals best: 0.3 s on its walking speed, 0.2 s on its torso.  Measured on
+# ulc_g1_v12 over the check's whole-space goals (5 seeds): E_v 0.213 → 0.192 with vx and vy led,
+# E_p 0.232 → 0.221 and E_r 0.115 → 0.106 with the torso's roll and pitch, E_y 0.143 → 0.105 with its
+# yaw (E_ω 0.200 → 0.217).  Led longer the torso tracks worse (E_p 0.233 at 0.35 s), and a led yaw rate
+# costs E_ω (0.204 at 0.1 s), so it is not (docs/results.md items 48 and 68).
+COMMAND_LEAD_S: dict[str, float] = {"vx": 0.3, "vy": 0.3, "torso_yaw": 0.2, "torso_roll": 0.2, "torso_pitch": 0.2}
 
 
 def action_scales(waist: tuple[float, float, float] = (ACTION_SCALE,) * 3) -> np.ndarray:
@@ -178,18 +186,56 @@ def lean_for_squat(command: np.ndarray, squat: dict) -> np.ndarray:
     (a bow tilts it further).  Only the floor: lowering deep bows the twist puts out
     of reach, too, made ulc_g1_v8's E_p worse (0.308 against 0.273; item 50).
     ``squat``: a policy metadata's ``squat_torso_reach``, ``{"height": [...],
-    "pelvis_pitch": [...], "pelvis_pitch_max": φ_max, "waist_pitch_low": w}``.
+    "pelvis_pitch": [...], "pelvis_pitch_max": φ_max, "waist_pitch_low": w}``, and
+    optionally ``"pelvis_pitch_offset"`` (rad, added to the squat's pitch, down to
+    upright): a policy whose squats pitch its pelvis less than the balanced squat's
+    leans back further.  ulc_g1_v12 stops 7–10 cm above a deep squat's height with its
+    pelvis 0.41–0.45 rad forward, where the table says 0.65–0.77; its floor at −0.3
+    rad leaves it upright at 0.35 m without stepping back (item 68).
     """
     command = np.array(command, dtype=np.float64)
     pitch = C.index("torso_pitch")
     yaw, roll = command[..., C.index("torso_yaw")], command[..., C.index("torso_roll")]
-    squat_pitch = np.interp(command[..., C.HEIGHT], squat["height"], squat["pelvis_pitch"])
+    squat_pitch = np.maximum(np.interp(command[..., C.HEIGHT], squat["height"], squat["pelvis_pitch"])
+                             + squat.get("pelvis_pitch_offset", 0.0), 0.0)
     betas = []
     for pelvis in (squat_pitch, np.full_like(squat_pitch, squat["pelvis_pitch_max"])):
         a = rot_y(-pelvis) @ rot_z(yaw) @ rot_x(roll)
         betas.append(np.arctan2(a[..., 2, 0], a[..., 2, 2]))
     command[..., pitch] = np.maximum(command[..., pitch], np.minimum(*betas) + squat["waist_pitch_low"])
     return command
+
+
+class CommandLead:
+    """Leads command fields by ``τ·dc/dt``: the command the policy reaches ``τ`` seconds later.
+
+    A trained policy answers a ramp in its command late (its own dynamics), so a
+    ramped goal is tracked behind the ramp.  The rate is the difference of
+    successive ticks' commands; the lead is bounded by ``τ·commands.MAX_RATE``,
+    the most a rate-limited operator stream ever asks, so a jump (a delayed
+    release, a stale stream dropped to the hold) leads by that much for one tick
+    instead of by the jump over 20 ms.  A non-finite command leads nothing.
+    """
+
+    def __init__(self, lead_s: dict[str, float]):
+        self.tau = np.zeros(C.DIM)
+        for field, seconds in lead_s.items():
+            if not (np.isfinite(seconds) and seconds >= 0.0):
+                raise ValueError(f"command lead for {field!r} must be a finite number of seconds >= 0, not {seconds!r}")
+            self.tau[C.index(field)] = seconds
+        self.bound = self.tau * C.MAX_RATE
+        self._previous: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self._previous = None
+
+    def __call__(self, command: np.ndarray) -> np.ndarray:
+        previous, self._previous = self._previous, np.array(command, dtype=np.float64)
+        if previous is None or not self.tau.any():
+            return command
+        with np.errstate(invalid="ignore"):
+            lead = np.clip(self.tau * (self._previous - previous) / CONTROL_DT, -self.bound, self.bound)
+        return command + np.where(np.isfinite(lead), lead, 0.0)
 
 
 def metadata_for_export(action_scale: np.ndarray | None = None, **training_info) -> dict:
@@ -210,6 +256,7 @@ def metadata_for_export(action_scale: np.ndarray | None = None, **training_info)
         "command_lower": C.LOWER.tolist(),
         "command_upper": C.UPPER.tolist(),
         "control_hz": CONTROL_HZ,
+        "command_lead_s": dict(COMMAND_LEAD_S),
         "onnx_input": "obs",
         "onnx_output": "actions",
         **training_info,
@@ -279,7 +326,8 @@ class UlcController(Controller):
         import onnxruntime as ort
 
         self.path = Path(onnx_path)
-        self.metadata = json.loads(self.path.with_suffix(".json").read_text())
+        metadata = self.path.with_suffix(".json").read_bytes()
+        self.metadata = json.loads(metadata)
         self.residual_joints = check_metadata(self.metadata)
         self.action_scale = action_scales_of(self.metadata)
         options = ort.SessionOptions()
@@ -287,7 +335,10 @@ class UlcController(Controller):
         options.inter_op_num_threads = 1
         self.session = ort.InferenceSession(str(self.path), options, providers=["CPUExecutionProvider"])
         self._onnx_input, self._onnx_output = self.metadata.get("onnx_input", "obs"), self.metadata.get("onnx_output", "actions")
-        self.policy_version = f"{self.path.stem}@{self.metadata.get('steps_trained', 0)}"
+        # The metadata's digest too: the same network run with another lead or squat floor is another
+        # controller, and evaluations, the console and recorded datasets say which.
+        self.policy_version = (f"{self.path.stem}@{self.metadata.get('steps_trained', 0)}"
+                               f"#{hashlib.sha256(metadata).hexdigest()[:8]}")
         # Evaluated over the whole command space (the paper's protocol) unless
         # asked to stay inside the ranges the curriculum reached (metadata).
         self.ranges_reached = self.metadata.get("command_ranges_reached", {})
@@ -306,6 +357,7 @@ class UlcController(Controller):
                                                 float(self.metadata.get("torso_integral_limit", TORSO_INTEGRAL_LIMIT)))
         self.compensate_pelvis_tilt = bool(self.metadata.get("compensate_pelvis_tilt", False))
         self.squat_torso_reach = self.metadata.get("squat_torso_reach")  # older policies: none
+        self.command_lead = CommandLead(self.metadata.get("command_lead_s", {}))  # older policies: none
 
     @classmethod
     def load_default(cls) -> UlcController:
@@ -317,6 +369,7 @@ class UlcController(Controller):
         self._clock.reset()
         self.arm_integrator.reset()
         self.torso_integrator.reset()
+        self.command_lead.reset()
         self._fresh = True
 
     @property
@@ -355,7 +408,7 @@ class UlcController(Controller):
         return command
 
     def compute(self, state: LowState, command: np.ndarray) -> np.ndarray:
-        command = self.shape_command(command)
+        command = self.shape_command(self.command_lead(command))
         obs = self.observation(state, command).astype(np.float32)
         action = np.clip(self.session.run([self._onnx_output], {self._onnx_input: obs})[0][0].astype(np.float64),
                          -ACTION_CLIP, ACTION_CLIP)
