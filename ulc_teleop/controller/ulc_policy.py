@@ -215,6 +215,9 @@ class CommandLead:
     the most a rate-limited operator stream ever asks, so a jump (a delayed
     release, a stale stream dropped to the hold) leads by that much for one tick
     instead of by the jump over 20 ms.  A non-finite command leads nothing.
+    The difference is not filtered: a jittery stream reaches the policy amplified
+    (an alternating ±a as ±(1 + 2τ/dt)·a, within the bound), and a first-order
+    filter's lag cost the check's E_v more than the lead gave (item 68).
     """
 
     def __init__(self, lead_s: dict[str, float]):
