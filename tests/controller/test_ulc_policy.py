@@ -311,6 +311,17 @@ def test_commands_are_clamped_into_the_trained_ranges(exported, robot):
     assert controller.trained_low[C.index("height")] == controller.trained_high[C.index("height")] == C.DEFAULT[C.index("height")]
 
 
+def _commands_given_to_the_policy(path, state, commands) -> list[np.ndarray]:
+    """Each tick's command as ``compute`` hands it to ``shape_command`` (to be clamped and given the policy)."""
+    controller = UlcController(path)
+    controller.reset(state)
+    given, shape = [], controller.shape_command
+    controller.shape_command = lambda command: shape(given.append(command.copy()) or command)
+    for command in commands:
+        controller.compute(state, command)
+    return given
+
+
 def test_the_policy_sees_its_command_led_only_if_its_metadata_says_so(exported, tmp_path, robot):
     meta = json.loads(exported.with_suffix(".json").read_text())
     assert meta["command_lead_s"] == COMMAND_LEAD_S  # written at export
@@ -321,15 +332,7 @@ def test_the_policy_sees_its_command_led_only_if_its_metadata_says_so(exported, 
     ramp = [C.default_command() for _ in range(2)]
     ramp[1][vx] = 0.004  # a 0.2 m/s² ramp
     state = robot.read_state()
-    seen = {}
-    for name, path in (("led", exported), ("older", older)):
-        controller = UlcController(path)
-        controller.reset(state)
-        given, shape = [], controller.shape_command
-        controller.shape_command = lambda command: shape(given.append(command.copy()) or command)
-        for command in ramp:
-            controller.compute(state, command)
-        seen[name] = given[-1][vx]  # what the last tick clamped and gave the policy
+    seen = {name: _commands_given_to_the_policy(path, state, ramp)[-1][vx] for name, path in (("led", exported), ("older", older))}
     assert seen["older"] == pytest.approx(0.004)
     assert UlcController(older).policy_version != UlcController(exported).policy_version  # named by their metadata too
     assert UlcController(exported).policy_version == UlcController(exported).policy_version
